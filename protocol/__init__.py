@@ -1,0 +1,14 @@
+"""The contract between canopy's processes.
+
+Everything that crosses a process boundary is defined here and only here: message
+dataclasses (:mod:`protocol.messages`), their msgpack codec (:mod:`protocol.codec`),
+the Zenoh key-expression table (:mod:`protocol.keys`), session configuration
+(:mod:`protocol.session`), the forest map format (:mod:`protocol.forest`) and the
+ENU/NED frame conversions used at the MAVLink boundary (:mod:`protocol.frames`).
+
+Dependency rule: this package imports nothing else of the project.
+"""
+
+from protocol.errors import ProtocolError
+
+__all__ = ["ProtocolError"]

@@ -1,0 +1,77 @@
+"""Message dataclasses for the vehicle link (sim_bridge <-> onboard).
+
+Frames and units: world frame ENU (x east, y north, z up), body frame FLU (x forward,
+y left, z up), metres, seconds, radians, motor speed in revolutions per minute (rpm).
+Quaternions are body-to-world, ordered (x, y, z, w) as PyBullet returns them; the order
+is in every field name that holds one.
+
+Each message carries a schema version (``SCHEMA_VERSION``, checked on decode), a sequence
+number (``step_id``: the lockstep tick it belongs to) and its sim timestamp (``t_sim_s``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Rpm4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The vehicle's true state after ``step_id`` control ticks, published by sim_bridge.
+
+    Attributes:
+        step_id: Control tick index (100 Hz ticks since the sim started), the lockstep sequence.
+        t_sim_s: Sim time of this state, s (``step_id * control period``).
+        pos_world_m: Body origin (centre of mass) position in the world ENU frame, m.
+        vel_world_m_s: Linear velocity in the world ENU frame, m/s.
+        quat_world_xyzw: Attitude, body FLU to world ENU, order (x, y, z, w), unit norm.
+        omega_body_rad_s: Angular velocity in the body FLU frame, rad/s.
+        motor_rpm: Actual (lagged) speed of motors 0..3, rpm, in the order of
+            :mod:`sim_bridge.params`.
+        in_contact: True while the body touches the ground or a trunk.
+        collision: True if a collision (trunk contact, or ground impact above the
+            configured speed) happened during the tick that produced this state.
+        collision_count: Collisions since the sim started.
+        stall_count: Lockstep stalls (no motor command within the wall-clock timeout) so far.
+        rejected_commands: Motor commands dropped so far (undecodable, stale, duplicate).
+    """
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    step_id: int
+    t_sim_s: float
+    pos_world_m: Vec3
+    vel_world_m_s: Vec3
+    quat_world_xyzw: Quat
+    omega_body_rad_s: Vec3
+    motor_rpm: Rpm4
+    in_contact: bool = False
+    collision: bool = False
+    collision_count: int = 0
+    stall_count: int = 0
+    rejected_commands: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    """Commanded motor speeds answering the state of tick ``step_id``, sent by onboard.
+
+    The sim applies it (through the motor lag) from tick ``step_id`` to ``step_id + 1``.
+    All-zero rpm means motors stopped.
+
+    Attributes:
+        step_id: The ``VehicleState.step_id`` this command answers.
+        t_sim_s: Sim time of that state, s.
+        motor_rpm: Commanded speed of motors 0..3, rpm, each finite and >= 0; the sim clamps
+            to the motor's range.
+    """
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    step_id: int
+    t_sim_s: float
+    motor_rpm: Rpm4

@@ -1,0 +1,106 @@
+"""Opening Zenoh sessions from one typed configuration.
+
+The stack's processes meet at one documented endpoint, :data:`DEFAULT_ENDPOINT`
+(``tcp/127.0.0.1:7447``). The supervisor (``canopy up``) holds a Zenoh *router* session
+listening there; every stack process is a *peer* that connects to it and listens on a
+loopback port of its own, so peers learn of each other by gossip and exchange the
+lockstep traffic directly (measured: no slower than two peers linked by hand). An outside
+tool opens a ``client`` session on the same endpoint to watch ``canopy/cf1/vehicle/state``.
+
+Multicast scouting is off by default (it would let unrelated runs on one host find each
+other); tests use their own loopback ports. The link lease is shortened to 1 s so a hung
+process is noticed within about a second (the Zenoh default is 10 s).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from typing import Literal
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+
+logger = logging.getLogger(__name__)
+
+Mode = Literal["peer", "client", "router"]
+
+
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    """Everything needed to open a session.
+
+    Attributes:
+        mode: ``peer`` (stack processes), ``router`` (the supervisor's hub) or ``client``
+            (outside tools, CLI requests).
+        listen: Endpoints to listen on, e.g. ``["tcp/127.0.0.1:7447"]``; ``[]`` for none.
+        connect: Endpoints to connect to.
+        multicast_scouting: Multicast discovery (off by default: explicit endpoints only).
+        gossip_scouting: Learn peers' endpoints through already-open links (on by default).
+        lease_ms: Link lease, ms: how long a silent link lives before it is closed.
+        retry_period_ms: Initial and maximum reconnect periods, ms.
+    """
+
+    mode: Mode = "peer"
+    listen: tuple[str, ...] = (LOOPBACK_ANY_PORT,)
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    lease_ms: int = 1000
+    retry_period_ms: tuple[int, int] = field(default=(50, 200))
+
+    def __post_init__(self) -> None:
+        """Validate the endpoint syntax and the numbers."""
+        for endpoint in (*self.listen, *self.connect):
+            proto, sep, rest = endpoint.partition("/")
+            if not sep or not proto or not rest:
+                raise ValueError(f"zenoh endpoint {endpoint!r} is not '<proto>/<address>'")
+        if self.lease_ms <= 0:
+            raise ValueError(f"lease_ms must be > 0, got {self.lease_ms}")
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"mode must be peer, client or router, got {self.mode!r}")
+
+    @classmethod
+    def for_stack(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
+        """A stack process: a peer that connects to the stack's endpoint."""
+        return cls(mode="peer", listen=(LOOPBACK_ANY_PORT,), connect=(endpoint,))
+
+    @classmethod
+    def for_hub(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
+        """The supervisor's router session that listens on the stack's endpoint."""
+        return cls(mode="router", listen=(endpoint,), connect=())
+
+    @classmethod
+    def for_client(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
+        """An outside tool or CLI request: a client of the stack's endpoint."""
+        return cls(mode="client", listen=(), connect=(endpoint,))
+
+    def to_zenoh(self) -> zenoh.Config:
+        """Build the ``zenoh.Config``."""
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps(self.mode))
+        cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        cfg.insert_json5("scouting/gossip/enabled", json.dumps(self.gossip_scouting))
+        cfg.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
+        init_ms, max_ms = self.retry_period_ms
+        # The parent of these keys is null in the defaults: insert the whole object.
+        retry = {"period_init_ms": init_ms, "period_max_ms": max_ms, "period_increase_factor": 2}
+        cfg.insert_json5("connect/retry", json.dumps(retry))
+        if self.mode == "client":
+            cfg.insert_json5("connect/timeout_ms", json.dumps(5000))
+        return cfg
+
+
+def open_session(config: ZenohConfig) -> zenoh.Session:
+    """Open a session; close it with ``session.close()`` or a ``with`` block.
+
+    A process with callback subscribers hangs at exit unless its session is closed.
+    """
+    logger.debug("opening zenoh %s session: listen=%s connect=%s", config.mode, config.listen,
+                 config.connect)
+    return zenoh.open(config.to_zenoh())
