@@ -39,7 +39,8 @@ def _schema(cls: type) -> dict[str, str | int]:
         raw = {f.name: f.type for f in fields(cls)}
         schema = {}
         for name, annotation in raw.items():
-            text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
+            text = (annotation if isinstance(annotation, str)
+                    else getattr(annotation, "__name__", ""))
             if text in _VEC_LEN:
                 schema[name] = _VEC_LEN[text]
             elif hints[name] is bool:
@@ -55,19 +56,28 @@ def _schema(cls: type) -> dict[str, str | int]:
 
 
 def encode(message: Message) -> bytes:
-    """Encode a message as a msgpack map (field names, plus ``v`` and ``type``)."""
-    body: dict[str, Any] = {"type": type(message).__name__, "v": message.SCHEMA_VERSION}
-    for name, kind in _schema(type(message)).items():
+    """Encode a message as a msgpack map (field names, plus ``v`` and ``type``).
+
+    Vectors are packed as arrays; numbers keep their Python type (float/int/bool), which the
+    dataclass annotations fix.
+    """
+    cls = type(message)
+    body: dict[str, Any] = {"type": cls.__name__, "v": message.SCHEMA_VERSION}
+    for name in _field_names(cls):
         value = getattr(message, name)
-        if isinstance(kind, int):
-            body[name] = [float(x) for x in value]
-        elif kind == "float":
-            body[name] = float(value)
-        elif kind == "int":
-            body[name] = int(value)
-        else:
-            body[name] = bool(value)
-    return msgpack.packb(body, use_bin_type=True)
+        body[name] = list(value) if isinstance(value, tuple) else value
+    return _packb(body)
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+_packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(_schema(cls))
+    return names
 
 
 def _check_number(cls_name: str, name: str, value: object) -> float:
@@ -79,6 +89,29 @@ def _check_number(cls_name: str, name: str, value: object) -> float:
     return number
 
 
+_isfinite = math.isfinite
+_unpackb = msgpack.unpackb
+
+
+def _decode_vector(cls_name: str, name: str, raw: object, length: int) -> tuple[float, ...]:
+    if type(raw) is not list or len(raw) != length:
+        got = len(raw) if isinstance(raw, list | tuple) else type(raw).__name__
+        raise ProtocolError(f"{cls_name}.{name}: expected {length} numbers, got {got}")
+    for x in raw:
+        kind = type(x)
+        if kind is float:
+            if not _isfinite(x):
+                raise ProtocolError(f"{cls_name}.{name}: non-finite value {x!r} in {raw}")
+        elif kind is not int:
+            raise ProtocolError(f"{cls_name}.{name}: expected numbers, got {kind.__name__}")
+    vec = tuple(raw) if all(type(x) is float for x in raw) else tuple(float(x) for x in raw)
+    if name in _NONNEGATIVE_VECS and min(vec) < 0.0:
+        raise ProtocolError(f"{cls_name}.{name}: negative value in {vec}")
+    if name in _UNIT_QUATS and abs(sum(x * x for x in vec) - 1.0) > 1e-3:
+        raise ProtocolError(f"{cls_name}.{name}: quaternion is not unit norm: {vec}")
+    return vec
+
+
 def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     """Decode and validate one message of type ``cls``.
 
@@ -87,50 +120,46 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     """
     name_of_cls = cls.__name__
     try:
-        body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+        body = _unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated exception types
         raise ProtocolError(f"{name_of_cls}: payload is not msgpack ({exc})") from None
-    if not isinstance(body, dict):
+    if type(body) is not dict:
         raise ProtocolError(f"{name_of_cls}: expected a msgpack map, got {type(body).__name__}")
     if body.get("type") != name_of_cls:
         raise ProtocolError(f"{name_of_cls}: wrong message type {body.get('type')!r}")
     version = body.get("v")
     if version != cls.SCHEMA_VERSION:
         raise ProtocolError(
-            f"{name_of_cls}: schema version {version!r} not supported (expected {cls.SCHEMA_VERSION})"
+            f"{name_of_cls}: schema version {version!r} not supported "
+            f"(expected {cls.SCHEMA_VERSION})"
         )
     schema = _schema(cls)
-    unknown = set(body) - set(schema) - {"type", "v"}
-    if unknown:
-        raise ProtocolError(f"{name_of_cls}: unknown field(s) {sorted(unknown)}")
-    values: dict[str, Any] = {}
+    if len(body) != len(schema) + 2:
+        unknown = set(body) - set(schema) - {"type", "v"}
+        if unknown:
+            raise ProtocolError(f"{name_of_cls}: unknown field(s) {sorted(map(str, unknown))}")
+    values: list[Any] = []
     for name, kind in schema.items():
-        if name not in body:
-            raise ProtocolError(f"{name_of_cls}.{name}: missing field")
-        raw = body[name]
-        if isinstance(kind, int):
-            if not isinstance(raw, list | tuple) or len(raw) != kind:
-                got = len(raw) if isinstance(raw, list | tuple) else type(raw).__name__
-                raise ProtocolError(f"{name_of_cls}.{name}: expected {kind} numbers, got {got}")
-            vec = tuple(_check_number(name_of_cls, name, x) for x in raw)
-            if name in _NONNEGATIVE_VECS and min(vec) < 0.0:
-                raise ProtocolError(f"{name_of_cls}.{name}: negative value in {vec}")
-            if name in _UNIT_QUATS and abs(math.fsum(x * x for x in vec) - 1.0) > 1e-3:
-                raise ProtocolError(f"{name_of_cls}.{name}: quaternion is not unit norm: {vec}")
-            values[name] = vec
+        try:
+            raw = body[name]
+        except KeyError:
+            raise ProtocolError(f"{name_of_cls}.{name}: missing field") from None
+        if type(kind) is int:
+            values.append(_decode_vector(name_of_cls, name, raw, kind))
         elif kind == "float":
-            values[name] = _check_number(name_of_cls, name, raw)
+            values.append(raw if type(raw) is float and _isfinite(raw)
+                          else _check_number(name_of_cls, name, raw))
         elif kind == "int":
-            if isinstance(raw, bool) or not isinstance(raw, int):
+            if type(raw) is not int:
                 raise ProtocolError(f"{name_of_cls}.{name}: expected an integer, got {raw!r}")
-            if name in _NONNEGATIVE_INTS and raw < 0:
+            if raw < 0 and name in _NONNEGATIVE_INTS:
                 raise ProtocolError(f"{name_of_cls}.{name}: must be >= 0, got {raw}")
-            values[name] = raw
+            values.append(raw)
         else:
-            if not isinstance(raw, bool):
+            if type(raw) is not bool:
                 raise ProtocolError(f"{name_of_cls}.{name}: expected a boolean, got {raw!r}")
-            values[name] = raw
-    return cls(**values)
+            values.append(raw)
+    return cls(*values)
 
 
 def decode_vehicle_state(payload: bytes | bytearray | memoryview) -> VehicleState:

@@ -4,15 +4,15 @@ No process writes a key string by hand; each asks :class:`Keys` for it. The name
 (default ``canopy``) and the vehicle id (default ``cf1``) are the two parameters, so a
 test can isolate itself with a unique namespace.
 
-| key                              | from -> to                        | payload              | rate            |
-|----------------------------------|-----------------------------------|----------------------|-----------------|
-| ``<ns>/<vid>/vehicle/state``     | sim_bridge -> onboard, recorder   | msgpack VehicleState | 100 Hz sim time |
-| ``<ns>/<vid>/vehicle/motors``    | onboard -> sim_bridge             | msgpack MotorCommand | one per state   |
-| ``<ns>/<vid>/mavlink/up``        | ground side -> onboard            | one MAVLink 2 frame  | setpoints >=20Hz|
-| ``<ns>/<vid>/mavlink/down``      | onboard -> ground side            | one MAVLink 2 frame  | MAVLink rates   |
-| ``<ns>/<vid>/world``             | sim_bridge queryable              | msgpack forest map   | on request      |
-| ``<ns>/gs/mission``              | CLI -> ground_station queryable   | msgpack request map  | on request      |
-| ``<ns>/<vid>/alive/<process>``   | liveliness tokens                 | none                 | none            |
+Keys (``<ns>`` namespace, ``<vid>`` vehicle id):
+
+- ``<ns>/<vid>/vehicle/state``: sim_bridge -> onboard, recorder; msgpack VehicleState, 100 Hz.
+- ``<ns>/<vid>/vehicle/motors``: onboard -> sim_bridge; msgpack MotorCommand, one per state.
+- ``<ns>/<vid>/mavlink/up``: ground side -> onboard; one raw MAVLink 2 frame per sample.
+- ``<ns>/<vid>/mavlink/down``: onboard -> ground side; one raw MAVLink 2 frame per sample.
+- ``<ns>/<vid>/world``: sim_bridge queryable; msgpack forest map, on request.
+- ``<ns>/gs/mission``: ground_station queryable; msgpack request map, on request.
+- ``<ns>/<vid>/alive/<process>``: liveliness tokens.
 """
 
 from __future__ import annotations

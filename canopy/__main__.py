@@ -1,0 +1,7 @@
+"""``python -m canopy``: the same as the ``canopy`` command."""
+
+import sys
+
+from canopy.cli import main
+
+sys.exit(main())

@@ -1,0 +1,101 @@
+"""``canopy bench sim``: PyBullet stepping in-process vs the full lockstep loop over Zenoh.
+
+(a) :class:`~sim_bridge.physics.VehicleSim` stepped in this process with a constant hover
+command; (b) the real :class:`~sim_bridge.node.SimNode` loop in this process at ``--speed max``
+answered by the onboard process (``python -m onboard``, placeholder hover controller) over
+Zenoh on a private loopback port. Both report control steps per second; the ratio is the
+transport's share. Best of ``repeats`` runs each (the 2-core box is noisy).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from tqdm import tqdm
+
+from protocol.keys import Keys
+from protocol.session import ZenohConfig, open_session
+from sim_bridge.node import SimNode, SimNodeConfig
+from sim_bridge.params import CRAZYFLIE_21
+from sim_bridge.physics import VehicleSim
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def measure_in_process(steps: int) -> float:
+    """Control steps/s of VehicleSim with a constant hover command (no transport)."""
+    sim = VehicleSim()
+    hover = (CRAZYFLIE_21.hover_rpm,) * 4
+    sim.reset((0.0, 0.0, 1.0), motor_rpm=hover)
+    start = time.perf_counter()
+    for _ in range(steps):
+        sim.step(hover)
+    elapsed = time.perf_counter() - start
+    sim.close()
+    return steps / elapsed
+
+
+def measure_lockstep(steps: int, timeout_s: float = 120.0) -> float:
+    """Control steps/s of the SimNode loop answered by a separate onboard process."""
+    port = free_loopback_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    keys = Keys(namespace=f"bench{os.getpid()}")
+    session = open_session(ZenohConfig(mode="peer", listen=(endpoint,), connect=()))
+    sim = VehicleSim()
+    node = SimNode(sim, session, keys, SimNodeConfig(speed=None, free_wheel=False,
+                                                     max_steps=steps + 100))
+    child = subprocess.Popen(
+        [sys.executable, "-m", "onboard", "--zenoh-endpoint", endpoint, "--listen", "none",
+         "--namespace", keys.namespace, "--log-level", "warning"],
+        stdin=subprocess.DEVNULL)
+    marks: dict[str, float] = {}
+
+    def watch() -> None:
+        # Time steps 100 .. 100 + steps (skip the start-up handshake).
+        while sim.step_id < 100 and not node_done.is_set():
+            time.sleep(0.0005)
+        marks["start"], marks["start_step"] = time.perf_counter(), sim.step_id
+        node_done.wait(timeout_s)
+        marks["end"], marks["end_step"] = time.perf_counter(), sim.step_id
+
+    node_done = threading.Event()
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    try:
+        node.run()
+    finally:
+        node_done.set()
+        watcher.join(timeout=5)
+        child.terminate()
+        child.wait(timeout=10)
+        node.close()
+        session.close()
+        sim.close()
+    return (marks["end_step"] - marks["start_step"]) / (marks["end"] - marks["start"])
+
+
+def bench_sim(steps: int = 5000, repeats: int = 3) -> dict[str, float]:
+    """Run both measurements, print a table, return the numbers."""
+    in_process = []
+    lockstep = []
+    for _ in tqdm(range(repeats), desc="bench sim", unit="repeat"):
+        in_process.append(measure_in_process(steps))
+        lockstep.append(measure_lockstep(steps))
+    a, b = max(in_process), max(lockstep)
+    print(f"(a) PyBullet in-process, constant command : {a:9.0f} control steps/s "
+          f"({a / 100:.0f}x real time)")
+    print(f"(b) lockstep sim_bridge <-> onboard, Zenoh: {b:9.0f} control steps/s "
+          f"({b / 100:.0f}x real time)")
+    print(f"ratio (b)/(a): {b / a:.3f}   (best of {repeats} x {steps} steps; "
+          f"all runs a: {[round(x) for x in in_process]}, b: {[round(x) for x in lockstep]})")
+    return {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}

@@ -1,0 +1,314 @@
+"""The supervisor behind ``canopy up``: starts, watches, restarts and stops the three processes.
+
+- It holds the stack's Zenoh hub: a *router* session listening on the stack endpoint
+  (default ``tcp/127.0.0.1:7447``). The children are peers that connect to it and find each
+  other through it; outside tools connect to it as clients.
+- Each child is a separate OS process (``python -m sim_bridge|onboard|ground_station``). Its
+  liveliness token (``<ns>/<vid>/alive/<process>``) tells the supervisor it is up; a child
+  that exits while the stack runs is restarted with exponential back-off (configurable, on
+  by default); the back-off resets after the child stayed up ``healthy_after_s``.
+- Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
+  any still alive after ``stop_timeout_s``; children also get SIGTERM from the kernel if the
+  supervisor itself dies (see :func:`protocol.process.die_with_supervisor`).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import zenoh
+
+from protocol.codec import decode_vehicle_state
+from protocol.errors import ProtocolError
+from protocol.keys import PROCESS_NAMES, Keys
+from protocol.messages import VehicleState
+from protocol.process import SUPERVISOR_PID_ENV
+from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class StackConfig:
+    """What ``canopy up`` runs.
+
+    Attributes:
+        endpoint: Zenoh endpoint of the hub (the supervisor listens there).
+        namespace: Key namespace.
+        vehicle_id: Vehicle id.
+        speed: Speed factor, or None for ``max``.
+        forest: Forest TOML file for the vehicle world (None: no trunks).
+        controller: Onboard controller name.
+        log_level: Log level of every process.
+        restart: Restart children that exit while the stack runs.
+        backoff_initial_s: First restart delay, s (doubles per consecutive restart).
+        backoff_max_s: Largest restart delay, s.
+        healthy_after_s: Uptime after which the back-off resets, s.
+        stop_timeout_s: Grace period between SIGTERM and SIGKILL at shutdown, s.
+        log_dir: Write each child's output to ``<log_dir>/<process>.log`` (None: inherit).
+        extra_args: Extra command-line arguments per process name.
+    """
+
+    endpoint: str = DEFAULT_ENDPOINT
+    namespace: str = "canopy"
+    vehicle_id: str = "cf1"
+    speed: float | None = 1.0
+    forest: str | None = None
+    controller: str = "hover"
+    log_level: str = "info"
+    restart: bool = True
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 8.0
+    healthy_after_s: float = 10.0
+    stop_timeout_s: float = 5.0
+    log_dir: Path | None = None
+    extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def child_argv(self, process: str) -> list[str]:
+        """The command line of one child process."""
+        argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.endpoint,
+                "--namespace", self.namespace, "--vehicle-id", self.vehicle_id,
+                "--log-level", self.log_level]
+        if process == "sim_bridge":
+            argv += ["--speed", "max" if self.speed is None else repr(self.speed)]
+            if self.forest:
+                argv += ["--forest", str(self.forest)]
+        elif process == "onboard":
+            argv += ["--controller", self.controller]
+        argv += list(self.extra_args.get(process, ()))
+        return argv
+
+
+@dataclass(slots=True)
+class ChildStatus:
+    """What the supervisor knows about one child."""
+
+    name: str
+    process: subprocess.Popen[bytes] | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    alive_token: bool = False
+    last_exit: int | None = None
+    next_start_at: float | None = None
+    backoff_s: float = 0.0
+    log_file: IO[bytes] | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """Pid of the running process, if any."""
+        return self.process.pid if self.process is not None and self.process.poll() is None \
+            else None
+
+
+class Supervisor:
+    """Runs the stack. Use as a context manager, or call :meth:`start` and :meth:`shutdown`."""
+
+    def __init__(self, config: StackConfig) -> None:
+        self.config = config
+        self.keys = Keys(namespace=config.namespace, vehicle_id=config.vehicle_id)
+        self.children = {name: ChildStatus(name) for name in PROCESS_NAMES}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._session: zenoh.Session | None = None
+        self._entities: list[object] = []
+        self._state_sub: zenoh.Subscriber | None = None  # type: ignore[type-arg]
+        self.last_state: VehicleState | None = None
+        self.started_wall = 0.0
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> Supervisor:
+        self.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.shutdown()
+
+    def start(self) -> None:
+        """Open the hub session and start every child."""
+        self.started_wall = time.monotonic()
+        self._session = open_session(ZenohConfig.for_hub(self.config.endpoint))
+        liveliness = self._session.liveliness()
+        self._entities.append(liveliness.declare_subscriber(
+            self.keys.alive_all, self._on_liveliness, history=True))
+        # Latest value only: the supervisor must not spend the sim's CPU decoding every state.
+        self._state_sub = self._session.declare_subscriber(
+            self.keys.vehicle_state, zenoh.handlers.RingChannel(1))
+        self._entities.append(self._state_sub)
+        if self.config.log_dir is not None:
+            self.config.log_dir.mkdir(parents=True, exist_ok=True)
+        for child in self.children.values():
+            self._spawn(child)
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        name = Keys.process_of_alive_key(str(sample.key_expr))
+        child = self.children.get(name)
+        if child is None:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._lock:
+            child.alive_token = alive
+        logger.info("%s %s", name, "is up" if alive else "went away")
+
+    def latest_state(self) -> VehicleState | None:
+        """The newest vehicle state seen on the bus (None before the first)."""
+        sample = self._state_sub.try_recv() if self._state_sub is not None else None
+        if sample is not None:
+            try:
+                self.last_state = decode_vehicle_state(sample.payload.to_bytes())
+            except ProtocolError:
+                pass  # the sim's and onboard's decoders count bad input; this only watches
+        return self.last_state
+
+    def _spawn(self, child: ChildStatus) -> None:
+        argv = self.config.child_argv(child.name)
+        env = dict(os.environ)
+        env[SUPERVISOR_PID_ENV] = str(os.getpid())
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        stdout: IO[bytes] | None = None
+        if self.config.log_dir is not None:
+            if child.log_file is None:
+                child.log_file = open(self.config.log_dir / f"{child.name}.log", "ab")  # noqa: SIM115
+            stdout = child.log_file
+        child.process = subprocess.Popen(argv, env=env, stdout=stdout,
+                                         stderr=subprocess.STDOUT if stdout else None,
+                                         stdin=subprocess.DEVNULL)
+        child.started_at = time.monotonic()
+        child.next_start_at = None
+        logger.info("started %s (pid %d)", child.name, child.process.pid)
+
+    def poll(self) -> None:
+        """Notice exited children and restart them when their back-off has passed."""
+        now = time.monotonic()
+        for child in self.children.values():
+            proc = child.process
+            if proc is not None and proc.poll() is not None:
+                child.last_exit = proc.returncode
+                child.process = None
+                uptime = now - child.started_at
+                if not self.config.restart:
+                    logger.error("%s exited with %s; restart is off", child.name, proc.returncode)
+                    continue
+                if uptime >= self.config.healthy_after_s:
+                    child.backoff_s = self.config.backoff_initial_s
+                else:
+                    child.backoff_s = min(max(child.backoff_s * 2, self.config.backoff_initial_s),
+                                          self.config.backoff_max_s)
+                child.next_start_at = now + child.backoff_s
+                logger.warning("%s exited with %s after %.1f s; restarting in %.1f s",
+                               child.name, proc.returncode, uptime, child.backoff_s)
+            if child.process is None and child.next_start_at is not None \
+                    and now >= child.next_start_at:
+                child.restarts += 1
+                self._spawn(child)
+
+    def wait_until_alive(self, timeout_s: float) -> bool:
+        """Block until every child's liveliness token is seen, or the timeout; True if all up."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.poll()
+            with self._lock:
+                if all(c.alive_token for c in self.children.values()):
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def run(self, duration_s: float | None = None, status_period_s: float = 0.0) -> None:
+        """Watch the children until :meth:`request_stop` or ``duration_s`` of wall time."""
+        end = None if duration_s is None else time.monotonic() + duration_s
+        next_status = time.monotonic() + status_period_s if status_period_s > 0 else None
+        while not self._stop.is_set():
+            self.poll()
+            now = time.monotonic()
+            if end is not None and now >= end:
+                break
+            if next_status is not None and now >= next_status:
+                next_status = now + status_period_s
+                for line in self.summary_lines():
+                    logger.info("%s", line)
+            self._stop.wait(0.1)
+
+    def request_stop(self) -> None:
+        """Make :meth:`run` return (thread- and signal-safe)."""
+        self._stop.set()
+
+    def shutdown(self) -> None:
+        """Stop every child (SIGTERM, then SIGKILL after the grace period) and close the hub."""
+        self._stop.set()
+        running = [c for c in self.children.values() if c.process is not None]
+        for child in running:
+            if child.process is not None and child.process.poll() is None:
+                child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + self.config.stop_timeout_s
+        for child in running:
+            proc = child.process
+            if proc is None:
+                continue
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                logger.warning("%s did not stop within %.1f s; killing it", child.name,
+                               self.config.stop_timeout_s)
+                proc.kill()
+                proc.wait(timeout=5.0)
+            child.last_exit = proc.returncode
+            child.process = None
+            child.next_start_at = None
+        for entity in self._entities:
+            try:
+                entity.undeclare()  # type: ignore[attr-defined]
+            except zenoh.ZError:
+                logger.debug("undeclare failed at shutdown", exc_info=True)
+        self._entities.clear()
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        for child in self.children.values():
+            if child.log_file is not None:
+                child.log_file.close()
+                child.log_file = None
+
+    # ------------------------------------------------------------------ reporting
+    def summary_lines(self) -> list[str]:
+        """One health line per process, then one for the vehicle loop."""
+        lines = []
+        now = time.monotonic()
+        with self._lock:
+            for child in self.children.values():
+                pid = child.pid
+                up = f"up {now - child.started_at:6.1f} s" if pid is not None else "down"
+                lines.append(
+                    f"{child.name:<15} pid {pid if pid is not None else '-':>7}  {up}  "
+                    f"alive-token {'yes' if child.alive_token else 'no '}  "
+                    f"restarts {child.restarts}  last-exit "
+                    f"{child.last_exit if child.last_exit is not None else '-'}")
+        state = self.latest_state()
+        wall = now - self.started_wall
+        if state is None:
+            lines.append("vehicle         no state received")
+        else:
+            x, y, z = state.pos_world_m
+            lines.append(
+                f"vehicle         step {state.step_id}  sim {state.t_sim_s:.2f} s in {wall:.1f} s "
+                f"wall  pos ({x:.2f}, {y:.2f}, {z:.2f}) m  stalls {state.stall_count}  "
+                f"rejected-cmds {state.rejected_commands}  collisions {state.collision_count}")
+        return lines
+
+
+def install_signal_handlers(supervisor: Supervisor) -> None:
+    """SIGTERM and SIGINT make the supervisor stop its children and return."""
+
+    def handler(signum: int, _frame: object) -> None:
+        logger.info("received %s: shutting the stack down", signal.Signals(signum).name)
+        supervisor.request_stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)

@@ -1,0 +1,44 @@
+"""``python -m ground_station``: the operator-side process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from ground_station.node import GroundStationNode
+from protocol.process import (
+    add_common_arguments,
+    die_with_supervisor,
+    install_stop_handlers,
+    keys_from_args,
+    setup_logging,
+    zenoh_config_from_args,
+)
+from protocol.session import open_session
+
+logger = logging.getLogger("ground_station")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ground-station process until SIGTERM/SIGINT."""
+    parser = argparse.ArgumentParser(prog="python -m ground_station", description=__doc__)
+    add_common_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, "ground_station")
+    die_with_supervisor()
+    keys = keys_from_args(args)
+    session = open_session(zenoh_config_from_args(args))
+    try:
+        node = GroundStationNode(session, keys)
+        install_stop_handlers(node.stop)
+        logger.info("ground_station up: vehicle %s", keys.vehicle_id)
+        node.run()
+        node.close()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,418 @@
+"""The PyBullet vehicle: pure stepping core, no Zenoh, no clocks.
+
+:class:`VehicleSim` owns one PyBullet world (ground plane, forest trunks as static
+cylinders, the Crazyflie) and steps it one 100 Hz control tick at a time: five 2 ms physics
+substeps (500 Hz). Each substep
+
+1. moves every rotor's speed towards its command through the first-order lag
+   (exact discretisation ``rpm += (cmd − rpm)·(1 − exp(−dt/τ))``), after clamping the
+   command to the motor's range [0, max_rpm];
+2. maps the four rotor speeds through the mixer (:attr:`VehicleParams.mixer`) to the total
+   thrust along body +z and the body torques — thrust ``kf·rpm²`` at each motor position
+   plus the yaw reaction ``±km·rpm²`` — and applies them (rotated to the world frame) at the
+   centre of mass together with the optional wind force. For a rigid body this is exactly
+   the sum of the four motor forces at their positions; two PyBullet calls instead of five,
+   and world-frame application avoids PyBullet's link-frame torque quirk on the base;
+3. calls ``stepSimulation``.
+
+PyBullet's default velocity damping is switched off so the body obeys the model above and
+nothing else (free fall is ½gt²). Frames: world ENU, body FLU; PyBullet returns world-frame
+angular velocity, which is rotated into the body frame for :class:`VehicleState`.
+
+Collisions: a contact with a trunk counts as a collision when it begins; a contact with the
+ground counts when the body meets it faster than ``ground_collision_speed_m_s`` (so resting on
+the ground before take-off, or a gentle landing, does not).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from protocol.messages import VehicleState
+from sim_bridge.params import (
+    CONTROL_DT_S,
+    CRAZYFLIE_21,
+    PHYSICS_DT_S,
+    PHYSICS_SUBSTEPS,
+    VehicleParams,
+)
+from sim_bridge.urdf import write_urdf
+
+if TYPE_CHECKING:
+    from protocol.forest import Forest
+
+logger = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryNoise:
+    """Zero-mean Gaussian noise added to the *published* state (the truth is kept). Off by default.
+
+    Attributes:
+        pos_std_m: Position noise per axis, m.
+        vel_std_m_s: Velocity noise per axis, m/s.
+        att_std_rad: Attitude noise, rad (a small random rotation per axis).
+        omega_std_rad_s: Body-rate noise per axis, rad/s.
+    """
+
+    pos_std_m: float = 0.0
+    vel_std_m_s: float = 0.0
+    att_std_rad: float = 0.0
+    omega_std_rad_s: float = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        """True when any noise level is non-zero."""
+        return any(v > 0 for v in (self.pos_std_m, self.vel_std_m_s, self.att_std_rad,
+                                   self.omega_std_rad_s))
+
+
+@dataclass(frozen=True, slots=True)
+class Wind:
+    """A disturbance force at the centre of mass, world frame. Off by default.
+
+    The force is ``constant_world_n`` plus a gust: an Ornstein–Uhlenbeck process per axis
+    with stationary standard deviation ``gust_std_n`` and correlation time ``gust_tau_s``.
+    """
+
+    constant_world_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_n: float = 0.0
+    gust_tau_s: float = 1.0
+
+    @property
+    def enabled(self) -> bool:
+        """True when there is any wind force."""
+        return self.gust_std_n > 0 or any(v != 0 for v in self.constant_world_n)
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """Options of the vehicle simulation.
+
+    Attributes:
+        ground_collision_speed_m_s: Impact speed above which meeting the ground is a collision.
+        noise: Odometry noise on the published state.
+        wind: Disturbance force.
+        seed: Seed of the noise and gust generator.
+    """
+
+    ground_collision_speed_m_s: float = 0.8
+    noise: OdometryNoise = field(default_factory=OdometryNoise)
+    wind: Wind = field(default_factory=Wind)
+    seed: int = 0
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of the lockstep link, kept by the process shell and stamped on every state.
+
+    Attributes:
+        stall_count: Lockstep stalls so far.
+        rejected_commands: Motor commands dropped so far.
+    """
+
+    stall_count: int = 0
+    rejected_commands: int = 0
+
+
+def quat_xyzw_to_matrix(quat_xyzw: FloatArray | tuple[float, ...]) -> FloatArray:
+    """3×3 rotation matrix (body to world) of a unit quaternion in (x, y, z, w) order."""
+    x, y, z, w = quat_xyzw
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_to_quat_xyzw(yaw_enu_rad: float) -> tuple[float, float, float, float]:
+    """Level attitude with the given ENU yaw (counter-clockwise from +x), (x, y, z, w)."""
+    return (0.0, 0.0, math.sin(yaw_enu_rad / 2.0), math.cos(yaw_enu_rad / 2.0))
+
+
+class VehicleSim:
+    """One Crazyflie in a PyBullet world, stepped one control tick at a time.
+
+    Args:
+        params: Vehicle parameters (defaults to the Crazyflie 2.1).
+        forest: Trunks to place as static cylinders (none by default).
+        config: Collision threshold, noise, wind, seed.
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams = CRAZYFLIE_21,
+        forest: Forest | None = None,
+        config: SimConfig | None = None,
+    ) -> None:
+        self.params = params
+        self.forest = forest
+        self.config = config if config is not None else SimConfig()
+        self._client = BulletClient(connection_mode=pybullet.DIRECT)
+        self._cid = self._client._client
+        self._urdf_path = write_urdf(params)
+        self._mixer_rows = tuple(tuple(float(v) for v in row) for row in params.mixer)
+        self._alpha = (
+            1.0 if params.motor_tau_s == 0 else 1.0 - math.exp(-PHYSICS_DT_S / params.motor_tau_s)
+        )
+        self._max_rpm = params.max_rpm
+        self.link_stats = LinkStats()
+        self._build_world()
+        self.reset()
+
+    # ------------------------------------------------------------------ world
+    def _build_world(self) -> None:
+        c = self._client
+        c.resetSimulation()
+        c.setGravity(0.0, 0.0, -self.params.gravity_m_s2)
+        c.setPhysicsEngineParameter(fixedTimeStep=PHYSICS_DT_S, numSubSteps=1,
+                                    deterministicOverlappingPairs=1)
+        plane = c.createCollisionShape(pybullet.GEOM_PLANE)
+        self._ground_id = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane)
+        self._trunk_ids: dict[int, int] = {}
+        if self.forest is not None:
+            for index, trunk in enumerate(self.forest.trunks):
+                shape = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
+                                               height=trunk.height_m)
+                visual = c.createVisualShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
+                                             length=trunk.height_m, rgbaColor=[0.45, 0.3, 0.15, 1])
+                body = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
+                                         baseVisualShapeIndex=visual,
+                                         basePosition=[trunk.x_m, trunk.y_m, trunk.height_m / 2])
+                self._trunk_ids[body] = index
+        self._body_id = c.loadURDF(str(self._urdf_path), [0, 0, 1], [0, 0, 0, 1],
+                                   flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        c.changeDynamics(self._body_id, -1, linearDamping=0.0, angularDamping=0.0)
+
+    @property
+    def rest_height_m(self) -> float:
+        """Height of the centre of mass when the vehicle rests level on the ground, m."""
+        return self.params.collision_height_m / 2.0
+
+    def reset(
+        self,
+        pos_world_m: tuple[float, float, float] | None = None,
+        yaw_enu_rad: float = 0.0,
+        *,
+        quat_world_xyzw: tuple[float, float, float, float] | None = None,
+        vel_world_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        omega_body_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        motor_rpm: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+    ) -> VehicleState:
+        """Put the vehicle at a pose and restart the clock at step 0.
+
+        Args:
+            pos_world_m: Centre-of-mass position, ENU, m (default: resting on the ground at
+                the origin).
+            yaw_enu_rad: Yaw of a level attitude, rad (ignored if ``quat_world_xyzw`` is given).
+            quat_world_xyzw: Full attitude, body to world, (x, y, z, w).
+            vel_world_m_s: Initial linear velocity, world frame, m/s.
+            omega_body_rad_s: Initial body rates, FLU, rad/s.
+            motor_rpm: Initial rotor speeds, rpm (e.g. hover, to start without a lag transient).
+
+        Returns:
+            The published state at step 0.
+        """
+        if pos_world_m is None:
+            pos_world_m = (0.0, 0.0, self.rest_height_m)
+        quat = quat_world_xyzw if quat_world_xyzw is not None else yaw_to_quat_xyzw(yaw_enu_rad)
+        rot = quat_xyzw_to_matrix(quat)
+        omega_world = rot @ np.asarray(omega_body_rad_s, dtype=float)
+        c = self._client
+        c.resetBasePositionAndOrientation(self._body_id, list(pos_world_m), list(quat))
+        c.resetBaseVelocity(self._body_id, list(vel_world_m_s), omega_world.tolist())
+        self._rpm = [min(max(float(v), 0.0), self._max_rpm) for v in motor_rpm]
+        self._step_id = 0
+        self._rng = np.random.default_rng(self.config.seed)
+        self._gust = np.zeros(3)
+        self._trunks_in_contact: set[int] = set()
+        self._on_ground = False
+        self._collision_count = 0
+        self._last_collision = False
+        self._in_contact = False
+        self._update_contacts(tuple(vel_world_m_s), count=False)
+        return self.state()
+
+    # ------------------------------------------------------------------ stepping
+    def _wind_force(self) -> FloatArray:
+        wind = self.config.wind
+        force = np.asarray(wind.constant_world_n, dtype=float)
+        if wind.gust_std_n > 0:
+            # Exact OU discretisation with stationary std gust_std_n.
+            decay = math.exp(-PHYSICS_DT_S / wind.gust_tau_s)
+            self._gust = decay * self._gust + wind.gust_std_n * math.sqrt(1 - decay * decay) * (
+                self._rng.standard_normal(3)
+            )
+            force = force + self._gust
+        return force
+
+    def step(self, motor_rpm_cmd: tuple[float, ...] | FloatArray) -> VehicleState:
+        """Advance one control tick (5 physics substeps) holding the motor command.
+
+        Args:
+            motor_rpm_cmd: Commanded rotor speeds, rpm, motor order of :mod:`sim_bridge.params`;
+                clamped to [0, max_rpm].
+
+        Returns:
+            The state at the end of the tick (``step_id`` incremented).
+        """
+        if len(motor_rpm_cmd) != 4:
+            raise ValueError(f"motor_rpm_cmd must be 4 numbers, got {motor_rpm_cmd!r}")
+        top = self._max_rpm
+        c0, c1, c2, c3 = (min(max(float(v), 0.0), top) for v in motor_rpm_cmd)
+        if not all(math.isfinite(v) for v in (c0, c1, c2, c3)):
+            raise ValueError(f"motor_rpm_cmd must be finite, got {motor_rpm_cmd!r}")
+        # Scalar Python maths below: for 4-vectors it is several times faster than numpy,
+        # and this loop is the sim's hot path (5 substeps per tick).
+        (k0, k1, k2, k3), (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = self._mixer_rows
+        r0, r1, r2, r3 = self._rpm
+        a = self._alpha
+        cid = self._cid
+        body = self._body_id
+        wind_on = self.config.wind.enabled
+        world = pybullet.WORLD_FRAME
+        get_pose = pybullet.getBasePositionAndOrientation
+        to_matrix = pybullet.getMatrixFromQuaternion
+        apply_force = pybullet.applyExternalForce
+        apply_torque = pybullet.applyExternalTorque
+        step_simulation = pybullet.stepSimulation
+        for _ in range(PHYSICS_SUBSTEPS):
+            r0 += (c0 - r0) * a
+            r1 += (c1 - r1) * a
+            r2 += (c2 - r2) * a
+            r3 += (c3 - r3) * a
+            s0, s1, s2, s3 = r0 * r0, r1 * r1, r2 * r2, r3 * r3
+            thrust = k0 * s0 + k1 * s1 + k2 * s2 + k3 * s3
+            tx = x0 * s0 + x1 * s1 + x2 * s2 + x3 * s3
+            ty = y0 * s0 + y1 * s1 + y2 * s2 + y3 * s3
+            tz = z0 * s0 + z1 * s1 + z2 * s2 + z3 * s3
+            pos, quat = get_pose(body, physicsClientId=cid)
+            m = to_matrix(quat, physicsClientId=cid)  # row-major body-to-world
+            force = [m[2] * thrust, m[5] * thrust, m[8] * thrust]
+            if wind_on:
+                gust = self._wind_force()
+                force = [force[0] + gust[0], force[1] + gust[1], force[2] + gust[2]]
+            torque = [m[0] * tx + m[1] * ty + m[2] * tz,
+                      m[3] * tx + m[4] * ty + m[5] * tz,
+                      m[6] * tx + m[7] * ty + m[8] * tz]
+            apply_force(body, -1, force, pos, world, physicsClientId=cid)
+            apply_torque(body, -1, torque, world, physicsClientId=cid)
+            step_simulation(physicsClientId=cid)
+        self._rpm = [r0, r1, r2, r3]
+        self._step_id += 1
+        vel_world, _ = pybullet.getBaseVelocity(body, physicsClientId=cid)
+        self._update_contacts(vel_world, count=True)
+        return self.state()
+
+    def _update_contacts(self, vel_world_m_s: tuple[float, ...], *, count: bool) -> None:
+        contacts = pybullet.getContactPoints(bodyA=self._body_id, physicsClientId=self._cid)
+        trunks_now = {self._trunk_ids[p[2]] for p in contacts if p[2] in self._trunk_ids}
+        ground_now = any(p[2] == self._ground_id for p in contacts)
+        collided = False
+        if count:
+            if trunks_now - self._trunks_in_contact:
+                collided = True
+                logger.warning("collision with trunk(s) %s at step %d",
+                               sorted(trunks_now - self._trunks_in_contact), self._step_id)
+            if ground_now and not self._on_ground:
+                speed = math.hypot(*vel_world_m_s)
+                impact = max(speed, self._speed_before)
+                if impact > self.config.ground_collision_speed_m_s:
+                    collided = True
+                    logger.warning("ground impact at %.2f m/s at step %d", impact, self._step_id)
+        self._speed_before = math.hypot(*vel_world_m_s)
+        self._trunks_in_contact = trunks_now
+        self._on_ground = ground_now
+        self._in_contact = bool(trunks_now) or ground_now
+        self._last_collision = collided
+        if collided:
+            self._collision_count += 1
+
+    # ------------------------------------------------------------------ read-out
+    @property
+    def step_id(self) -> int:
+        """Control ticks since the last reset."""
+        return self._step_id
+
+    @property
+    def t_sim_s(self) -> float:
+        """Sim time since the last reset, s."""
+        return self._step_id * CONTROL_DT_S
+
+    def true_state(self) -> VehicleState:
+        """The noise-free state now (link counters from :attr:`link_stats`)."""
+        cid = self._cid
+        pos, quat = pybullet.getBasePositionAndOrientation(self._body_id, physicsClientId=cid)
+        vel, (wx, wy, wz) = pybullet.getBaseVelocity(self._body_id, physicsClientId=cid)
+        m = pybullet.getMatrixFromQuaternion(quat, physicsClientId=cid)  # row-major R
+        rpm = self._rpm
+        stats = self.link_stats
+        return VehicleState(
+            self._step_id,
+            self._step_id * CONTROL_DT_S,
+            pos,
+            vel,
+            quat,
+            (m[0] * wx + m[3] * wy + m[6] * wz,  # ω_body = Rᵀ ω_world
+             m[1] * wx + m[4] * wy + m[7] * wz,
+             m[2] * wx + m[5] * wy + m[8] * wz),
+            (rpm[0], rpm[1], rpm[2], rpm[3]),
+            self._in_contact,
+            self._last_collision,
+            self._collision_count,
+            stats.stall_count,
+            stats.rejected_commands,
+        )
+
+    def state(self) -> VehicleState:
+        """The published state now: the true state plus odometry noise when configured."""
+        truth = self.true_state()
+        noise = self.config.noise
+        if not noise.enabled:
+            return truth
+        rng = self._rng
+        pos = np.asarray(truth.pos_world_m) + rng.normal(0.0, noise.pos_std_m, 3)
+        vel = np.asarray(truth.vel_world_m_s) + rng.normal(0.0, noise.vel_std_m_s, 3)
+        omega = np.asarray(truth.omega_body_rad_s) + rng.normal(0.0, noise.omega_std_rad_s, 3)
+        half = 0.5 * rng.normal(0.0, noise.att_std_rad, 3)
+        dq = (half[0], half[1], half[2], 1.0)
+        q = _quat_mul_xyzw(truth.quat_world_xyzw, dq)
+        q = q / np.linalg.norm(q)
+        return VehicleState(
+            step_id=truth.step_id, t_sim_s=truth.t_sim_s,
+            pos_world_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+            vel_world_m_s=(float(vel[0]), float(vel[1]), float(vel[2])),
+            quat_world_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            omega_body_rad_s=(float(omega[0]), float(omega[1]), float(omega[2])),
+            motor_rpm=truth.motor_rpm, in_contact=truth.in_contact, collision=truth.collision,
+            collision_count=truth.collision_count, stall_count=truth.stall_count,
+            rejected_commands=truth.rejected_commands,
+        )
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client."""
+        with contextlib.suppress(pybullet.error):  # already disconnected
+            self._client.disconnect()
+
+
+def _quat_mul_xyzw(a: tuple[float, ...], b: tuple[float, ...]) -> FloatArray:
+    """Hamilton product a ⊗ b of (x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])

@@ -1,0 +1,28 @@
+"""Shared fixtures: private loopback Zenoh endpoints and key namespaces per test."""
+
+from __future__ import annotations
+
+import os
+import socket
+import uuid
+
+import pytest
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def zenoh_endpoint() -> str:
+    """A fresh loopback endpoint, so parallel test runs never meet."""
+    return f"tcp/127.0.0.1:{free_loopback_port()}"
+
+
+@pytest.fixture
+def namespace() -> str:
+    """A key namespace unique to this test."""
+    return f"t{os.getpid()}{uuid.uuid4().hex[:8]}"

@@ -1,0 +1,121 @@
+"""Contract tests of the msgpack codec: every message round-trips, garbage never gets through."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol.codec import decode, decode_motor_command, decode_vehicle_state, encode
+from protocol.errors import ProtocolError
+from protocol.messages import MotorCommand, VehicleState
+
+STATE = VehicleState(
+    step_id=42, t_sim_s=0.42, pos_world_m=(1.0, -2.0, 0.5), vel_world_m_s=(0.1, 0.2, -0.3),
+    quat_world_xyzw=(0.0, 0.0, math.sin(0.3), math.cos(0.3)), omega_body_rad_s=(0.01, -0.02, 0.5),
+    motor_rpm=(16000.0, 16001.0, 15999.0, 16000.5), in_contact=False, collision=True,
+    collision_count=1, stall_count=2, rejected_commands=3,
+)
+COMMAND = MotorCommand(step_id=42, t_sim_s=0.42, motor_rpm=(16000.0, 16100.0, 15900.0, 0.0))
+MESSAGES = [STATE, COMMAND]
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: type(m).__name__)
+def test_that_every_message_round_trips(message: VehicleState | MotorCommand) -> None:
+    sut = encode(message)
+    assert decode(sut, type(message)) == message
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: type(m).__name__)
+def test_that_the_wire_format_is_a_plain_map_with_documented_names(
+        message: VehicleState | MotorCommand) -> None:
+    body = msgpack.unpackb(encode(message))
+    assert body["type"] == type(message).__name__
+    assert body["v"] == message.SCHEMA_VERSION
+    assert body["step_id"] == 42
+    assert body["motor_rpm"] == list(message.motor_rpm)
+
+
+def _mutated(message: VehicleState | MotorCommand, **changes: object) -> bytes:
+    body = msgpack.unpackb(encode(message))
+    for key, value in changes.items():
+        if value is None:
+            del body[key]
+        else:
+            body[key] = value
+    return msgpack.packb(body)
+
+
+@pytest.mark.parametrize(
+    ("payload", "fragment"),
+    [
+        (b"\xc1\xff\x00garbage", "not msgpack"),
+        (msgpack.packb([1, 2, 3]), "expected a msgpack map"),
+        (_mutated(COMMAND, v=2), "schema version 2"),
+        (_mutated(COMMAND, type="VehicleState"), "wrong message type"),
+        (_mutated(COMMAND, motor_rpm=[1.0, 2.0, 3.0]), "expected 4 numbers, got 3"),
+        (_mutated(COMMAND, motor_rpm=[1.0, float("nan"), 3.0, 4.0]), "non-finite"),
+        (_mutated(COMMAND, motor_rpm=[1.0, float("inf"), 3.0, 4.0]), "non-finite"),
+        (_mutated(COMMAND, motor_rpm=[1.0, -5.0, 3.0, 4.0]), "negative"),
+        (_mutated(COMMAND, motor_rpm=[1.0, "x", 3.0, 4.0]), "expected numbers"),
+        (_mutated(COMMAND, motor_rpm="1234"), "expected 4 numbers"),
+        (_mutated(COMMAND, step_id=-1), "must be >= 0"),
+        (_mutated(COMMAND, step_id=True), "expected an integer"),
+        (_mutated(COMMAND, step_id=1.5), "expected an integer"),
+        (_mutated(COMMAND, t_sim_s=float("nan")), "non-finite"),
+        (_mutated(COMMAND, t_sim_s=None), "missing field"),
+        (_mutated(COMMAND, extra=1), "unknown field"),
+    ],
+)
+def test_that_bad_motor_commands_raise_protocol_error_naming_the_problem(
+        payload: bytes, fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        decode_motor_command(payload)
+
+
+@pytest.mark.parametrize(
+    ("changes", "fragment"),
+    [
+        ({"quat_world_xyzw": [0.0, 0.0, 0.0, 2.0]}, "not unit norm"),
+        ({"pos_world_m": [0.0, float("nan"), 0.0]}, "VehicleState.pos_world_m: non-finite"),
+        ({"in_contact": 1}, "expected a boolean"),
+        ({"omega_body_rad_s": [0.0, 0.0]}, "expected 3 numbers"),
+        ({"collision_count": -3}, "must be >= 0"),
+    ],
+)
+def test_that_bad_vehicle_states_raise_protocol_error(changes: dict[str, object],
+                                                      fragment: str) -> None:
+    with pytest.raises(ProtocolError, match=fragment):
+        decode_vehicle_state(_mutated(STATE, **changes))
+
+
+def test_that_integers_are_accepted_where_floats_are_expected() -> None:
+    sut = decode_motor_command(_mutated(COMMAND, motor_rpm=[16000, 16000, 16000, 16000]))
+    assert sut.motor_rpm == (16000.0, 16000.0, 16000.0, 16000.0)
+    assert all(isinstance(v, float) for v in sut.motor_rpm)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=400))
+def test_that_random_bytes_only_ever_raise_protocol_error(payload: bytes) -> None:
+    for decoder in (decode_motor_command, decode_vehicle_state):
+        try:
+            decoder(payload)
+        except ProtocolError:
+            pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.sampled_from(["type", "v", "step_id", "t_sim_s", "motor_rpm", "x"]),
+                       st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(), st.text(max_size=5), st.none(),
+                                 st.lists(st.floats(), max_size=5), st.booleans()),
+                       max_size=6))
+def test_that_random_maps_only_ever_raise_protocol_error(body: dict[str, object]) -> None:
+    try:
+        decoded = decode_motor_command(msgpack.packb(body))
+    except ProtocolError:
+        return
+    assert all(math.isfinite(v) and v >= 0 for v in decoded.motor_rpm)

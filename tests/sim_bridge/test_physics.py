@@ -1,0 +1,183 @@
+"""Physics of the PyBullet vehicle against closed-form expectations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocol.forest import Bounds, Forest, Trunk
+from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, PHYSICS_DT_S
+from sim_bridge.physics import OdometryNoise, SimConfig, VehicleSim, Wind
+
+HOVER = CRAZYFLIE_21.hover_rpm
+
+
+@pytest.fixture
+def sim() -> VehicleSim:
+    sut = VehicleSim()
+    yield sut
+    sut.close()
+
+
+def test_that_free_fall_matches_half_g_t_squared_within_one_percent(sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 10.0))
+    for _ in range(50):  # 0.5 s
+        state = sim.step((0.0, 0.0, 0.0, 0.0))
+    expected = 0.5 * CRAZYFLIE_21.gravity_m_s2 * state.t_sim_s**2
+    assert state.t_sim_s == pytest.approx(0.5)
+    assert 10.0 - state.pos_world_m[2] == pytest.approx(expected, rel=0.01)
+
+
+def test_that_hover_rpm_holds_altitude_within_a_centimetre_for_five_seconds(
+        sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+    heights = [sim.step((HOVER,) * 4).pos_world_m[2] for _ in range(500)]
+    assert max(abs(z - 1.0) for z in heights) < 0.01
+
+
+def test_that_raising_motors_1_and_3_yaws_counter_clockwise(sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+    boosted = (HOVER, 1.05 * HOVER, HOVER, 1.05 * HOVER)
+    for _ in range(20):
+        state = sim.step(boosted)
+    # The parameter module says motors 1 and 3 have a +km reaction torque.
+    assert CRAZYFLIE_21.motor_yaw_sign[1] > 0 and CRAZYFLIE_21.motor_yaw_sign[3] > 0
+    assert state.omega_body_rad_s[2] > 0.1
+    yaw = 2 * math.atan2(state.quat_world_xyzw[2], state.quat_world_xyzw[3])
+    assert yaw > 0
+    assert abs(state.omega_body_rad_s[0]) < 1e-6 and abs(state.omega_body_rad_s[1]) < 1e-6
+
+
+@pytest.mark.parametrize(
+    ("boost", "axis", "sign"),
+    [((0, 1), 0, -1.0),   # right pair up: negative roll
+     ((2, 3), 0, +1.0),   # left pair up: positive roll
+     ((0, 3), 1, -1.0),   # front pair up: nose up, negative pitch
+     ((1, 2), 1, +1.0)],  # rear pair up: nose down, positive pitch
+)
+def test_that_roll_and_pitch_torques_match_the_arm_geometry(
+        sim: VehicleSim, boost: tuple[int, int], axis: int, sign: float) -> None:
+    rpm = [HOVER] * 4
+    for i in boost:
+        rpm[i] = 1.02 * HOVER
+    sim.reset((0.0, 0.0, 1.0), motor_rpm=tuple(rpm))
+    state = sim.step(tuple(rpm))
+    # Expected angular acceleration from r × F with the motors at (±arm/√2, ±arm/√2).
+    arm_xy = CRAZYFLIE_21.arm_m / math.sqrt(2.0)
+    extra_thrust = CRAZYFLIE_21.kf_n_per_rpm2 * ((1.02 * HOVER) ** 2 - HOVER**2)
+    torque = 2 * arm_xy * extra_thrust
+    alpha = sign * torque / CRAZYFLIE_21.inertia_kg_m2[axis]
+    measured = state.omega_body_rad_s[axis] / CONTROL_DT_S
+    assert measured == pytest.approx(alpha, rel=0.02)
+    other = 1 - axis
+    assert abs(state.omega_body_rad_s[other]) < 1e-6
+
+
+def test_that_the_motor_lag_is_first_order_with_the_documented_time_constant(
+        sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 5.0))
+    tau = CRAZYFLIE_21.motor_tau_s
+    steps = round(tau / CONTROL_DT_S)
+    for _ in range(steps):
+        state = sim.step((HOVER,) * 4)
+    expected = HOVER * (1 - math.exp(-steps * CONTROL_DT_S / tau))
+    assert state.motor_rpm[0] == pytest.approx(expected, rel=1e-9)
+    assert 0.6 < state.motor_rpm[0] / HOVER < 0.66  # 1 - 1/e after one time constant
+
+
+def test_that_commands_are_clamped_to_the_motor_range(sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 5.0), motor_rpm=(HOVER,) * 4)
+    for _ in range(200):
+        state = sim.step((1e9, 1e9, 1e9, 1e9))
+    assert max(state.motor_rpm) == pytest.approx(CRAZYFLIE_21.max_rpm, rel=1e-6)
+    with pytest.raises(ValueError, match="finite"):
+        sim.step((float("nan"), 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="4 numbers"):
+        sim.step((1.0, 2.0))
+
+
+def test_that_the_body_rates_are_reported_in_the_body_frame(sim: VehicleSim) -> None:
+    # Yawed 90°, rolling about body x: the world-frame rate would be about world y.
+    sim.reset((0.0, 0.0, 5.0), math.pi / 2, omega_body_rad_s=(0.3, 0.0, 0.0),
+              motor_rpm=(HOVER,) * 4)
+    state = sim.step((HOVER,) * 4)
+    assert state.omega_body_rad_s[0] == pytest.approx(0.3, abs=1e-3)
+    assert abs(state.omega_body_rad_s[1]) < 1e-3
+
+
+def test_that_two_runs_with_the_same_commands_are_bit_identical() -> None:
+    rng = np.random.default_rng(7)
+    commands = [tuple(HOVER * (1 + 0.05 * rng.standard_normal(4))) for _ in range(300)]
+    streams = []
+    for _ in range(2):
+        sut = VehicleSim(config=SimConfig(noise=OdometryNoise(1e-3, 1e-3, 1e-3, 1e-3),
+                                          wind=Wind(gust_std_n=0.01), seed=3))
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        streams.append([sut.step(c) for c in commands])
+        sut.close()
+    assert streams[0] == streams[1]
+
+
+def test_that_resting_on_the_ground_is_not_a_collision(sim: VehicleSim) -> None:
+    state = sim.reset()
+    for _ in range(200):
+        state = sim.step((0.0, 0.0, 0.0, 0.0))
+    assert state.in_contact
+    assert state.collision_count == 0
+    assert abs(state.pos_world_m[2] - sim.rest_height_m) < 0.005
+
+
+def test_that_a_hard_landing_is_a_collision_and_a_gentle_one_is_not(sim: VehicleSim) -> None:
+    sim.reset((0.0, 0.0, 0.3), vel_world_m_s=(0.0, 0.0, -0.2), motor_rpm=(HOVER,) * 4)
+    for _ in range(300):
+        state = sim.step((HOVER * 0.98,) * 4)
+    assert state.in_contact and state.collision_count == 0
+    sim.reset((0.0, 0.0, 2.0))
+    for _ in range(100):
+        state = sim.step((0.0, 0.0, 0.0, 0.0))
+    assert state.collision_count == 1
+
+
+def test_that_flying_into_a_trunk_is_a_collision() -> None:
+    forest = Forest(bounds_m=Bounds(x_m=(-5.0, 5.0), y_m=(-5.0, 5.0), z_m=(0.0, 3.0)),
+                    trunks=(Trunk(x_m=1.0, y_m=0.0, radius_m=0.2, height_m=2.0),))
+    sut = VehicleSim(forest=forest)
+    try:
+        sut.reset((0.0, 0.0, 1.0), vel_world_m_s=(1.0, 0.0, 0.0), motor_rpm=(HOVER,) * 4)
+        collisions = [sut.step((HOVER,) * 4).collision for _ in range(100)]
+        assert any(collisions)
+        assert sut.true_state().collision_count >= 1
+    finally:
+        sut.close()
+
+
+def test_that_a_constant_wind_force_accelerates_the_vehicle(sim: VehicleSim) -> None:
+    sut = VehicleSim(config=SimConfig(wind=Wind(constant_world_n=(0.033, 0.0, 0.0))))
+    try:
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        for _ in range(100):
+            state = sut.step((HOVER,) * 4)
+        # a = F/m = 1 m/s² for 1 s.
+        assert state.vel_world_m_s[0] == pytest.approx(1.0, rel=0.01)
+    finally:
+        sut.close()
+
+
+def test_that_odometry_noise_changes_the_published_state_but_not_the_truth() -> None:
+    sut = VehicleSim(config=SimConfig(noise=OdometryNoise(pos_std_m=0.01), seed=1))
+    try:
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        published = sut.step((HOVER,) * 4)
+        truth = sut.true_state()
+        assert published.pos_world_m != truth.pos_world_m
+        assert abs(published.pos_world_m[0] - truth.pos_world_m[0]) < 0.06
+        assert truth.pos_world_m[0] == 0.0
+    finally:
+        sut.close()
+
+
+def test_that_the_physics_runs_five_substeps_per_control_tick() -> None:
+    assert CONTROL_DT_S == pytest.approx(5 * PHYSICS_DT_S)
+    assert 1.0 / PHYSICS_DT_S == pytest.approx(500.0)
