@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -162,10 +163,9 @@ class Supervisor:
         """The newest vehicle state seen on the bus (None before the first)."""
         sample = self._state_sub.try_recv() if self._state_sub is not None else None
         if sample is not None:
-            try:
+            # The sim's and onboard's decoders count bad input; the supervisor only watches.
+            with contextlib.suppress(ProtocolError):
                 self.last_state = decode_vehicle_state(sample.payload.to_bytes())
-            except ProtocolError:
-                pass  # the sim's and onboard's decoders count bad input; this only watches
         return self.last_state
 
     def _spawn(self, child: ChildStatus) -> None:

@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 
+from ground_station.gateway import GatewayConfig
 from ground_station.node import GroundStationNode
 from protocol.process import (
     add_common_arguments,
@@ -24,13 +25,20 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ground-station process until SIGTERM/SIGINT."""
     parser = argparse.ArgumentParser(prog="python -m ground_station", description=__doc__)
     add_common_arguments(parser)
+    parser.add_argument("--gcs-port", type=int, default=14550,
+                        help="UDP port of the GCS profile (udpout, rate-limited; default 14550)")
+    parser.add_argument("--api-port", type=int, default=14540,
+                        help="UDP port of the API profile (udpout, full rate; default 14540)")
+    parser.add_argument("--no-gateway", action="store_true", help="run no MAVLink UDP gateway")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
     keys = keys_from_args(args)
     session = open_session(zenoh_config_from_args(args))
     try:
-        node = GroundStationNode(session, keys)
+        gateway = None if args.no_gateway else GatewayConfig(gcs_port=args.gcs_port,
+                                                             api_port=args.api_port)
+        node = GroundStationNode(session, keys, gateway=gateway)
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

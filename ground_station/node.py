@@ -1,8 +1,8 @@
-"""The ground-station process shell (placeholder until the mission daemon lands).
+"""The ground-station process shell.
 
-It joins the bus, declares its liveliness token and watches the vehicle's state stream
-(latest value only), logging a one-line status every few seconds. The mission daemon, the
-planners and the MAVLink UDP gateway plug in here.
+It joins the bus, declares its liveliness token, runs the MAVLink UDP gateway for stock
+tools (:mod:`ground_station.gateway`) and watches the vehicle's state stream (latest value
+only), logging a one-line status every few seconds. The mission daemon plugs in here.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import threading
 
 import zenoh
 
+from ground_station.gateway import GatewayConfig, MavlinkUdpGateway
 from protocol.codec import decode_vehicle_state
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
@@ -24,8 +25,10 @@ logger = logging.getLogger(__name__)
 class GroundStationNode:
     """Watches the vehicle state (latest value) and logs status."""
 
-    def __init__(self, session: zenoh.Session, keys: Keys, status_period_s: float = 5.0) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, status_period_s: float = 5.0,
+                 gateway: GatewayConfig | None = None) -> None:
         self.keys = keys
+        self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
         self.status_period_s = status_period_s
         self._state_sub = session.declare_subscriber(keys.vehicle_state,
                                                      zenoh.handlers.RingChannel(1))
@@ -40,6 +43,8 @@ class GroundStationNode:
 
     def close(self) -> None:
         """Undeclare everything this node declared."""
+        if self.gateway is not None:
+            self.gateway.close()
         for entity in (self._token, self._state_sub):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()

@@ -26,10 +26,18 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of the onboard process."""
     parser = argparse.ArgumentParser(prog="python -m onboard", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--controller", choices=sorted(CONTROLLERS), default="hover",
-                        help="onboard controller (default hover)")
-    parser.add_argument("--answer-delay", type=float, default=0.0,
-                        help="artificial delay before each motor command, s (testing)")
+    parser.add_argument(
+        "--controller",
+        choices=sorted(CONTROLLERS),
+        default="hover",
+        help="onboard controller (default hover)",
+    )
+    parser.add_argument(
+        "--answer-delay",
+        type=float,
+        default=0.0,
+        help="artificial delay before each motor command, s (testing)",
+    )
     return parser
 
 
@@ -41,14 +49,16 @@ def main(argv: list[str] | None = None) -> int:
     keys = keys_from_args(args)
     session = open_session(zenoh_config_from_args(args))
     try:
-        node = OnboardNode(session, keys, CONTROLLERS[args.controller],
-                           answer_delay_s=args.answer_delay)
+        node = OnboardNode(
+            session, keys, CONTROLLERS[args.controller], answer_delay_s=args.answer_delay
+        )
         install_stop_handlers(node.stop)
         logger.info("onboard up: vehicle %s, controller %s", keys.vehicle_id, args.controller)
         node.run()
         node.close()
-        logger.info("onboard stopped: %d states answered, %d rejected", node.answered,
-                    node.rejected_states)
+        logger.info(
+            "onboard stopped: %d states answered, %d rejected", node.answered, node.rejected_states
+        )
     finally:
         session.close()
     return 0

@@ -116,6 +116,7 @@ class SimNode:
         self._waiting_since: float | None = None
         self._current: VehicleState = sim.state()
         self._lockstep = False
+        self._lockstep_start_step = 0
 
     # --------------------------------------------------------------- queryable
     def _on_world_query(self, query: zenoh.Query) -> None:
@@ -184,6 +185,10 @@ class SimNode:
             return None
         if command.step_id == step or (not self._lockstep and command.step_id < step):
             return command
+        if command.step_id <= self._lockstep_start_step:
+            # Answers to free-wheel states still in flight when the lockstep began: expected.
+            logger.debug("ignored pre-lockstep command for step %d", command.step_id)
+            return None
         self.stats.rejected_commands += 1
         kind = "stale or duplicate" if command.step_id < step else "future"
         self._log_rejected(logging.WARNING, "dropped %s motor command for step %d at step %d",
@@ -252,6 +257,7 @@ class SimNode:
         if command is None:
             return
         self._lockstep = True
+        self._lockstep_start_step = sim.step_id
         logger.info("lockstep started at step %d (speed %s)", sim.step_id,
                     "max" if cfg.speed is None else f"{cfg.speed:g}x")
         start_wall = time.monotonic()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import uuid
+from collections.abc import Callable
 
 import pytest
 
@@ -26,3 +27,9 @@ def zenoh_endpoint() -> str:
 def namespace() -> str:
     """A key namespace unique to this test."""
     return f"t{os.getpid()}{uuid.uuid4().hex[:8]}"
+
+
+@pytest.fixture
+def free_port() -> Callable[[], int]:
+    """A factory of free loopback TCP/UDP port numbers."""
+    return free_loopback_port

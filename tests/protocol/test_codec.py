@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import msgpack
@@ -102,15 +103,14 @@ def test_that_integers_are_accepted_where_floats_are_expected() -> None:
 @given(st.binary(max_size=400))
 def test_that_random_bytes_only_ever_raise_protocol_error(payload: bytes) -> None:
     for decoder in (decode_motor_command, decode_vehicle_state):
-        try:
+        with contextlib.suppress(ProtocolError):
             decoder(payload)
-        except ProtocolError:
-            pass
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.dictionaries(st.sampled_from(["type", "v", "step_id", "t_sim_s", "motor_rpm", "x"]),
-                       st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(), st.text(max_size=5), st.none(),
+                       st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(),
+                                 st.text(max_size=5), st.none(),
                                  st.lists(st.floats(), max_size=5), st.booleans()),
                        max_size=6))
 def test_that_random_maps_only_ever_raise_protocol_error(body: dict[str, object]) -> None:

@@ -155,7 +155,7 @@ def test_that_garbage_on_the_motor_key_is_counted_and_changes_nothing(
             controller = Controller(zenoh_endpoint, keys)
             junk = controller.session.declare_publisher(keys.vehicle_motors)
 
-            def spray(step: int, junk: zenoh.Publisher = junk) -> None:
+            def spray(step: int, junk: zenoh.Publisher = junk, inject: bool = inject) -> None:
                 if inject and step % 10 == 0:
                     for payload in garbage:
                         junk.put(payload)

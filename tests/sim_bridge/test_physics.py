@@ -179,5 +179,5 @@ def test_that_odometry_noise_changes_the_published_state_but_not_the_truth() -> 
 
 
 def test_that_the_physics_runs_five_substeps_per_control_tick() -> None:
-    assert CONTROL_DT_S == pytest.approx(5 * PHYSICS_DT_S)
-    assert 1.0 / PHYSICS_DT_S == pytest.approx(500.0)
+    assert pytest.approx(5 * PHYSICS_DT_S) == CONTROL_DT_S
+    assert pytest.approx(500.0) == 1.0 / PHYSICS_DT_S

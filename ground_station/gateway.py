@@ -1,0 +1,216 @@
+"""MAVLink UDP gateway: the vehicle's MAVLink stream on the Zenoh bus <-> stock GCS/SDK tools.
+
+Runs inside the ground-station process. Two UDP "udpout" links, as PX4 SITL offers them:
+
+- GCS profile -> ``127.0.0.1:14550`` (QGroundControl, MAVProxy): telemetry is rate-limited on
+  the wall clock per message type (``gcs_max_rate_hz``); event-like messages (acks, params,
+  status texts, heartbeats, missions, FTP, ...) always pass.
+- API profile -> ``127.0.0.1:14540`` (MAVSDK, scripts): every frame, full rate.
+
+Each link is one UDP socket bound to an ephemeral loopback port: frames from
+``<ns>/<vid>/mavlink/down`` are sent to the tool's port, and whatever the tool sends back to
+that socket is split into single frames and published on ``<ns>/<vid>/mavlink/up`` unchanged
+(one frame per sample). Frames are never decoded here beyond their header (magic, length,
+message id), so signing passes through untouched.
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from protocol.keys import Keys
+
+logger = logging.getLogger(__name__)
+
+MAVLINK2_MAGIC = 0xFD
+MAVLINK1_MAGIC = 0xFE
+_SIGNED_FLAG = 0x01
+_SIGNATURE_LEN = 13
+
+# Messages a GCS must see every copy of (never rate-limited on the GCS link).
+EVENT_MESSAGE_IDS = frozenset({
+    0,    # HEARTBEAT (1 Hz anyway)
+    1,    # SYS_STATUS (1 Hz)
+    22,   # PARAM_VALUE
+    39, 40, 44, 47, 51, 73,  # MISSION_ITEM, MISSION_REQUEST, MISSION_COUNT, MISSION_ACK, ...
+    77,   # COMMAND_ACK
+    110,  # FILE_TRANSFER_PROTOCOL
+    111,  # TIMESYNC
+    148,  # AUTOPILOT_VERSION
+    242,  # HOME_POSITION
+    244,  # MESSAGE_INTERVAL
+    245,  # EXTENDED_SYS_STATE
+    253,  # STATUSTEXT
+    300,  # PROTOCOL_VERSION
+})
+
+
+def frame_message_id(frame: bytes) -> int | None:
+    """The message id in a MAVLink 1 or 2 frame header, or None if it is not one."""
+    if len(frame) >= 10 and frame[0] == MAVLINK2_MAGIC:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if len(frame) >= 6 and frame[0] == MAVLINK1_MAGIC:
+        return frame[5]
+    return None
+
+
+def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
+    """Split a UDP datagram into whole MAVLink frames.
+
+    Returns:
+        The frames, and the number of bytes that were not part of a whole frame (dropped).
+    """
+    frames: list[bytes] = []
+    dropped = 0
+    i = 0
+    n = len(datagram)
+    while i < n:
+        magic = datagram[i]
+        if magic == MAVLINK2_MAGIC and i + 10 <= n:
+            length = 12 + datagram[i + 1]
+            if datagram[i + 2] & _SIGNED_FLAG:
+                length += _SIGNATURE_LEN
+        elif magic == MAVLINK1_MAGIC and i + 6 <= n:
+            length = 8 + datagram[i + 1]
+        else:
+            # Not at a frame start: skip to the next magic byte.
+            j = i + 1
+            while j < n and datagram[j] not in (MAVLINK2_MAGIC, MAVLINK1_MAGIC):
+                j += 1
+            dropped += j - i
+            i = j
+            continue
+        if i + length > n:
+            dropped += n - i
+            break
+        frames.append(datagram[i:i + length])
+        i += length
+    return frames, dropped
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayConfig:
+    """Ports and limits of the UDP gateway (loopback by default).
+
+    Attributes:
+        host: Where the tools listen (udpin); loopback by default.
+        gcs_port: The GCS profile's port (QGroundControl / MAVProxy default 14550).
+        api_port: The API profile's port (MAVSDK default 14540).
+        gcs_max_rate_hz: Largest rate per telemetry message type on the GCS link, Hz.
+    """
+
+    host: str = "127.0.0.1"
+    gcs_port: int | None = 14550
+    api_port: int | None = 14540
+    gcs_max_rate_hz: float = 10.0
+
+
+class _Link:
+    def __init__(self, name: str, host: str, port: int, max_rate_hz: float | None) -> None:
+        self.name = name
+        self.address = (host, port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, 0))
+        self.sock.setblocking(False)
+        self.min_interval_s = None if max_rate_hz is None else 1.0 / max_rate_hz
+        self.last_sent_s: dict[int, float] = {}
+        self.sent = 0
+        self.limited = 0
+        self.send_errors = 0
+
+    def send(self, frame: bytes, msgid: int | None, now_s: float) -> None:
+        if self.min_interval_s is not None and msgid is not None \
+                and msgid not in EVENT_MESSAGE_IDS:
+            last = self.last_sent_s.get(msgid)
+            if last is not None and now_s - last < self.min_interval_s:
+                self.limited += 1
+                return
+            self.last_sent_s[msgid] = now_s
+        try:
+            self.sock.sendto(frame, self.address)
+            self.sent += 1
+        except OSError:  # nobody listening yet (ECONNREFUSED) or a full buffer: drop
+            self.send_errors += 1
+
+
+class MavlinkUdpGateway:
+    """Relays MAVLink frames between the Zenoh bus and UDP tools. Thread-based; call close()."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys,
+                 config: GatewayConfig | None = None) -> None:
+        self.config = config if config is not None else GatewayConfig()
+        self._links: list[_Link] = []
+        if self.config.gcs_port is not None:
+            self._links.append(_Link("gcs", self.config.host, self.config.gcs_port,
+                                     self.config.gcs_max_rate_hz))
+        if self.config.api_port is not None:
+            self._links.append(_Link("api", self.config.host, self.config.api_port, None))
+        self._lock = threading.Lock()
+        self.frames_up = 0
+        self.bytes_dropped_up = 0
+        self._up = session.declare_publisher(keys.mavlink_up)
+        self._down = session.declare_subscriber(keys.mavlink_down, self._on_down)
+        self._stop = threading.Event()
+        self._selector = selectors.DefaultSelector()
+        for link in self._links:
+            self._selector.register(link.sock, selectors.EVENT_READ, link)
+        self._thread = threading.Thread(target=self._receive_loop, name="mavlink-udp",
+                                        daemon=True)
+        self._thread.start()
+        logger.info("MAVLink UDP gateway: %s", ", ".join(
+            f"{link.name} -> udp {link.address[0]}:{link.address[1]}" for link in self._links))
+
+    def _on_down(self, sample: zenoh.Sample) -> None:
+        frame = sample.payload.to_bytes()
+        msgid = frame_message_id(frame)
+        now = time.monotonic()
+        with self._lock:
+            for link in self._links:
+                link.send(frame, msgid, now)
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            for key, _ in self._selector.select(timeout=0.1):
+                link: _Link = key.data
+                try:
+                    datagram, _source = link.sock.recvfrom(65535)
+                except (BlockingIOError, ConnectionRefusedError):
+                    continue
+                except OSError:
+                    if self._stop.is_set():
+                        return
+                    continue
+                frames, dropped = split_frames(datagram)
+                if dropped:
+                    self.bytes_dropped_up += dropped
+                    logger.warning("dropped %d bytes that were not MAVLink frames from %s",
+                                   dropped, link.name)
+                for frame in frames:
+                    self._up.put(frame)
+                    self.frames_up += 1
+
+    def stats(self) -> dict[str, int]:
+        """Counters: frames relayed each way, rate-limited and failed sends, junk bytes."""
+        out = {"frames_up": self.frames_up, "bytes_dropped_up": self.bytes_dropped_up}
+        for link in self._links:
+            out[f"{link.name}_sent"] = link.sent
+            out[f"{link.name}_rate_limited"] = link.limited
+            out[f"{link.name}_send_errors"] = link.send_errors
+        return out
+
+    def close(self) -> None:
+        """Stop the thread, undeclare, close the sockets."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._down.undeclare()
+        self._up.undeclare()
+        self._selector.close()
+        for link in self._links:
+            link.sock.close()

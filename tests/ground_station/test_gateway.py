@@ -1,0 +1,96 @@
+"""The MAVLink UDP gateway against a pymavlink client on loopback."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from ground_station.gateway import (
+    GatewayConfig,
+    MavlinkUdpGateway,
+    frame_message_id,
+    split_frames,
+)
+from protocol.keys import Keys
+from protocol.session import ZenohConfig, open_session
+
+
+def _encoder() -> mavlink2.MAVLink:
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    return mav
+
+
+def _heartbeat(mav: mavlink2.MAVLink) -> bytes:
+    return mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                mavlink2.MAV_STATE_STANDBY).pack(mav)
+
+
+def _attitude(mav: mavlink2.MAVLink, t_ms: int) -> bytes:
+    return mav.attitude_encode(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav)
+
+
+def test_that_frames_are_split_and_their_ids_read() -> None:
+    mav = _encoder()
+    hb, att = _heartbeat(mav), _attitude(mav, 5)
+    frames, dropped = split_frames(b"\x01\x02" + hb + att + att[:5])
+    assert frames == [hb, att]
+    assert dropped == 2 + 5
+    assert [frame_message_id(f) for f in frames] == [0, 30]
+    assert frame_message_id(b"junk") is None
+
+
+def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
+        zenoh_endpoint: str, namespace: str, free_port: Callable[[], int]) -> None:
+    keys = Keys(namespace=namespace)
+    gcs_port, api_port = free_port(), free_port()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255)
+    api = mavutil.mavlink_connection(f"udpin:127.0.0.1:{api_port}", source_system=245)
+    vehicle = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    ground = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    gateway = MavlinkUdpGateway(ground, keys, GatewayConfig(gcs_port=gcs_port, api_port=api_port,
+                                                            gcs_max_rate_hz=5.0))
+    try:
+        down = vehicle.declare_publisher(keys.mavlink_down)
+        up = vehicle.declare_subscriber(keys.mavlink_up)
+        deadline = time.monotonic() + 5
+        while not down.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        mav = _encoder()
+        down.put(_heartbeat(mav))
+        for t_ms in range(50):
+            down.put(_attitude(mav, t_ms))
+        api_msgs, gcs_msgs = [], []
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and len(api_msgs) < 51:
+            m = api.recv_match(blocking=True, timeout=0.2)
+            if m is not None:
+                api_msgs.append(m.get_type())
+        while (m := gcs.recv_match(blocking=True, timeout=0.3)) is not None:
+            gcs_msgs.append(m.get_type())
+        assert api_msgs.count("HEARTBEAT") == 1 and api_msgs.count("ATTITUDE") == 50
+        assert gcs_msgs.count("HEARTBEAT") == 1
+        assert 1 <= gcs_msgs.count("ATTITUDE") <= 3  # 50 frames in a burst at ≤ 5 Hz
+        # Tool -> vehicle: the frame arrives unchanged, one per sample.
+        api.mav.command_long_send(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                  1, 0, 0, 0, 0, 0, 0)
+        sample = up.recv()
+        frame = sample.payload.to_bytes()
+        assert frame_message_id(frame) == 76  # COMMAND_LONG
+        decoded = _encoder().parse_char(frame)
+        assert decoded.get_type() == "COMMAND_LONG" and decoded.param1 == 1
+        assert gateway.stats()["frames_up"] == 1
+        down.undeclare()
+        up.undeclare()
+    finally:
+        gateway.close()
+        ground.close()
+        vehicle.close()
+        gcs.close()
+        api.close()
