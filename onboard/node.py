@@ -50,14 +50,20 @@ class OnboardNode:
         answer_delay_s: Artificial delay before each answer, s (tests: a slow controller).
     """
 
-    def __init__(self, session: zenoh.Session, keys: Keys, controller: RpmController,
-                 answer_delay_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        controller: RpmController,
+        answer_delay_s: float = 0.0,
+    ) -> None:
         self.keys = keys
         self.controller = controller
         self.answer_delay_s = answer_delay_s
         self._state_sub = session.declare_subscriber(keys.vehicle_state)
         self._motor_pub = session.declare_publisher(
-            keys.vehicle_motors, congestion_control=zenoh.CongestionControl.BLOCK)
+            keys.vehicle_motors, congestion_control=zenoh.CongestionControl.BLOCK
+        )
         self._wake_pub = session.declare_publisher(keys.vehicle_state)
         self._token = session.liveliness().declare_token(keys.alive("onboard"))
         self._stop = threading.Event()
@@ -99,6 +105,7 @@ class OnboardNode:
             rpm = self.controller(state)
             if self.answer_delay_s > 0:
                 time.sleep(self.answer_delay_s)
-            self._motor_pub.put(encode(MotorCommand(step_id=state.step_id,
-                                                    t_sim_s=state.t_sim_s, motor_rpm=rpm)))
+            self._motor_pub.put(
+                encode(MotorCommand(step_id=state.step_id, t_sim_s=state.t_sim_s, motor_rpm=rpm))
+            )
             self.answered += 1

@@ -1,0 +1,960 @@
+"""The autopilot state machine: modes, commands, failsafes and runtime assurance, pure.
+
+Time is an input (sim time, s); nothing here reads a clock, opens a socket or logs to
+MAVLink. The onboard node feeds it:
+
+- :meth:`Autopilot.update` once per vehicle state (100 Hz) → a :class:`Tick`: the motor
+  command, the reference flown, the mode, and the events (STATUSTEXT material) since the
+  last tick;
+- :meth:`Autopilot.handle_command` for each decoded command → an :class:`Ack`
+  (a ``MAV_RESULT`` and a reason);
+- :meth:`Autopilot.on_setpoint` for each offboard position setpoint (already converted to
+  world ENU at the MAVLink boundary);
+- :meth:`Autopilot.on_gcs_heartbeat` for each ground-station heartbeat.
+
+Modes follow the PX4 profile (HEARTBEAT autopilot 12, ``custom_mode = main<<16 | sub<<24``):
+
+============ ========================= ===========================================
+mode         PX4 (main, sub)           behaviour
+============ ========================= ===========================================
+STANDBY      AUTO.LOITER (4, 3)        disarmed, motors stopped
+IDLE         AUTO.LOITER (4, 3)        armed on the ground, motors at idle speed
+TAKEOFF      AUTO.TAKEOFF (4, 2)       climbs along a ramp (≤ 0.5 m/s) → LOITER
+LOITER       AUTO.LOITER (4, 3)        holds the position and yaw captured on entry
+OFFBOARD     OFFBOARD (6, 0)           flies the streamed setpoint
+LAND         AUTO.LAND (4, 6)          descends (≤ 0.3 m/s), touchdown → disarm
+RTL          AUTO.RTL (4, 5)           flies home at the current altitude → LAND
+============ ========================= ===========================================
+
+Failsafes (all in sim time): offboard setpoint loss > ``offboard_loss_timeout_s``
+(``COM_OF_LOSS_T``) → LOITER; GCS heartbeat loss > ``gcs_loss_timeout_s`` → LOITER, then
+LAND after ``gcs_loss_land_delay_s`` (armed only once a GCS heartbeat has been seen);
+OFFBOARD is refused unless a valid setpoint arrived within the last
+``offboard_entry_window_s``; setpoints outside the geofence are rejected, those beyond the
+trust radius clamped; a controller fault switches to the classical controller (latched
+until the next arming); a collision disarms and stops the motors.
+
+Altitudes in commands (take-off) are relative to home (the position at arming); the
+MAVLink endpoint converts AMSL/NaN conventions before calling in.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import Enum, IntEnum
+
+from onboard.controllers.base import Controller, MotorRpm, Reference
+from onboard.failsafe import (
+    ArmingChanged,
+    AssuranceLimits,
+    CommandDenied,
+    ControllerTakeover,
+    CrashDetected,
+    Event,
+    FailsafeTriggered,
+    Geofence,
+    ModeChanged,
+    SetpointClamped,
+    SetpointRejected,
+    Severity,
+    clamp_to_trust_radius,
+    controller_fault,
+)
+from protocol.messages import VehicleState
+from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+
+logger = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+
+FORCE_MAGIC = 21196
+"""``COMPONENT_ARM_DISARM`` param2 that forces arming past checks / disarming in flight."""
+
+
+# ----------------------------------------------------------------------------- modes
+
+
+class Mode(Enum):
+    """Flight modes of the autopilot."""
+
+    STANDBY = "STANDBY"
+    IDLE = "IDLE"
+    TAKEOFF = "TAKEOFF"
+    LOITER = "LOITER"
+    OFFBOARD = "OFFBOARD"
+    LAND = "LAND"
+    RTL = "RTL"
+
+
+class Px4Main(IntEnum):
+    """PX4 custom main modes."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class Px4AutoSub(IntEnum):
+    """PX4 AUTO sub modes."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+class ArduCopterMode(IntEnum):
+    """ArduCopter custom mode numbers (the ones we map)."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    POSHOLD = 16
+
+
+class MavResult(IntEnum):
+    """MAVLink ``MAV_RESULT``."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+class LandedState(IntEnum):
+    """MAVLink ``MAV_LANDED_STATE`` (for EXTENDED_SYS_STATE)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+
+_PX4_OF_MODE: dict[Mode, tuple[int, int]] = {
+    Mode.STANDBY: (Px4Main.AUTO, Px4AutoSub.LOITER),
+    Mode.IDLE: (Px4Main.AUTO, Px4AutoSub.LOITER),
+    Mode.TAKEOFF: (Px4Main.AUTO, Px4AutoSub.TAKEOFF),
+    Mode.LOITER: (Px4Main.AUTO, Px4AutoSub.LOITER),
+    Mode.OFFBOARD: (Px4Main.OFFBOARD, 0),
+    Mode.LAND: (Px4Main.AUTO, Px4AutoSub.LAND),
+    Mode.RTL: (Px4Main.AUTO, Px4AutoSub.RTL),
+}
+
+
+def px4_custom_mode(mode: Mode) -> int:
+    """HEARTBEAT ``custom_mode`` of a mode in the PX4 encoding: ``main<<16 | sub<<24``."""
+    main, sub = _PX4_OF_MODE[mode]
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def heartbeat_base_mode(armed: bool) -> int:
+    """HEARTBEAT ``base_mode``: custom-mode, auto, guided, stabilize (29), + armed (128)."""
+    flags = (
+        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | MAV_MODE_FLAG_AUTO_ENABLED
+        | MAV_MODE_FLAG_GUIDED_ENABLED
+        | MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
+    return flags | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+
+def decode_px4_custom_mode(custom_mode: int) -> Mode | None:
+    """The mode of a PX4 32-bit ``custom_mode`` (``SET_MODE`` / HEARTBEAT), None if unsupported."""
+    main = (int(custom_mode) >> 16) & 0xFF
+    sub = (int(custom_mode) >> 24) & 0xFF
+    return _decode_px4(main, sub)
+
+
+def _decode_px4(main: int, sub: int) -> Mode | None:
+    if main == Px4Main.OFFBOARD:
+        return Mode.OFFBOARD
+    if main in (Px4Main.POSCTL, Px4Main.ALTCTL):
+        return Mode.LOITER  # the closest we offer: hold position
+    if main == Px4Main.AUTO:
+        return {
+            Px4AutoSub.TAKEOFF: Mode.TAKEOFF,
+            Px4AutoSub.LOITER: Mode.LOITER,
+            Px4AutoSub.RTL: Mode.RTL,
+            Px4AutoSub.LAND: Mode.LAND,
+        }.get(sub)  # type: ignore[call-overload]
+    return None
+
+
+_ARDUCOPTER: dict[int, Mode] = {
+    ArduCopterMode.ALT_HOLD: Mode.LOITER,
+    ArduCopterMode.GUIDED: Mode.OFFBOARD,
+    ArduCopterMode.LOITER: Mode.LOITER,
+    ArduCopterMode.RTL: Mode.RTL,
+    ArduCopterMode.LAND: Mode.LAND,
+    ArduCopterMode.POSHOLD: Mode.LOITER,
+}
+
+
+def decode_do_set_mode(
+    base_mode: float, custom_main: float, custom_sub: float, *, profile: str = "px4"
+) -> Mode | None:
+    """Decode ``MAV_CMD_DO_SET_MODE`` (176) params 1–3 in the PX4 or the ArduCopter encoding.
+
+    The two encodings share numbers (4 is PX4 AUTO and ArduCopter GUIDED, 6 is PX4 OFFBOARD
+    and ArduCopter RTL), so the claimed ``profile`` decides first: with ``"px4"`` a valid PX4
+    (main, sub) pair wins and ArduCopter-only numbers (5 LOITER, 9 LAND, 16 POSHOLD, 2
+    ALT_HOLD) are still understood; with ``"ardupilot"`` the ArduCopter table is used.
+    MAVSDK sends offboard as (129, 6, 0) and hold as (129, 4, 3) under PX4, GUIDED (1, 4, 0)
+    under ArduPilot.
+
+    Args:
+        base_mode: param1, ``MAV_MODE_FLAG`` bits; must include CUSTOM_MODE_ENABLED (1).
+        custom_main: param2, the custom (main) mode number.
+        custom_sub: param3, the PX4 sub mode (ignored by ArduCopter).
+        profile: ``"px4"`` or ``"ardupilot"``: which stack the vehicle claims to be.
+
+    Returns:
+        The requested mode, or None if it is not one this autopilot offers (or malformed).
+    """
+    values = (base_mode, custom_main, custom_sub)
+    if not all(math.isfinite(v) for v in values):
+        return None
+    if any(v != int(v) or v < 0 for v in values):
+        return None
+    base, main, sub = (int(v) for v in values)
+    if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    if profile == "ardupilot":
+        return _ARDUCOPTER.get(main)
+    if profile != "px4":
+        raise ValueError(f"profile must be 'px4' or 'ardupilot', got {profile!r}")
+    if main in (Px4Main.AUTO, Px4Main.OFFBOARD, Px4Main.POSCTL):
+        return _decode_px4(main, sub)
+    return _ARDUCOPTER.get(main)
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+@dataclass(frozen=True, slots=True)
+class Arm:
+    """``COMPONENT_ARM_DISARM`` with param1 = 1 (``force``: param2 = 21196)."""
+
+    force: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Disarm:
+    """``COMPONENT_ARM_DISARM`` with param1 = 0 (``force`` allows disarming in flight)."""
+
+    force: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Takeoff:
+    """``NAV_TAKEOFF``: climb to ``altitude_m`` above home (None: ``MIS_TAKEOFF_ALT``)."""
+
+    altitude_m: float | None = None
+    yaw_enu_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Land:
+    """``NAV_LAND`` here."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReturnToLaunch:
+    """``NAV_RETURN_TO_LAUNCH``."""
+
+
+@dataclass(frozen=True, slots=True)
+class SetMode:
+    """``DO_SET_MODE`` / ``SET_MODE``, already decoded (see :func:`decode_do_set_mode`)."""
+
+    mode: Mode
+
+
+Command = Arm | Disarm | Takeoff | Land | ReturnToLaunch | SetMode
+
+
+@dataclass(frozen=True, slots=True)
+class Ack:
+    """The answer to a command: a ``MAV_RESULT`` and a short reason (empty when accepted)."""
+
+    result: MavResult
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        """True for ``MAV_RESULT_ACCEPTED``."""
+        return self.result == MavResult.ACCEPTED
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointResult:
+    """What :meth:`Autopilot.on_setpoint` did with a setpoint."""
+
+    accepted: bool
+    reason: str = ""
+
+
+# ----------------------------------------------------------------------------- config
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """Autopilot settings (exposed as MAVLink parameters by the node).
+
+    Attributes:
+        takeoff_alt_m: Default take-off altitude above home, m (``MIS_TAKEOFF_ALT``).
+        takeoff_speed_m_s: Climb speed of the take-off ramp, m/s (≤ 0.5).
+        land_speed_m_s: Descent speed, m/s (≤ 0.3).
+        ramp_accel_m_s2: Acceleration of the take-off / RTL ramps, m/s² (smooth ends).
+        takeoff_done_tol_m: Height error at which take-off is complete, m.
+        rtl_speed_m_s: Horizontal speed of RTL, m/s.
+        rtl_min_alt_m: Least altitude above home for the RTL leg, m.
+        offboard_loss_timeout_s: Offboard setpoint loss timeout, s (``COM_OF_LOSS_T``).
+        offboard_entry_window_s: OFFBOARD is accepted only if a valid setpoint arrived
+            within this many seconds, s.
+        offboard_entry_min_stream_s: ... and the unbroken stream (gaps ≤ the loss timeout)
+            has lasted at least this long, s (0: one recent setpoint suffices, as MAVSDK
+            ``offboard.start()`` needs).
+        gcs_loss_timeout_s: GCS heartbeat loss timeout, s (0 disables).
+        gcs_loss_land_delay_s: Time in the failsafe hold before landing, s.
+        trust_radius_m: Offboard setpoints farther than this from the vehicle are clamped, m.
+        geofence: Box in which setpoints are accepted.
+        prearm_max_tilt_rad: Largest tilt to arm, rad.
+        prearm_max_state_age_s: Largest age of the last state to arm, s.
+        prearm_max_height_m: Largest height above the resting height to arm, m.
+        prearm_max_speed_m_s: Largest speed to arm, m/s.
+        idle_rpm_fraction: Motor speed when armed on the ground, × hover rpm.
+        touchdown_height_m: Height above home below which landing may complete, m.
+        touchdown_speed_m_s: Largest vertical speed of a touchdown, m/s.
+        touchdown_hold_s: Time the touchdown condition must hold, s.
+        assurance: Controller-fault limits (runtime assurance).
+    """
+
+    takeoff_alt_m: float = 1.0
+    takeoff_speed_m_s: float = 0.5
+    land_speed_m_s: float = 0.3
+    ramp_accel_m_s2: float = 0.5
+    takeoff_done_tol_m: float = 0.05
+    rtl_speed_m_s: float = 1.0
+    rtl_min_alt_m: float = 1.0
+    offboard_loss_timeout_s: float = 1.0
+    offboard_entry_window_s: float = 0.5
+    offboard_entry_min_stream_s: float = 0.0
+    gcs_loss_timeout_s: float = 5.0
+    gcs_loss_land_delay_s: float = 5.0
+    trust_radius_m: float = 2.5
+    geofence: Geofence = field(default_factory=Geofence)
+    prearm_max_tilt_rad: float = math.radians(10.0)
+    prearm_max_state_age_s: float = 0.1
+    prearm_max_height_m: float = 0.1
+    prearm_max_speed_m_s: float = 0.2
+    idle_rpm_fraction: float = 0.3
+    touchdown_height_m: float = 0.05
+    touchdown_speed_m_s: float = 0.15
+    touchdown_hold_s: float = 0.3
+    assurance: AssuranceLimits = field(default_factory=AssuranceLimits)
+
+    def __post_init__(self) -> None:
+        """Enforce the issue's speed limits and positive timings."""
+        if not 0.0 < self.takeoff_speed_m_s <= 0.5:
+            raise ValueError("AutopilotConfig.takeoff_speed_m_s must be in (0, 0.5]")
+        if not 0.0 < self.land_speed_m_s <= 0.3:
+            raise ValueError("AutopilotConfig.land_speed_m_s must be in (0, 0.3]")
+        for name in (
+            "ramp_accel_m_s2",
+            "offboard_loss_timeout_s",
+            "offboard_entry_window_s",
+            "trust_radius_m",
+            "rtl_speed_m_s",
+            "takeoff_alt_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"AutopilotConfig.{name} must be finite and > 0, got {value}")
+
+
+# ----------------------------------------------------------------------------- output
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """The autopilot's answer to one vehicle state.
+
+    Attributes:
+        motor_rpm: Command for motors 0..3, rpm (all zero: motors stopped).
+        reference: The reference flown this tick (None while on the ground).
+        mode: Mode after this tick.
+        armed: Armed after this tick.
+        controller: Name of the controller that produced ``motor_rpm`` (``""`` if none).
+        events: Events since the previous tick, oldest first.
+    """
+
+    motor_rpm: MotorRpm
+    reference: Reference | None
+    mode: Mode
+    armed: bool
+    controller: str
+    events: tuple[Event, ...]
+
+    @property
+    def motors_off(self) -> bool:
+        """True when every motor is commanded to stop."""
+        return not any(self.motor_rpm)
+
+
+_AIRBORNE = (Mode.TAKEOFF, Mode.LOITER, Mode.OFFBOARD, Mode.LAND, Mode.RTL)
+_ZERO_RPM: MotorRpm = (0.0, 0.0, 0.0, 0.0)
+
+
+class Autopilot:
+    """The onboard autopilot state machine (pure; sim time in, commands and events out).
+
+    Args:
+        primary: The controller flown normally (the RL policy, or the PID itself).
+        fallback: The verified classical controller runtime assurance switches to; None
+            means the primary is the classical one (faults then trigger LAND).
+        config: Settings.
+        params: Vehicle parameters (hover rpm, resting height).
+    """
+
+    def __init__(
+        self,
+        primary: Controller,
+        fallback: Controller | None = None,
+        config: AutopilotConfig | None = None,
+        params: VehicleParams = CRAZYFLIE_21,
+    ) -> None:
+        self.primary = primary
+        self.fallback = fallback
+        self.config = config if config is not None else AutopilotConfig()
+        self.params = params
+        self._events: list[Event] = []
+        self.mode = Mode.STANDBY
+        self._state: VehicleState | None = None
+        self._state_t_s: float | None = None
+        self._last_t_s: float | None = None
+        self._home: Vec3 | None = None
+        self._home_yaw_rad = 0.0
+        self._hold_pos: Vec3 = (0.0, 0.0, 0.0)
+        self._hold_yaw_rad = 0.0
+        self._ramp_z_m = 0.0
+        self._ramp_v_m_s = 0.0
+        self._ramp_target_z_m = 0.0
+        self._rtl_xy: tuple[float, float] = (0.0, 0.0)
+        self._touchdown_since_s: float | None = None
+        self._setpoint: Vec3 | None = None
+        self._setpoint_yaw_rad: float | None = None
+        self._setpoint_t_s: float | None = None
+        self._stream_start_s: float | None = None
+        self._clamping = False
+        self._last_reject_event_s = -math.inf
+        self._gcs_seen = False
+        self._gcs_last_s: float | None = None
+        self._gcs_failsafe_since_s: float | None = None
+        self._use_fallback = False
+
+    # ------------------------------------------------------------------ read-outs
+    @property
+    def armed(self) -> bool:
+        """True unless STANDBY."""
+        return self.mode != Mode.STANDBY
+
+    @property
+    def using_fallback(self) -> bool:
+        """True once runtime assurance has switched to the classical controller."""
+        return self._use_fallback
+
+    @property
+    def home_world_m(self) -> Vec3 | None:
+        """Position at the last arming, world ENU, m (None before the first)."""
+        return self._home
+
+    @property
+    def landed_state(self) -> LandedState:
+        """``MAV_LANDED_STATE`` for EXTENDED_SYS_STATE."""
+        if self.mode in (Mode.STANDBY, Mode.IDLE):
+            return LandedState.ON_GROUND
+        if self.mode == Mode.TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode == Mode.LAND:
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    def heartbeat(self) -> tuple[int, int, int]:
+        """(base_mode, custom_mode, system_status) for the HEARTBEAT, PX4 encoding."""
+        status = MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
+        return heartbeat_base_mode(self.armed), px4_custom_mode(self.mode), status
+
+    def prearm_failure(self, t_sim_s: float) -> str | None:
+        """Why arming would be refused now (None: the pre-arm checks pass).
+
+        Args:
+            t_sim_s: Sim time now, s.
+        """
+        c = self.config
+        s = self._state
+        if s is None or self._state_t_s is None:
+            return "no vehicle state"
+        if t_sim_s - self._state_t_s > c.prearm_max_state_age_s:
+            return "vehicle state stale"
+        qx, qy, _, _ = s.quat_world_xyzw
+        if 1.0 - 2.0 * (qx * qx + qy * qy) < math.cos(c.prearm_max_tilt_rad):
+            return "not level"
+        if s.pos_world_m[2] - self._rest_z_m() > c.prearm_max_height_m:
+            return "not on the ground"
+        if math.sqrt(sum(v * v for v in s.vel_world_m_s)) > c.prearm_max_speed_m_s:
+            return "moving"
+        return None
+
+    # ------------------------------------------------------------------ inputs
+    def on_gcs_heartbeat(self, t_sim_s: float) -> None:
+        """A ground-station HEARTBEAT arrived at sim time ``t_sim_s``."""
+        self._gcs_seen = True
+        self._gcs_last_s = t_sim_s
+
+    def on_setpoint(
+        self, pos_world_m: Vec3, yaw_enu_rad: float | None, t_sim_s: float
+    ) -> SetpointResult:
+        """An offboard position setpoint (world ENU; yaw None = keep the current yaw reference).
+
+        Setpoints outside the geofence or non-finite are rejected (the last valid one is
+        kept and they do not count as proof of life); the STATUSTEXT for rejections is
+        rate-limited to one per second.
+
+        Args:
+            pos_world_m: Requested position, world ENU, m.
+            yaw_enu_rad: Requested yaw, ENU, rad, or None.
+            t_sim_s: Sim time of arrival, s.
+
+        Returns:
+            Whether it was accepted, and why not.
+        """
+        if (
+            len(pos_world_m) != 3
+            or not all(math.isfinite(v) for v in pos_world_m)
+            or (yaw_enu_rad is not None and not math.isfinite(yaw_enu_rad))
+        ):
+            return self._reject("setpoint not finite", t_sim_s)
+        if not self.config.geofence.contains(pos_world_m):
+            return self._reject("setpoint outside geofence", t_sim_s)
+        last = self._setpoint_t_s
+        if last is None or t_sim_s - last > self.config.offboard_loss_timeout_s:
+            self._stream_start_s = t_sim_s
+        self._setpoint = (float(pos_world_m[0]), float(pos_world_m[1]), float(pos_world_m[2]))
+        self._setpoint_yaw_rad = None if yaw_enu_rad is None else float(yaw_enu_rad)
+        self._setpoint_t_s = t_sim_s
+        return SetpointResult(True)
+
+    def _reject(self, reason: str, t_sim_s: float) -> SetpointResult:
+        if t_sim_s - self._last_reject_event_s >= 1.0:
+            self._last_reject_event_s = t_sim_s
+            self._emit(SetpointRejected(t_sim_s, reason, Severity.WARNING))
+        return SetpointResult(False, reason)
+
+    def handle_command(self, command: Command, t_sim_s: float) -> Ack:
+        """Execute a command at sim time ``t_sim_s`` and answer it.
+
+        Args:
+            command: The decoded command.
+            t_sim_s: Sim time of arrival, s.
+
+        Returns:
+            The ACK (``MAV_RESULT`` and a reason); refusals also produce a
+            :class:`CommandDenied` event.
+        """
+        ack = self._dispatch(command, t_sim_s)
+        if not ack.accepted:
+            self._emit(
+                CommandDenied(t_sim_s, f"{type(command).__name__}: {ack.reason}", Severity.WARNING)
+            )
+        return ack
+
+    def _dispatch(self, command: Command, t: float) -> Ack:
+        match command:
+            case Arm(force=force):
+                return self._arm(force, t)
+            case Disarm(force=force):
+                return self._disarm_cmd(force, t)
+            case Takeoff(altitude_m=alt, yaw_enu_rad=yaw):
+                return self._takeoff(alt, yaw, t)
+            case Land():
+                return self._land(t, "commanded")
+            case ReturnToLaunch():
+                return self._rtl(t)
+            case SetMode(mode=mode):
+                return self._set_mode(mode, t)
+        return Ack(MavResult.UNSUPPORTED, "unknown command")  # pragma: no cover
+
+    def _arm(self, force: bool, t: float) -> Ack:
+        if self.armed:
+            return Ack(MavResult.ACCEPTED)
+        if not force:
+            reason = self.prearm_failure(t)
+            if reason is not None:
+                return Ack(MavResult.DENIED, f"pre-arm: {reason}")
+        s = self._state
+        self._home = s.pos_world_m if s is not None else (0.0, 0.0, self._rest_z_m())
+        self._home_yaw_rad = _yaw_of(s) if s is not None else 0.0
+        self._use_fallback = False
+        self.primary.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
+        self._gcs_failsafe_since_s = None
+        self._set(Mode.IDLE, t, "armed")
+        self._emit(ArmingChanged(t, "armed" + (" (forced)" if force else ""), Severity.INFO))
+        return Ack(MavResult.ACCEPTED)
+
+    def _disarm_cmd(self, force: bool, t: float) -> Ack:
+        if not self.armed:
+            return Ack(MavResult.ACCEPTED)
+        if self.mode != Mode.IDLE and not force and not self._on_ground():
+            return Ack(MavResult.DENIED, "in flight (force with 21196)")
+        self._disarm(t, "commanded" + (" (forced)" if force else ""))
+        return Ack(MavResult.ACCEPTED)
+
+    def _takeoff(self, altitude_m: float | None, yaw_enu_rad: float | None, t: float) -> Ack:
+        if not self.armed:
+            return Ack(MavResult.DENIED, "disarmed")
+        if self.mode not in (Mode.IDLE, Mode.TAKEOFF, Mode.LOITER):
+            return Ack(MavResult.TEMPORARILY_REJECTED, f"not in {self.mode.value}")
+        alt = (
+            self.config.takeoff_alt_m
+            if altitude_m is None or math.isnan(altitude_m)
+            else altitude_m
+        )
+        home = self._home or (0.0, 0.0, self._rest_z_m())
+        target_z = home[2] + alt
+        if not (math.isfinite(alt) and alt > 0.0) or not self.config.geofence.contains(
+            (home[0], home[1], target_z)
+        ):
+            return Ack(MavResult.DENIED, f"bad altitude {alt}")
+        s = self._state
+        pos = s.pos_world_m if s is not None else home
+        self._hold_pos = (pos[0], pos[1], target_z)
+        if yaw_enu_rad is not None and math.isfinite(yaw_enu_rad):
+            self._hold_yaw_rad = yaw_enu_rad
+        elif self.mode == Mode.IDLE:
+            self._hold_yaw_rad = _yaw_of(s) if s is not None else self._home_yaw_rad
+        self._ramp_z_m = pos[2]
+        self._ramp_v_m_s = s.vel_world_m_s[2] if s is not None and self.mode != Mode.IDLE else 0.0
+        self._ramp_target_z_m = target_z
+        self._set(Mode.TAKEOFF, t, f"to {alt:.1f} m")
+        return Ack(MavResult.ACCEPTED)
+
+    def _land(self, t: float, reason: str) -> Ack:
+        if not self.armed:
+            return Ack(MavResult.DENIED, "disarmed")
+        if self.mode == Mode.LAND:
+            return Ack(MavResult.ACCEPTED)
+        s = self._state
+        pos = s.pos_world_m if s is not None else (0.0, 0.0, 0.0)
+        self._hold_pos = pos
+        if self.mode == Mode.IDLE:
+            self._disarm(t, "land on the ground")
+            return Ack(MavResult.ACCEPTED)
+        self._ramp_z_m = pos[2]
+        self._touchdown_since_s = None
+        self._set(Mode.LAND, t, reason)
+        return Ack(MavResult.ACCEPTED)
+
+    def _rtl(self, t: float) -> Ack:
+        if self.mode not in _AIRBORNE:
+            return Ack(MavResult.DENIED, "not flying")
+        if self.mode == Mode.RTL:
+            return Ack(MavResult.ACCEPTED)
+        s = self._state
+        pos = s.pos_world_m if s is not None else (0.0, 0.0, 0.0)
+        home = self._home or (0.0, 0.0, 0.0)
+        self._rtl_xy = (pos[0], pos[1])
+        self._hold_pos = (pos[0], pos[1], max(pos[2], home[2] + self.config.rtl_min_alt_m))
+        self._set(Mode.RTL, t, "commanded")
+        return Ack(MavResult.ACCEPTED)
+
+    def _set_mode(self, mode: Mode, t: float) -> Ack:
+        if mode == self.mode:
+            return Ack(MavResult.ACCEPTED)
+        if mode == Mode.OFFBOARD:
+            return self._enter_offboard(t)
+        if mode == Mode.LOITER:
+            if self.mode in _AIRBORNE:
+                self._enter_hold(t, "commanded")
+            return Ack(MavResult.ACCEPTED)  # on the ground STANDBY/IDLE already report LOITER
+        if mode == Mode.TAKEOFF:
+            return self._takeoff(None, None, t)
+        if mode == Mode.LAND:
+            return self._land(t, "commanded")
+        if mode == Mode.RTL:
+            return self._rtl(t)
+        return Ack(MavResult.UNSUPPORTED, f"mode {mode.value}")
+
+    def _enter_offboard(self, t: float) -> Ack:
+        c = self.config
+        if not self.armed:
+            return Ack(MavResult.DENIED, "disarmed")
+        if self._setpoint_t_s is None or t - self._setpoint_t_s > c.offboard_entry_window_s:
+            return Ack(MavResult.DENIED, "no setpoint stream")
+        if self._stream_start_s is None or t - self._stream_start_s < c.offboard_entry_min_stream_s:
+            return Ack(MavResult.DENIED, "setpoint stream too short")
+        self._clamping = False
+        self._gcs_failsafe_since_s = None
+        if self.mode == Mode.IDLE and self._state is not None:
+            self._hold_yaw_rad = _yaw_of(self._state)
+        elif self.mode in _AIRBORNE:
+            self._hold_yaw_rad = self._current_reference_yaw()
+        self._set(Mode.OFFBOARD, t, "commanded")
+        return Ack(MavResult.ACCEPTED)
+
+    # ------------------------------------------------------------------ tick
+    def update(self, state: VehicleState, t_sim_s: float) -> Tick:
+        """Advance the state machine by one vehicle state and compute the motor command.
+
+        Args:
+            state: The vehicle state of this tick.
+            t_sim_s: Sim time of this tick, s (normally ``state.t_sim_s``).
+
+        Returns:
+            The tick's motor command, reference, mode and events.
+        """
+        dt = CONTROL_DT_S if self._last_t_s is None else max(0.0, t_sim_s - self._last_t_s)
+        dt = min(dt, 0.1)
+        self._last_t_s = t_sim_s
+        self._state = state
+        self._state_t_s = t_sim_s
+        c = self.config
+
+        if self.armed and state.collision:
+            self._emit(
+                CrashDetected(t_sim_s, "crash: collision, motors stopped", Severity.CRITICAL)
+            )
+            self._disarm(t_sim_s, "crash")
+            return self._tick(_ZERO_RPM, None, "")
+
+        self._check_failsafes(t_sim_s)
+
+        reference = self._reference(state, t_sim_s, dt)
+        if self.mode == Mode.STANDBY:
+            return self._tick(_ZERO_RPM, None, "")
+        if self.mode == Mode.IDLE or reference is None:
+            idle = c.idle_rpm_fraction * self.params.hover_rpm
+            return self._tick((idle, idle, idle, idle), None, "")
+        return self._fly(state, reference, t_sim_s)
+
+    def _fly(self, state: VehicleState, reference: Reference, t: float) -> Tick:
+        limits = self.config.assurance
+        controller = self.fallback if (self._use_fallback and self.fallback) else self.primary
+        rpm = controller.compute(state, reference, t)
+        fault = controller_fault(rpm, state, reference.pos_world_m, limits)
+        if fault is None:
+            return self._tick(rpm, reference, controller.name)
+        if self.fallback is not None and not self._use_fallback:
+            self._use_fallback = True
+            self.fallback.reset()
+            self._emit(
+                ControllerTakeover(
+                    t, f"RA: {fault}, {self.fallback.name} takes over", Severity.CRITICAL
+                )
+            )
+            rpm = self.fallback.compute(state, reference, t)
+            if all(math.isfinite(v) for v in rpm):
+                return self._tick(rpm, reference, self.fallback.name)
+            controller = self.fallback
+        # The classical controller itself is off its envelope: land, and never send NaN.
+        if not all(math.isfinite(v) for v in rpm):
+            hover = self.params.hover_rpm
+            rpm = (hover, hover, hover, hover)
+            self._emit(FailsafeTriggered(t, f"{controller.name} fault: {fault}", Severity.CRITICAL))
+            if self.mode != Mode.LAND:
+                self._land(t, "controller fault")
+        return self._tick(rpm, reference, controller.name)
+
+    def _check_failsafes(self, t: float) -> None:
+        c = self.config
+        if self.mode == Mode.OFFBOARD:
+            last = self._setpoint_t_s
+            if last is None or t - last > c.offboard_loss_timeout_s:
+                self._emit(
+                    FailsafeTriggered(t, "offboard lost: failsafe -> HOLD", Severity.WARNING)
+                )
+                self._enter_hold(t, "offboard loss")
+        if (
+            c.gcs_loss_timeout_s > 0.0
+            and self._gcs_seen
+            and self._gcs_last_s is not None
+            and self.mode in _AIRBORNE
+        ):
+            lost = t - self._gcs_last_s > c.gcs_loss_timeout_s
+            if lost and self._gcs_failsafe_since_s is None:
+                self._gcs_failsafe_since_s = t
+                self._emit(
+                    FailsafeTriggered(t, "GCS link lost: failsafe -> HOLD", Severity.WARNING)
+                )
+                if self.mode not in (Mode.LAND, Mode.LOITER):
+                    self._enter_hold(t, "GCS link loss")
+            elif lost and self._gcs_failsafe_since_s is not None and self.mode == Mode.LOITER:
+                if t - self._gcs_failsafe_since_s >= c.gcs_loss_land_delay_s:
+                    self._emit(
+                        FailsafeTriggered(t, "GCS link lost: failsafe -> LAND", Severity.WARNING)
+                    )
+                    self._land(t, "GCS link loss")
+            elif not lost and self._gcs_failsafe_since_s is not None:
+                self._gcs_failsafe_since_s = None
+                self._emit(Event(t, "GCS link regained", Severity.INFO))
+
+    def _reference(self, state: VehicleState, t: float, dt: float) -> Reference | None:
+        c = self.config
+        mode = self.mode
+        if mode in (Mode.STANDBY, Mode.IDLE):
+            return None
+        if mode == Mode.LOITER:
+            return Reference(self._hold_pos, self._hold_yaw_rad)
+        if mode == Mode.TAKEOFF:
+            z, vz = self._advance_ramp(self._ramp_target_z_m, c.takeoff_speed_m_s, dt)
+            hx, hy, _ = self._hold_pos
+            if (
+                abs(z - self._ramp_target_z_m) < 1e-9
+                and abs(state.pos_world_m[2] - self._ramp_target_z_m) < c.takeoff_done_tol_m
+            ):
+                self._hold_pos = (hx, hy, self._ramp_target_z_m)
+                self._set(Mode.LOITER, t, "take-off complete")
+            return Reference((hx, hy, z), self._hold_yaw_rad, (0.0, 0.0, vz))
+        if mode == Mode.LAND:
+            return self._land_reference(state, t, dt)
+        if mode == Mode.RTL:
+            return self._rtl_reference(state, t, dt)
+        # OFFBOARD
+        assert self._setpoint is not None
+        target, clamped = clamp_to_trust_radius(self._setpoint, state.pos_world_m, c.trust_radius_m)
+        if clamped and not self._clamping:
+            self._emit(
+                SetpointClamped(t, f"setpoint clamped to {c.trust_radius_m:.1f} m", Severity.NOTICE)
+            )
+        self._clamping = clamped
+        if self._setpoint_yaw_rad is not None:
+            self._hold_yaw_rad = self._setpoint_yaw_rad
+        return Reference(target, self._hold_yaw_rad)
+
+    def _land_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
+        c = self.config
+        home_z = self._home[2] if self._home is not None else self._rest_z_m()
+        floor_z = home_z - 0.2  # below the ground, so the thrust keeps dropping at touchdown
+        self._ramp_z_m = max(floor_z, self._ramp_z_m - c.land_speed_m_s * dt)
+        near_ground = state.pos_world_m[2] - home_z < c.touchdown_height_m
+        slow = abs(state.vel_world_m_s[2]) < c.touchdown_speed_m_s
+        if (near_ground or state.in_contact) and slow:
+            if self._touchdown_since_s is None:
+                self._touchdown_since_s = t
+            elif t - self._touchdown_since_s >= c.touchdown_hold_s:
+                self._disarm(t, "landed")
+        else:
+            self._touchdown_since_s = None
+        hx, hy, _ = self._hold_pos
+        vz = -c.land_speed_m_s if self._ramp_z_m > floor_z else 0.0
+        return Reference((hx, hy, self._ramp_z_m), self._hold_yaw_rad, (0.0, 0.0, vz))
+
+    def _rtl_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
+        c = self.config
+        home = self._home or (0.0, 0.0, 0.0)
+        x, y = self._rtl_xy
+        dx, dy = home[0] - x, home[1] - y
+        dist = math.hypot(dx, dy)
+        step = c.rtl_speed_m_s * dt
+        if dist <= step:
+            self._rtl_xy = (home[0], home[1])
+        else:
+            self._rtl_xy = (x + dx / dist * step, y + dy / dist * step)
+        z = self._hold_pos[2]
+        ref = Reference((self._rtl_xy[0], self._rtl_xy[1], z), self._hold_yaw_rad)
+        if (
+            dist <= step
+            and math.hypot(state.pos_world_m[0] - home[0], state.pos_world_m[1] - home[1]) < 0.1
+        ):
+            self._hold_pos = (home[0], home[1], z)
+            self._land(t, "RTL at home")
+        return ref
+
+    def _advance_ramp(self, target_z: float, v_max: float, dt: float) -> tuple[float, float]:
+        """Move the ramp reference towards ``target_z``: trapezoidal speed, smooth stop."""
+        a = self.config.ramp_accel_m_s2
+        remaining = target_z - self._ramp_z_m
+        direction = 1.0 if remaining >= 0.0 else -1.0
+        v_stop = math.sqrt(2.0 * a * abs(remaining))
+        v = min(v_max, v_stop, abs(self._ramp_v_m_s) + a * dt)
+        step = v * dt
+        if step >= abs(remaining):
+            self._ramp_z_m, self._ramp_v_m_s = target_z, 0.0
+        else:
+            self._ramp_z_m += direction * step
+            self._ramp_v_m_s = direction * v
+        return self._ramp_z_m, self._ramp_v_m_s
+
+    # ------------------------------------------------------------------ helpers
+    def _enter_hold(self, t: float, reason: str) -> None:
+        s = self._state
+        self._hold_yaw_rad = self._current_reference_yaw()
+        if s is not None:
+            self._hold_pos = s.pos_world_m
+        self._set(Mode.LOITER, t, reason)
+
+    def _current_reference_yaw(self) -> float:
+        if self.mode == Mode.OFFBOARD and self._setpoint_yaw_rad is not None:
+            return self._setpoint_yaw_rad
+        return self._hold_yaw_rad
+
+    def _disarm(self, t: float, reason: str) -> None:
+        self._set(Mode.STANDBY, t, reason)
+        self._emit(ArmingChanged(t, f"disarmed: {reason}", Severity.INFO))
+
+    def _set(self, mode: Mode, t: float, reason: str) -> None:
+        if mode == self.mode:
+            return
+        old = self.mode
+        self.mode = mode
+        logger.info("mode %s -> %s (%s) at t=%.2f s", old.value, mode.value, reason, t)
+        self._emit(ModeChanged(t, f"{old.value} -> {mode.value}: {reason}", Severity.INFO))
+
+    def _emit(self, event: Event) -> None:
+        self._events.append(event)
+
+    def _tick(self, rpm: MotorRpm, reference: Reference | None, controller: str) -> Tick:
+        events = tuple(self._events)
+        self._events.clear()
+        return Tick(rpm, reference, self.mode, self.armed, controller, events)
+
+    def _on_ground(self) -> bool:
+        s = self._state
+        if s is None:
+            return True
+        home_z = self._home[2] if self._home is not None else self._rest_z_m()
+        return s.in_contact or s.pos_world_m[2] - home_z < self.config.touchdown_height_m
+
+    def _rest_z_m(self) -> float:
+        return self.params.collision_height_m / 2.0
+
+
+def _yaw_of(state: VehicleState) -> float:
+    qx, qy, qz, qw = state.quat_world_xyzw
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))

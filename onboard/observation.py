@@ -1,0 +1,266 @@
+"""The policy observation: one builder shared by the training environment and the flight code.
+
+The paper's 17-vector, in this order (named slices below; never index it by hand):
+
+========== ====== ===========================================================================
+slice      size   content
+========== ====== ===========================================================================
+POS_ERR    3      position error ``p − p*``, rotated into the body FLU frame, m
+QUAT_ERR   4      error quaternion ``q_err = q*⁻¹ ⊗ q``, order (x, y, z, w), sign with w ≥ 0
+LIN_VEL    3      linear velocity, rotated into the body FLU frame, m/s
+ANG_VEL    3      angular velocity in the body FLU frame, rad/s
+LAST_ACT   4      the previous action, each in [−1, 1] (no noise)
+========== ====== ===========================================================================
+
+Conventions. ``q`` is the vehicle's body-to-world (FLU → ENU) attitude and ``q*`` the
+target's, both (x, y, z, w). ``q_err = q*⁻¹ ⊗ q`` is the vehicle's attitude expressed in
+the target's frame (body → target): the identity (0, 0, 0, 1) when aligned, and for a
+level vehicle yawed by ψ against a target yaw ψ*, a rotation by ψ − ψ* about z. Because
+``q`` and ``−q`` are the same rotation, the builder returns the representative with
+w ≥ 0 (the shorter rotation), so the observation is a continuous function of the attitude
+except at exactly 180° error. Position error and velocity are rotated by ``R(q)ᵀ`` (world
+→ body); the angular velocity comes in the body frame already
+(``VehicleState.omega_body_rad_s``).
+
+Noise (optional, the paper's table): zero-mean Gaussian, added after the rotation into
+the body frame and after the sign choice, with σ_p = 1e-3, σ_q = 2e-3, σ_v = 1e-3,
+σ_ω = 2e-3 and none on the last action. The noisy quaternion is *not* re-normalised (the
+policy sees what a noisy estimator would hand it). Randomness comes only from an injected
+``numpy.random.Generator``.
+
+All functions take a single vehicle (1-D inputs, 1-D output of shape ``(OBS_DIM,)``) or a
+batch of N vehicles (leading axis N, output ``(N, OBS_DIM)``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from protocol.frames import (
+    quat_canonical_xyzw,
+    quat_conjugate_xyzw,
+    quat_multiply_xyzw,
+    quat_xyzw_from_yaw_rad,
+    rotate_vector_inverse_xyzw,
+)
+from protocol.messages import VehicleState
+
+logger = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+POS_ERR = slice(0, 3)
+"""Position error ``p − p*`` in body FLU, m."""
+QUAT_ERR = slice(3, 7)
+"""Error quaternion ``q*⁻¹ ⊗ q``, order (x, y, z, w), w ≥ 0."""
+LIN_VEL = slice(7, 10)
+"""Linear velocity in body FLU, m/s."""
+ANG_VEL = slice(10, 13)
+"""Angular velocity in body FLU, rad/s."""
+LAST_ACT = slice(13, 17)
+"""Previous action in [−1, 1]."""
+OBS_DIM = 17
+"""Length of the observation vector."""
+ACT_DIM = 4
+"""Length of the action vector (one per motor, motor order of :mod:`sim_bridge.params`)."""
+
+OBS_SLICES: dict[str, slice] = {
+    "pos_err": POS_ERR,
+    "quat_err": QUAT_ERR,
+    "lin_vel": LIN_VEL,
+    "ang_vel": ANG_VEL,
+    "last_act": LAST_ACT,
+}
+"""The named slices, in order; they tile ``[0, OBS_DIM)`` exactly."""
+
+
+@dataclass(frozen=True, slots=True)
+class ObservationNoise:
+    """Standard deviations of the zero-mean Gaussian observation noise (the last action has none).
+
+    Attributes:
+        pos_err_m: σ of each position-error component, m.
+        quat_err: σ of each error-quaternion component (dimensionless).
+        lin_vel_m_s: σ of each linear-velocity component, m/s.
+        ang_vel_rad_s: σ of each angular-velocity component, rad/s.
+    """
+
+    pos_err_m: float = 1e-3
+    quat_err: float = 2e-3
+    lin_vel_m_s: float = 1e-3
+    ang_vel_rad_s: float = 2e-3
+
+    def __post_init__(self) -> None:
+        """Reject negative or non-finite σ."""
+        for name in ("pos_err_m", "quat_err", "lin_vel_m_s", "ang_vel_rad_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"ObservationNoise.{name} must be finite and >= 0, got {value}")
+
+    def sigma_vector(self) -> FloatArray:
+        """The per-component σ as a (OBS_DIM,) vector, zeros on the last action."""
+        sigma = np.zeros(OBS_DIM)
+        sigma[POS_ERR] = self.pos_err_m
+        sigma[QUAT_ERR] = self.quat_err
+        sigma[LIN_VEL] = self.lin_vel_m_s
+        sigma[ANG_VEL] = self.ang_vel_rad_s
+        return sigma
+
+
+PAPER_NOISE = ObservationNoise()
+"""The paper's table: σ_p 1e-3, σ_q 2e-3, σ_v 1e-3, σ_ω 2e-3."""
+
+
+def _batch(x: npt.ArrayLike, size: int, name: str) -> FloatArray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != size:
+        raise ValueError(f"{name} must have shape ({size},) or (N, {size}), got {arr.shape}")
+    return arr
+
+
+def error_quaternion_xyzw(
+    quat_world_xyzw: npt.ArrayLike, target_quat_world_xyzw: npt.ArrayLike
+) -> FloatArray:
+    """Error quaternion ``q*⁻¹ ⊗ q`` with w ≥ 0, order (x, y, z, w).
+
+    Args:
+        quat_world_xyzw: (4,) or (N, 4) vehicle attitude, body FLU → world ENU.
+        target_quat_world_xyzw: (4,) or (N, 4) target attitude, same frames.
+
+    Returns:
+        The error quaternion(s) (the vehicle's attitude in the target frame), same leading
+        shape as the broadcast inputs.
+    """
+    q = np.asarray(quat_world_xyzw, dtype=np.float64)
+    q_t = np.asarray(target_quat_world_xyzw, dtype=np.float64)
+    return quat_canonical_xyzw(quat_multiply_xyzw(quat_conjugate_xyzw(q_t), q))
+
+
+def build_observation(
+    *,
+    pos_world_m: npt.ArrayLike,
+    vel_world_m_s: npt.ArrayLike,
+    quat_world_xyzw: npt.ArrayLike,
+    omega_body_rad_s: npt.ArrayLike,
+    target_pos_world_m: npt.ArrayLike,
+    target_quat_world_xyzw: npt.ArrayLike,
+    last_action: npt.ArrayLike,
+    noise: ObservationNoise | None = None,
+    rng: np.random.Generator | None = None,
+) -> FloatArray:
+    """Build the 17-vector for one vehicle or a batch of N (keyword-only arguments).
+
+    Args:
+        pos_world_m: (3,) or (N, 3) position, world ENU, m.
+        vel_world_m_s: (3,) or (N, 3) linear velocity, world ENU, m/s.
+        quat_world_xyzw: (4,) or (N, 4) attitude, body FLU → world ENU, order (x, y, z, w).
+        omega_body_rad_s: (3,) or (N, 3) angular velocity, body FLU, rad/s.
+        target_pos_world_m: (3,) or (N, 3) target position, world ENU, m.
+        target_quat_world_xyzw: (4,) or (N, 4) target attitude, order (x, y, z, w)
+            (see :func:`target_quat_from_yaw`).
+        last_action: (4,) or (N, 4) the previous action in [−1, 1].
+        noise: Gaussian noise to add (e.g. :data:`PAPER_NOISE`); None for none.
+        rng: The generator to draw noise from; required when ``noise`` is given.
+
+    Returns:
+        (OBS_DIM,) if every input is 1-D, else (N, OBS_DIM), float64. Inputs of batch size 1
+        broadcast against the others.
+
+    Raises:
+        ValueError: on a shape mismatch, or noise without a generator.
+    """
+    inputs = (
+        pos_world_m,
+        vel_world_m_s,
+        quat_world_xyzw,
+        omega_body_rad_s,
+        target_pos_world_m,
+        target_quat_world_xyzw,
+        last_action,
+    )
+    single = all(np.ndim(x) == 1 for x in inputs)
+    p = _batch(pos_world_m, 3, "pos_world_m")
+    v = _batch(vel_world_m_s, 3, "vel_world_m_s")
+    q = _batch(quat_world_xyzw, 4, "quat_world_xyzw")
+    w = _batch(omega_body_rad_s, 3, "omega_body_rad_s")
+    p_t = _batch(target_pos_world_m, 3, "target_pos_world_m")
+    q_t = _batch(target_quat_world_xyzw, 4, "target_quat_world_xyzw")
+    a = _batch(last_action, ACT_DIM, "last_action")
+    n = max(x.shape[0] for x in (p, v, q, w, p_t, q_t, a))
+    for name, x in (
+        ("pos_world_m", p),
+        ("vel_world_m_s", v),
+        ("quat_world_xyzw", q),
+        ("omega_body_rad_s", w),
+        ("target_pos_world_m", p_t),
+        ("target_quat_world_xyzw", q_t),
+        ("last_action", a),
+    ):
+        if x.shape[0] not in (1, n):
+            raise ValueError(f"{name} has batch size {x.shape[0]}, expected 1 or {n}")
+
+    obs = np.empty((n, OBS_DIM))
+    obs[:, POS_ERR] = rotate_vector_inverse_xyzw(q, p - p_t)
+    obs[:, QUAT_ERR] = error_quaternion_xyzw(q, q_t)
+    obs[:, LIN_VEL] = rotate_vector_inverse_xyzw(q, v)
+    obs[:, ANG_VEL] = w
+    obs[:, LAST_ACT] = a
+    if noise is not None:
+        if rng is None:
+            raise ValueError("observation noise needs an injected numpy Generator (rng)")
+        obs += rng.standard_normal((n, OBS_DIM)) * noise.sigma_vector()
+    return obs[0] if single else obs
+
+
+def target_quat_from_yaw(target_yaw_enu_rad: npt.ArrayLike) -> FloatArray:
+    """The target attitude of a reference yaw: level, rotated by ψ* about world z.
+
+    Args:
+        target_yaw_enu_rad: Scalar or (N,) reference yaw, ENU (counter-clockwise from East), rad.
+
+    Returns:
+        (4,) or (N, 4) quaternion(s), order (x, y, z, w).
+    """
+    return quat_xyzw_from_yaw_rad(target_yaw_enu_rad)
+
+
+def observation_from_state(
+    state: VehicleState,
+    target_pos_world_m: Sequence[float],
+    target_yaw_enu_rad: float,
+    last_action: Sequence[float],
+    *,
+    noise: ObservationNoise | None = None,
+    rng: np.random.Generator | None = None,
+) -> FloatArray:
+    """The observation of one vehicle from its :class:`VehicleState` and a pose reference.
+
+    Args:
+        state: The vehicle state (world ENU, body FLU).
+        target_pos_world_m: Reference position, world ENU, m.
+        target_yaw_enu_rad: Reference yaw, ENU, rad.
+        last_action: The previous action, (4,) in [−1, 1].
+        noise: Gaussian noise to add; None for none.
+        rng: Generator for the noise.
+
+    Returns:
+        (OBS_DIM,) float64.
+    """
+    return build_observation(
+        pos_world_m=state.pos_world_m,
+        vel_world_m_s=state.vel_world_m_s,
+        quat_world_xyzw=state.quat_world_xyzw,
+        omega_body_rad_s=state.omega_body_rad_s,
+        target_pos_world_m=target_pos_world_m,
+        target_quat_world_xyzw=target_quat_from_yaw(target_yaw_enu_rad),
+        last_action=last_action,
+        noise=noise,
+        rng=rng,
+    )

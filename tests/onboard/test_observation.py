@@ -1,0 +1,245 @@
+"""Tests of onboard.observation (the paper's 17-vector) and onboard.action (action → rpm)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard import observation as obs_mod
+from onboard.action import action_to_rpm, rpm_to_action
+from onboard.observation import (
+    ANG_VEL,
+    LAST_ACT,
+    LIN_VEL,
+    OBS_DIM,
+    OBS_SLICES,
+    PAPER_NOISE,
+    POS_ERR,
+    QUAT_ERR,
+    ObservationNoise,
+    observation_from_state,
+    target_quat_from_yaw,
+)
+from protocol.messages import VehicleState
+from sim_bridge.params import CRAZYFLIE_21
+
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_ARG_NAMES = (
+    "pos_world_m",
+    "vel_world_m_s",
+    "quat_world_xyzw",
+    "omega_body_rad_s",
+    "target_pos_world_m",
+    "target_quat_world_xyzw",
+    "last_action",
+)
+
+
+def build_observation(*args: object, **kwargs: object) -> np.ndarray:
+    """The builder with the seven arrays given positionally, in signature order."""
+    return obs_mod.build_observation(**dict(zip(_ARG_NAMES, args, strict=True)), **kwargs)
+
+
+def _yaw_quat(yaw_rad: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw_rad / 2), math.cos(yaw_rad / 2))
+
+
+def test_that_the_slices_tile_the_observation_in_the_papers_order() -> None:
+    covered = []
+    for s in OBS_SLICES.values():
+        covered.extend(range(OBS_DIM)[s])
+    assert covered == list(range(OBS_DIM))
+    assert list(OBS_SLICES) == ["pos_err", "quat_err", "lin_vel", "ang_vel", "last_act"]
+    assert (POS_ERR.stop - POS_ERR.start, QUAT_ERR.stop - QUAT_ERR.start) == (3, 4)
+
+
+def test_that_a_level_vehicle_at_the_target_observes_zeros_and_identity() -> None:
+    sut = build_observation(
+        (1, 2, 3), (0, 0, 0), IDENTITY, (0, 0, 0), (1, 2, 3), IDENTITY, (0,) * 4
+    )
+    assert sut.shape == (OBS_DIM,)
+    np.testing.assert_allclose(sut[POS_ERR], 0.0)
+    np.testing.assert_allclose(sut[QUAT_ERR], IDENTITY)
+    np.testing.assert_allclose(sut[LIN_VEL], 0.0)
+
+
+def test_that_position_error_and_velocity_are_rotated_into_the_body_frame() -> None:
+    # Vehicle yawed +90° (nose north), 1 m east of the target, flying north at 2 m/s.
+    # Body x = north, body y = west: p − p* = +east = −body y; v = +north = +body x.
+    sut = build_observation(
+        (1.0, 0.0, 1.0),
+        (0.0, 2.0, 0.0),
+        _yaw_quat(math.pi / 2),
+        (0.1, 0.2, 0.3),
+        (0.0, 0.0, 1.0),
+        _yaw_quat(math.pi / 2),
+        (0.5, -0.5, 0.25, 0.0),
+    )
+    np.testing.assert_allclose(sut[POS_ERR], (0.0, -1.0, 0.0), atol=1e-12)
+    np.testing.assert_allclose(sut[LIN_VEL], (2.0, 0.0, 0.0), atol=1e-12)
+    np.testing.assert_allclose(sut[ANG_VEL], (0.1, 0.2, 0.3))  # already body frame
+    np.testing.assert_allclose(sut[LAST_ACT], (0.5, -0.5, 0.25, 0.0))
+    np.testing.assert_allclose(sut[QUAT_ERR], IDENTITY, atol=1e-12)
+
+
+def test_that_a_pitched_vehicle_sees_world_z_error_along_body_axes() -> None:
+    # Pitched +90° about body y: body x points world down (−z). 1 m above the target
+    # → error (0, 0, +1) world = −1 along body x.
+    q = (0.0, math.sin(math.pi / 4), 0.0, math.cos(math.pi / 4))
+    sut = build_observation((0, 0, 2), (0, 0, 0), q, (0, 0, 0), (0, 0, 1), IDENTITY, (0,) * 4)
+    np.testing.assert_allclose(sut[POS_ERR], (-1.0, 0.0, 0.0), atol=1e-12)
+
+
+def test_that_the_error_quaternion_is_the_yaw_difference() -> None:
+    # q = yaw 30°, q* = yaw 90° → q*⁻¹ ⊗ q = yaw −60°.
+    sut = build_observation(
+        (0,) * 3,
+        (0,) * 3,
+        _yaw_quat(math.radians(30)),
+        (0,) * 3,
+        (0,) * 3,
+        _yaw_quat(math.radians(90)),
+        (0,) * 4,
+    )
+    np.testing.assert_allclose(sut[QUAT_ERR], _yaw_quat(math.radians(-60)), atol=1e-12)
+
+
+def test_that_the_error_quaternion_sign_is_chosen_with_w_non_negative() -> None:
+    # q = yaw 170°, q* = yaw −170°: q*⁻¹ ⊗ q is a +340° yaw, whose raw quaternion has
+    # w = cos(170°) < 0; the builder returns the shorter representative, a −20° yaw.
+    q = _yaw_quat(math.radians(170))
+    neg_q = tuple(-c for c in q)
+    target = _yaw_quat(math.radians(-170))
+    sut_a = build_observation((0,) * 3, (0,) * 3, q, (0,) * 3, (0,) * 3, target, (0,) * 4)
+    sut_b = build_observation((0,) * 3, (0,) * 3, neg_q, (0,) * 3, (0,) * 3, target, (0,) * 4)
+    assert sut_a[QUAT_ERR][3] >= 0.0
+    np.testing.assert_allclose(sut_a[QUAT_ERR], _yaw_quat(math.radians(-20)), atol=1e-12)
+    np.testing.assert_allclose(sut_b[QUAT_ERR], sut_a[QUAT_ERR], atol=1e-12)
+
+
+def test_that_a_batch_gives_the_same_rows_as_single_calls() -> None:
+    rng = np.random.default_rng(3)
+    n = 8
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q_t = target_quat_from_yaw(rng.uniform(-math.pi, math.pi, n))
+    args = (
+        rng.normal(size=(n, 3)),
+        rng.normal(size=(n, 3)),
+        q,
+        rng.normal(size=(n, 3)),
+        rng.normal(size=(n, 3)),
+        q_t,
+        rng.uniform(-1, 1, (n, 4)),
+    )
+    sut = build_observation(*args)
+    assert sut.shape == (n, OBS_DIM)
+    for i in range(n):
+        np.testing.assert_allclose(sut[i], build_observation(*(a[i] for a in args)), atol=1e-12)
+
+
+def test_that_a_single_target_broadcasts_over_a_batch() -> None:
+    pos = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    sut = build_observation(
+        pos,
+        np.zeros((2, 3)),
+        np.tile(IDENTITY, (2, 1)),
+        np.zeros((2, 3)),
+        np.array([[0.0, 0.0, 1.0]]),
+        np.array([IDENTITY]),
+        np.zeros((2, 4)),
+    )
+    np.testing.assert_allclose(sut[:, POS_ERR], [[1, 0, 0], [0, 1, 0]], atol=1e-12)
+
+
+def test_that_mismatched_batch_sizes_are_rejected() -> None:
+    with pytest.raises(ValueError, match="batch size"):
+        build_observation(
+            np.zeros((2, 3)), np.zeros((3, 3)), IDENTITY, (0,) * 3, (0,) * 3, IDENTITY, (0,) * 4
+        )
+    with pytest.raises(ValueError, match="shape"):
+        build_observation((0, 0), (0,) * 3, IDENTITY, (0,) * 3, (0,) * 3, IDENTITY, (0,) * 4)
+
+
+def test_that_noise_has_the_papers_sigma_and_spares_the_last_action() -> None:
+    n = 20000
+    rng = np.random.default_rng(11)
+    clean = build_observation(
+        np.zeros((n, 3)),
+        np.zeros((n, 3)),
+        np.tile(IDENTITY, (n, 1)),
+        np.zeros((n, 3)),
+        np.zeros((n, 3)),
+        np.tile(IDENTITY, (n, 1)),
+        np.full((n, 4), 0.3),
+    )
+    noisy = build_observation(
+        np.zeros((n, 3)),
+        np.zeros((n, 3)),
+        np.tile(IDENTITY, (n, 1)),
+        np.zeros((n, 3)),
+        np.zeros((n, 3)),
+        np.tile(IDENTITY, (n, 1)),
+        np.full((n, 4), 0.3),
+        noise=PAPER_NOISE,
+        rng=rng,
+    )
+    std = (noisy - clean).std(axis=0)
+    np.testing.assert_allclose(std[POS_ERR], 1e-3, rtol=0.05)
+    np.testing.assert_allclose(std[QUAT_ERR], 2e-3, rtol=0.05)
+    np.testing.assert_allclose(std[LIN_VEL], 1e-3, rtol=0.05)
+    np.testing.assert_allclose(std[ANG_VEL], 2e-3, rtol=0.05)
+    np.testing.assert_array_equal(noisy[:, LAST_ACT], 0.3)
+
+
+def test_that_noise_is_reproducible_with_the_same_seed_and_needs_a_generator() -> None:
+    args = ((0,) * 3, (0,) * 3, IDENTITY, (0,) * 3, (0,) * 3, IDENTITY, (0,) * 4)
+    a = build_observation(*args, noise=PAPER_NOISE, rng=np.random.default_rng(5))
+    b = build_observation(*args, noise=PAPER_NOISE, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="Generator"):
+        build_observation(*args, noise=PAPER_NOISE)
+    with pytest.raises(ValueError, match="quat_err"):
+        ObservationNoise(quat_err=-1.0)
+
+
+def test_that_observation_from_state_uses_the_state_fields() -> None:
+    state = VehicleState(
+        step_id=3,
+        t_sim_s=0.03,
+        pos_world_m=(1.0, 0.0, 1.0),
+        vel_world_m_s=(0.0, 2.0, 0.0),
+        quat_world_xyzw=_yaw_quat(math.pi / 2),
+        omega_body_rad_s=(0.1, 0.2, 0.3),
+        motor_rpm=(0.0,) * 4,
+    )
+    sut = observation_from_state(state, (0.0, 0.0, 1.0), math.pi / 2, (0.0,) * 4)
+    np.testing.assert_allclose(sut[POS_ERR], (0.0, -1.0, 0.0), atol=1e-12)
+    np.testing.assert_allclose(sut[LIN_VEL], (2.0, 0.0, 0.0), atol=1e-12)
+    np.testing.assert_allclose(sut[QUAT_ERR], IDENTITY, atol=1e-12)
+    assert obs_mod.ACT_DIM == 4
+
+
+@pytest.mark.parametrize(
+    ("action", "factor"),
+    [(0.0, 1.0), (1.0, 1.5), (-1.0, 0.5), (0.5, 1.25), (3.0, 1.5), (-7.0, 0.5)],
+)
+def test_that_action_to_rpm_follows_the_papers_mapping(action: float, factor: float) -> None:
+    sut = action_to_rpm(np.full(4, action), CRAZYFLIE_21)
+    np.testing.assert_allclose(sut, CRAZYFLIE_21.hover_rpm * factor)
+
+
+def test_that_action_to_rpm_is_batched_and_inverts() -> None:
+    a = np.array([[0.0, 0.5, -0.5, 1.0], [0.1, 0.2, 0.3, 0.4]])
+    sut = action_to_rpm(a)
+    assert sut.shape == (2, 4)
+    assert sut[0, 3] == pytest.approx(CRAZYFLIE_21.max_rpm)  # 1.5 × hover = top speed
+    np.testing.assert_allclose(rpm_to_action(sut), a)
+    with pytest.raises(ValueError, match="shape"):
+        action_to_rpm(np.zeros(3))
+
+
+def test_that_action_to_rpm_keeps_nan_visible() -> None:
+    assert np.isnan(action_to_rpm([np.nan, 0, 0, 0])[0])
