@@ -40,6 +40,9 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--controller", default="hover", choices=["hover"],
                    help="onboard controller (default hover)")
     p.add_argument("--no-restart", action="store_true", help="do not restart crashed children")
+    p.add_argument("--restart-backoff", type=float, nargs=2, default=(0.5, 8.0),
+                   metavar=("FIRST_S", "MAX_S"),
+                   help="restart delay: first, doubling up to max (default 0.5 8.0)")
     p.add_argument("--status-period", type=float, default=10.0,
                    help="log the health lines every N s (0: only at the end)")
     p.add_argument("--log-dir", type=Path, default=None,
@@ -53,13 +56,18 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if args.forest is not None and not Path(args.forest).is_file():
         print(f"canopy up: forest file not found: {args.forest}", file=sys.stderr)
         return 2
+    if not 0 < args.restart_backoff[0] <= args.restart_backoff[1]:
+        print("canopy up: --restart-backoff needs 0 < FIRST_S <= MAX_S", file=sys.stderr)
+        return 2
     if args.duration is not None and not args.duration > 0:
         print("canopy up: --duration must be > 0", file=sys.stderr)
         return 2
     config = StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
                          vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
                          controller=args.controller, log_level=args.log_level,
-                         restart=not args.no_restart, log_dir=args.log_dir)
+                         restart=not args.no_restart, log_dir=args.log_dir,
+                         backoff_initial_s=args.restart_backoff[0],
+                         backoff_max_s=args.restart_backoff[1])
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:
