@@ -16,7 +16,8 @@ ALLOWED = {
     "sim_bridge": ("protocol", "sim_bridge"),
     # The vehicle's airframe numbers are the one pure-data module onboard shares.
     "onboard": ("protocol", "onboard", "sim_bridge.params"),
-    "ground_station": ("protocol", "ground_station"),
+    # A ground station knows its airframe's size (the default trunk inflation).
+    "ground_station": ("protocol", "ground_station", "sim_bridge.params"),
     # training uses the pure cores only, never a process shell.
     "training": ("protocol", "training", "onboard.observation", "onboard.action",
                  "onboard.policy", "onboard.controllers", "sim_bridge.params",

@@ -1,0 +1,416 @@
+"""Mission files: the operator's description of an inspection flight (TOML), validated.
+
+Frame and units: world ENU (x east, y north, z up), metres, seconds; yaw in degrees
+counter-clockwise from +x (east) in the file, radians inside.
+
+Format::
+
+    name = "forest"
+    forest = "forest.toml"          # relative to the mission file
+    inflation_m = 0.25              # optional (default DEFAULT_INFLATION_M)
+    cruise_speed_m_s = 0.5          # optional
+    land = true                     # optional: return to start and land at the end
+
+    [start]
+    position_m = [1.0, 1.0]         # spawn on the ground under it ([x, y] or [x, y, z])
+    yaw_deg = 0.0
+
+    [[task]]
+    kind = "inspect"                # visited in TSP order, each held for dwell_s
+    dwell_s = 1.0
+    targets = [
+      { position_m = [5.0, 5.0, 1.2], yaw_deg = 90.0 },
+      { trunk = "t12", distance_m = 1.0, altitude_m = 1.2 },   # bearing_deg optional
+    ]
+
+Task kinds and their fields (every field checked; unknown keys refused):
+
+- ``inspect`` / ``view_poses``: ``targets`` (as above), ``dwell_s`` (default 1);
+  ``view_poses`` keeps the given order.
+- ``scan``: ``position_m`` [x, y, z], ``yaw_rate_deg_s`` (default 20, ≤ 45), ``turns`` (default 1).
+- ``circle``: ``trunk`` or ``center_m`` [x, y], ``radius_m`` (0.5), ``altitude_m``,
+  ``speed_m_s`` (default 0.3), ``laps`` (default 1).
+- ``helix``: ``trunk`` or ``center_m``, ``radius_m`` (0.5), ``z_start_m``, ``z_end_m``,
+  ``pitch_m`` (climb per turn, default 0.3), ``speed_m_s`` (default 0.3).
+- ``goto``: ``position_m`` [x, y, z], ``yaw_deg``.
+
+A trunk target (``trunk`` = the trunk's name or its 0-based index in the forest file) is a
+view pose ``distance_m`` from the trunk's *axis* (as ``radius_m`` of a circle is), on
+``bearing_deg`` (the direction from the trunk to the vehicle; default: the side facing the
+previous position), at ``altitude_m``, with body +x pointing at the trunk axis. It is
+resolved against the forest by :func:`resolve_target`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from protocol.forest import Forest, ForestFileError, load_forest
+from sim_bridge.params import CRAZYFLIE_21
+
+#: Tracking margin added to the vehicle's radius for the default inflation, m: about 3× the
+#: hover RMS error budget plus the controller's step overshoot (see the onboard issue).
+TRACKING_MARGIN_M = 0.15
+DEFAULT_INFLATION_M = CRAZYFLIE_21.collision_radius_m + TRACKING_MARGIN_M
+DEFAULT_CRUISE_SPEED_M_S = 0.5
+MAX_YAW_RATE_DEG_S = 45.0
+
+
+class MissionFileError(ValueError):
+    """A mission file that does not follow the format; names the file, field and the rule."""
+
+    def __init__(self, source: str, problems: list[tuple[str, str]]) -> None:
+        self.source = source
+        self.field = problems[0][0]
+        self.problems = tuple(f"{field}: {text}" for field, text in problems)
+        lines = "\n  ".join(self.problems)
+        super().__init__(f"invalid mission file {source}:\n  {lines}")
+
+
+_CFG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+_Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+_Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+_TrunkId = str | Annotated[int, Field(ge=0)]
+
+
+class _PoseTarget(BaseModel):
+    model_config = _CFG
+    position_m: _Vec3
+    yaw_deg: float = Field(ge=-360.0, le=360.0)
+
+
+class _TrunkTarget(BaseModel):
+    model_config = _CFG
+    trunk: _TrunkId
+    distance_m: float = Field(default=1.0, gt=0.0, le=5.0)
+    altitude_m: float = Field(gt=0.0)
+    bearing_deg: float | None = Field(default=None, ge=-360.0, le=360.0)
+
+
+_Target = _PoseTarget | _TrunkTarget
+
+
+class _InspectTask(BaseModel):
+    model_config = _CFG
+    kind: Literal["inspect", "view_poses"]
+    targets: list[_Target] = Field(min_length=1)
+    dwell_s: float = Field(default=1.0, ge=0.0, le=60.0)
+
+
+class _ScanTask(BaseModel):
+    model_config = _CFG
+    kind: Literal["scan"]
+    position_m: _Vec3
+    yaw_rate_deg_s: float = Field(default=20.0, gt=0.0, le=MAX_YAW_RATE_DEG_S)
+    turns: float = Field(default=1.0, gt=0.0, le=10.0)
+
+
+class _Orbit(BaseModel):
+    model_config = _CFG
+    trunk: _TrunkId | None = None
+    center_m: _Vec2 | None = None
+    radius_m: float = Field(default=0.5, gt=0.0, le=5.0)
+    speed_m_s: float = Field(default=0.3, gt=0.0, le=2.0)
+
+    @model_validator(mode="after")
+    def _one_centre(self) -> _Orbit:
+        if (self.trunk is None) == (self.center_m is None):
+            raise ValueError("give exactly one of 'trunk' or 'center_m'")
+        return self
+
+
+class _CircleTask(_Orbit):
+    kind: Literal["circle"]
+    altitude_m: float = Field(gt=0.0)
+    laps: float = Field(default=1.0, gt=0.0, le=10.0)
+
+
+class _HelixTask(_Orbit):
+    kind: Literal["helix"]
+    z_start_m: float = Field(gt=0.0)
+    z_end_m: float = Field(gt=0.0)
+    pitch_m: float = Field(default=0.3, gt=0.0, le=2.0)
+
+
+class _GotoTask(BaseModel):
+    model_config = _CFG
+    kind: Literal["goto"]
+    position_m: _Vec3
+    yaw_deg: float = Field(default=0.0, ge=-360.0, le=360.0)
+
+
+_Task = Annotated[_InspectTask | _ScanTask | _CircleTask | _HelixTask | _GotoTask,
+                  Field(discriminator="kind")]
+
+
+class _Start(BaseModel):
+    model_config = _CFG
+    position_m: Annotated[list[float], Field(min_length=2, max_length=3)]
+    yaw_deg: float = Field(default=0.0, ge=-360.0, le=360.0)
+
+
+class _MissionModel(BaseModel):
+    model_config = _CFG
+    name: str = Field(min_length=1)
+    forest: str = Field(min_length=1)
+    inflation_m: float = Field(default=DEFAULT_INFLATION_M, gt=0.0, le=2.0)
+    cruise_speed_m_s: float = Field(default=DEFAULT_CRUISE_SPEED_M_S, gt=0.0, le=2.0)
+    land: bool = True
+    start: _Start
+    task: list[_Task] = Field(min_length=1)
+
+
+TASK_KINDS = ("inspect", "view_poses", "scan", "circle", "helix", "goto")
+
+
+# ----------------------------------------------------------------------------- values
+@dataclass(frozen=True, slots=True)
+class PoseTarget:
+    """A view pose given directly: position (ENU, m) and yaw (ENU, rad)."""
+
+    pos_world_m: tuple[float, float, float]
+    yaw_enu_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrunkTarget:
+    """A view pose relative to a trunk, resolved against the forest by :func:`resolve_target`."""
+
+    trunk: str | int
+    distance_m: float
+    altitude_m: float
+    bearing_rad: float | None
+
+
+Target = PoseTarget | TrunkTarget
+
+
+@dataclass(frozen=True, slots=True)
+class InspectTask:
+    """Visit targets (TSP order for ``inspect``, as given for ``view_poses``), dwell at each."""
+
+    kind: str
+    targets: tuple[Target, ...]
+    dwell_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ScanTask:
+    """Hold a position and yaw through ``turns`` × 360° at ``yaw_rate_rad_s``."""
+
+    pos_world_m: tuple[float, float, float]
+    yaw_rate_rad_s: float
+    turns: float
+    kind: str = "scan"
+
+
+@dataclass(frozen=True, slots=True)
+class OrbitTask:
+    """``circle`` (constant altitude, ``laps``) or ``helix`` (z_start → z_end, ``pitch_m``)."""
+
+    kind: str
+    trunk: str | int | None
+    center_xy_m: tuple[float, float] | None
+    radius_m: float
+    speed_m_s: float
+    altitude_m: float | None = None
+    laps: float | None = None
+    z_start_m: float | None = None
+    z_end_m: float | None = None
+    pitch_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GotoTask:
+    """Fly to a pose."""
+
+    pos_world_m: tuple[float, float, float]
+    yaw_enu_rad: float
+    kind: str = "goto"
+
+
+Task = InspectTask | ScanTask | OrbitTask | GotoTask
+
+
+@dataclass(frozen=True, slots=True)
+class Mission:
+    """A validated mission, with its forest loaded."""
+
+    name: str
+    forest_path: Path
+    forest: Forest
+    inflation_m: float
+    cruise_speed_m_s: float
+    land: bool
+    start_xy_m: tuple[float, float]
+    start_yaw_enu_rad: float
+    tasks: tuple[Task, ...]
+
+
+# ----------------------------------------------------------------------------- loading
+def _field(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in TASK_KINDS or part in ("_PoseTarget", "_TrunkTarget", "str", "int"):
+            continue  # pydantic's union branch labels
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "<document>"
+
+
+def _describe(error: dict[str, Any]) -> str:
+    kind = error["type"]
+    got = "" if kind == "missing" else f" (got {error.get('input')!r})"
+    ctx = error.get("ctx") or {}
+    if kind == "extra_forbidden":
+        return "unknown key"
+    if kind == "missing":
+        return "required field is missing"
+    if kind == "union_tag_invalid":
+        return f"task kind must be one of {', '.join(TASK_KINDS)}{got}"
+    if kind == "greater_than":
+        return f"must be > {ctx.get('gt')}{got}"
+    if kind == "less_than_equal":
+        return f"must be <= {ctx.get('le')}{got}"
+    if kind == "greater_than_equal":
+        return f"must be >= {ctx.get('ge')}{got}"
+    if kind == "finite_number":
+        return f"must be a finite number{got}"
+    if kind in ("too_short", "too_long"):
+        return f"wrong number of elements: {error['msg']}{got}"
+    return f"{error['msg']}{got}"
+
+
+def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = None) -> Mission:
+    """Parse and validate a mission from TOML text; load its forest (relative to ``base_dir``).
+
+    Raises:
+        MissionFileError: the mission or its forest is invalid; the message names the file,
+            the field and the allowed values.
+    """
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionFileError(source, [("<toml>", f"not valid TOML: {exc}")]) from None
+    try:
+        model = _MissionModel.model_validate(doc)
+    except ValidationError as exc:
+        problems = [(_field(e["loc"]), _describe(dict(e))) for e in exc.errors()]
+        raise MissionFileError(source, problems) from None
+    forest_path = (base_dir or Path.cwd()) / model.forest
+    try:
+        forest = load_forest(forest_path)
+    except ForestFileError as exc:
+        raise MissionFileError(source, [("forest", str(exc))]) from None
+    except OSError as exc:
+        raise MissionFileError(source, [("forest", f"cannot read {forest_path}: {exc}")]) from None
+    tasks = tuple(_task(t) for t in model.task)
+    mission = Mission(
+        name=model.name, forest_path=forest_path, forest=forest, inflation_m=model.inflation_m,
+        cruise_speed_m_s=model.cruise_speed_m_s, land=model.land,
+        start_xy_m=(model.start.position_m[0], model.start.position_m[1]),
+        start_yaw_enu_rad=math.radians(model.start.yaw_deg), tasks=tasks)
+    problems = _check_against_forest(mission)
+    if problems:
+        raise MissionFileError(source, problems)
+    return mission
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file (its forest path is relative to the file)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MissionFileError(str(path), [("<file>", f"cannot read: {exc}")]) from None
+    return loads_mission(text, source=str(path), base_dir=path.parent)
+
+
+def _vec3(v: list[float]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _target(t: _PoseTarget | _TrunkTarget) -> Target:
+    if isinstance(t, _PoseTarget):
+        return PoseTarget(_vec3(t.position_m), math.radians(t.yaw_deg))
+    bearing = None if t.bearing_deg is None else math.radians(t.bearing_deg)
+    return TrunkTarget(t.trunk, t.distance_m, t.altitude_m, bearing)
+
+
+def _task(t: Any) -> Task:
+    if isinstance(t, _InspectTask):
+        return InspectTask(t.kind, tuple(_target(x) for x in t.targets), t.dwell_s)
+    if isinstance(t, _ScanTask):
+        return ScanTask(_vec3(t.position_m), math.radians(t.yaw_rate_deg_s), t.turns)
+    if isinstance(t, _GotoTask):
+        return GotoTask(_vec3(t.position_m), math.radians(t.yaw_deg))
+    centre = None if t.center_m is None else (float(t.center_m[0]), float(t.center_m[1]))
+    if isinstance(t, _CircleTask):
+        return OrbitTask("circle", t.trunk, centre, t.radius_m, t.speed_m_s,
+                         altitude_m=t.altitude_m, laps=t.laps)
+    return OrbitTask("helix", t.trunk, centre, t.radius_m, t.speed_m_s, z_start_m=t.z_start_m,
+                     z_end_m=t.z_end_m, pitch_m=t.pitch_m)
+
+
+def _check_against_forest(mission: Mission) -> list[tuple[str, str]]:
+    """Trunk ids exist, positions lie inside the forest bounds."""
+    problems: list[tuple[str, str]] = []
+    b = mission.forest.bounds_m
+
+    def inside(field: str, xyz: tuple[float, ...]) -> None:
+        lo_hi = (b.x_m, b.y_m, b.z_m)
+        for axis, (value, (lo, hi)) in enumerate(zip(xyz, lo_hi, strict=False)):
+            if not lo <= value <= hi:
+                problems.append((f"{field}[{axis}]",
+                                 f"must lie in the forest bounds [{lo}, {hi}] (got {value})"))
+
+    def trunk_ok(field: str, trunk: str | int) -> None:
+        try:
+            mission.forest.trunk_by_id(trunk)
+        except (KeyError, IndexError) as exc:
+            problems.append((field, str(exc).strip('"')))
+
+    inside("start.position_m", mission.start_xy_m)
+    for i, task in enumerate(mission.tasks):
+        where = f"task[{i}]"
+        if isinstance(task, InspectTask):
+            for j, target in enumerate(task.targets):
+                if isinstance(target, PoseTarget):
+                    inside(f"{where}.targets[{j}].position_m", target.pos_world_m)
+                else:
+                    trunk_ok(f"{where}.targets[{j}].trunk", target.trunk)
+        elif isinstance(task, ScanTask | GotoTask):
+            inside(f"{where}.position_m", task.pos_world_m)
+        elif task.trunk is not None:
+            trunk_ok(f"{where}.trunk", task.trunk)
+        elif task.center_xy_m is not None:
+            inside(f"{where}.center_m", task.center_xy_m)
+    return problems
+
+
+def resolve_target(forest: Forest, target: Target,
+                   previous_xy_m: tuple[float, float]) -> PoseTarget:
+    """The view pose of a target: as given, or computed from its trunk.
+
+    A trunk target sits ``distance_m`` from the trunk axis on ``bearing_rad`` (default: the
+    bearing from the trunk towards ``previous_xy_m``), at ``altitude_m``, yawed so body +x
+    points at the trunk axis.
+    """
+    if isinstance(target, PoseTarget):
+        return target
+    trunk = forest.trunk_by_id(target.trunk)
+    bearing = target.bearing_rad
+    if bearing is None:
+        bearing = math.atan2(previous_xy_m[1] - trunk.y_m, previous_xy_m[0] - trunk.x_m)
+    x = trunk.x_m + target.distance_m * math.cos(bearing)
+    y = trunk.y_m + target.distance_m * math.sin(bearing)
+    yaw = math.atan2(trunk.y_m - y, trunk.x_m - x)
+    return PoseTarget((x, y, target.altitude_m), yaw)
