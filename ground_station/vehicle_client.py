@@ -1,0 +1,198 @@
+"""The ground side's MAVLink client core: what MAVSDK does for an offboard app, as pure code.
+
+It turns telemetry frames from the vehicle into a :class:`Telemetry` snapshot (ENU, sim time)
+and builds the command and setpoint frames a mission needs: GCS heartbeat, parameter set,
+arm/disarm, take-off, land, PX4-encoded mode changes (OFFBOARD, HOLD) and
+SET_POSITION_TARGET_LOCAL_NED with type_mask 2552 (position + yaw) in LOCAL_NED. No sockets,
+no Zenoh, no clocks: the caller passes wall time in where a timeout needs it and sends the
+frames it gets back.
+
+Identity: system 245, component 190, as MAVSDK uses; the vehicle is system 1, component 1.
+Sim time is read from the vehicle's ``time_boot_ms`` (the vehicle stamps it with sim time),
+so references indexed by it are correct at any ``--speed``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from protocol.frames import (
+    ned_to_enu,
+    yaw_enu_to_ned_rad,
+    yaw_ned_to_enu_rad,
+)
+
+logger = logging.getLogger(__name__)
+
+TYPE_MASK_POSITION_YAW = 2552
+PX4_MAIN_MODE_AUTO = 4
+PX4_MAIN_MODE_OFFBOARD = 6
+PX4_SUB_MODE_AUTO_LOITER = 3
+PX4_SUB_MODE_AUTO_LAND = 6
+_BASE_MODE_CUSTOM = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+@dataclass(slots=True)
+class Telemetry:
+    """The latest vehicle telemetry, in the world ENU frame.
+
+    Attributes:
+        t_sim_s: Vehicle time of the newest timed message, s (sim time).
+        pos_world_m: Position ENU, m (from LOCAL_POSITION_NED), or None before the first.
+        vel_world_m_s: Velocity ENU, m/s.
+        yaw_enu_rad: Yaw, rad (from ATTITUDE / ATTITUDE_QUATERNION).
+        armed: From HEARTBEAT base_mode.
+        px4_main_mode / px4_sub_mode: From HEARTBEAT custom_mode (PX4 encoding).
+        landed_state: EXTENDED_SYS_STATE landed_state (MAV_LANDED_STATE).
+        last_heartbeat_wall_s: Wall time of the last vehicle heartbeat, s.
+        last_rx_wall_s: Wall time of the last frame from the vehicle, s.
+        status_texts: STATUSTEXT strings received (newest last).
+    """
+
+    t_sim_s: float = 0.0
+    pos_world_m: tuple[float, float, float] | None = None
+    vel_world_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_enu_rad: float = 0.0
+    armed: bool = False
+    px4_main_mode: int = 0
+    px4_sub_mode: int = 0
+    landed_state: int = mavlink2.MAV_LANDED_STATE_UNDEFINED
+    last_heartbeat_wall_s: float | None = None
+    last_rx_wall_s: float | None = None
+    status_texts: list[str] = field(default_factory=list)
+
+    @property
+    def in_offboard(self) -> bool:
+        """True while the vehicle reports OFFBOARD."""
+        return self.px4_main_mode == PX4_MAIN_MODE_OFFBOARD
+
+
+class VehicleClient:
+    """Encodes commands for, and decodes telemetry from, one vehicle."""
+
+    def __init__(self, target_system: int = 1, target_component: int = 1,
+                 own_system: int = 245, own_component: int = 190) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self._mav = mavlink2.MAVLink(None, srcSystem=own_system, srcComponent=own_component)
+        self._mav.robust_parsing = True
+        self._parser = mavlink2.MAVLink(None, srcSystem=own_system, srcComponent=own_component)
+        self._parser.robust_parsing = True
+        self.telemetry = Telemetry()
+        self.acks: dict[int, int] = {}
+        self.rejected_frames = 0
+
+    # ------------------------------------------------------------------ telemetry
+    def feed(self, frame: bytes, wall_s: float) -> list[mavlink2.MAVLink_message]:
+        """Decode one frame from the vehicle; update :attr:`telemetry`; return the messages."""
+        try:
+            messages = self._parser.parse_buffer(frame) or []
+        except mavlink2.MAVError as exc:
+            self.rejected_frames += 1
+            logger.debug("undecodable frame from the vehicle: %s", exc)
+            return []
+        out = []
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != self.target_system:
+                self.rejected_frames += msg.get_type() == "BAD_DATA"
+                continue
+            self._apply(msg, wall_s)
+            out.append(msg)
+        return out
+
+    def _apply(self, msg: mavlink2.MAVLink_message, wall_s: float) -> None:
+        tel = self.telemetry
+        tel.last_rx_wall_s = wall_s
+        kind = msg.get_type()
+        if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target_component:
+            tel.last_heartbeat_wall_s = wall_s
+            tel.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+            tel.px4_main_mode = (msg.custom_mode >> 16) & 0xFF
+            tel.px4_sub_mode = (msg.custom_mode >> 24) & 0xFF
+        elif kind == "LOCAL_POSITION_NED":
+            tel.t_sim_s = msg.time_boot_ms / 1000.0
+            pos = ned_to_enu((msg.x, msg.y, msg.z))
+            vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
+            tel.pos_world_m = (float(pos[0]), float(pos[1]), float(pos[2]))
+            tel.vel_world_m_s = (float(vel[0]), float(vel[1]), float(vel[2]))
+        elif kind == "ATTITUDE":
+            tel.t_sim_s = max(tel.t_sim_s, msg.time_boot_ms / 1000.0)
+            tel.yaw_enu_rad = float(yaw_ned_to_enu_rad(msg.yaw))
+        elif kind == "EXTENDED_SYS_STATE":
+            tel.landed_state = msg.landed_state
+        elif kind == "COMMAND_ACK":
+            self.acks[msg.command] = msg.result
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            tel.status_texts.append(text.rstrip("\0"))
+            logger.info("vehicle: %s", text.rstrip("\0"))
+
+    # ------------------------------------------------------------------ commands
+    def _pack(self, message: mavlink2.MAVLink_message) -> bytes:
+        return bytes(message.pack(self._mav))
+
+    def heartbeat(self) -> bytes:
+        """A GCS heartbeat (proof of life for the vehicle's GCS-loss failsafe)."""
+        return self._pack(self._mav.heartbeat_encode(
+            mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+            mavlink2.MAV_STATE_ACTIVE))
+
+    def command_long(self, command: int, *params: float) -> bytes:
+        """A COMMAND_LONG to the vehicle (missing params are 0); forgets any older ack of it."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.acks.pop(command, None)
+        return self._pack(self._mav.command_long_encode(
+            self.target_system, self.target_component, command, 0, *p))
+
+    def arm(self) -> bytes:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1)."""
+        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+    def disarm(self) -> bytes:
+        """MAV_CMD_COMPONENT_ARM_DISARM(0)."""
+        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
+    def takeoff(self) -> bytes:
+        """MAV_CMD_NAV_TAKEOFF with NaN altitude: climb to MIS_TAKEOFF_ALT (as MAVSDK does)."""
+        nan = math.nan
+        return self.command_long(mavlink2.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+
+    def land(self) -> bytes:
+        """MAV_CMD_NAV_LAND here."""
+        nan = math.nan
+        return self.command_long(mavlink2.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
+
+    def set_mode(self, main_mode: int, sub_mode: int = 0) -> bytes:
+        """MAV_CMD_DO_SET_MODE in the PX4 encoding (base_mode with CUSTOM_MODE_ENABLED)."""
+        return self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, float(_BASE_MODE_CUSTOM),
+                                 float(main_mode), float(sub_mode))
+
+    def set_mode_offboard(self) -> bytes:
+        """Switch to OFFBOARD (needs a setpoint stream first)."""
+        return self.set_mode(PX4_MAIN_MODE_OFFBOARD)
+
+    def set_mode_hold(self) -> bytes:
+        """Switch to AUTO.LOITER (hold position)."""
+        return self.set_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
+
+    def param_set(self, name: str, value: float) -> bytes:
+        """PARAM_SET of a REAL32 parameter."""
+        return self._pack(self._mav.param_set_encode(
+            self.target_system, self.target_component, name.encode(), float(value),
+            mavlink2.MAV_PARAM_TYPE_REAL32))
+
+    def setpoint(self, pos_world_m: tuple[float, float, float], yaw_enu_rad: float,
+                 t_sim_s: float) -> bytes:
+        """SET_POSITION_TARGET_LOCAL_NED, position + yaw (type_mask 2552), frame LOCAL_NED."""
+        x, y, z = pos_world_m
+        return self._pack(self._mav.set_position_target_local_ned_encode(
+            int(t_sim_s * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
+            mavlink2.MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
+            y, x, -z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_enu_to_ned_rad(yaw_enu_rad)), 0.0))
