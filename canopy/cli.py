@@ -1,7 +1,8 @@
 """The ``canopy`` command: one entry point for everything a user runs.
 
-Sub-commands: ``up`` (run the three-process stack) and ``bench`` (benchmarks). Later issues
-add ``fly``, ``mission``, ``plan``, ``scenarios``, ``train``, ``eval``, ``forest``, ``plot``.
+Sub-commands: ``up`` (run the three-process stack), ``mission send|status|abort`` (talk to
+the running stack's ground station), ``plan`` (plan a mission only), ``forest generate``
+and ``bench``.
 Exit codes: 0 success, 1 failure, 2 bad input.
 """
 
@@ -37,8 +38,8 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--duration", type=float, default=None,
                    help="run this many seconds of wall time, then shut down cleanly")
-    p.add_argument("--controller", default="hover", choices=["hover"],
-                   help="onboard controller (default hover)")
+    p.add_argument("--controller", default="pid", choices=["pid"],
+                   help="onboard controller (default pid, the classical cascaded controller)")
     p.add_argument("--no-restart", action="store_true", help="do not restart crashed children")
     p.add_argument("--restart-backoff", type=float, nargs=2, default=(0.5, 8.0),
                    metavar=("FIRST_S", "MAX_S"),
@@ -106,12 +107,131 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 2
 
 
+def _add_stack_target(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--namespace", default=DEFAULT_NAMESPACE)
+    p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
+
+
+def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("mission", help="send, watch or abort a mission on the running stack")
+    ops = p.add_subparsers(dest="op", required=True)
+    send = ops.add_parser("send", help="submit a mission file; print the plan summary")
+    send.add_argument("file", type=Path, help="mission TOML file")
+    send.add_argument("--wait", action="store_true", help="show progress until it ends")
+    send.add_argument("--timeout", type=float, default=None, help="give up after N s")
+    _add_stack_target(send)
+    for name, text in (("status", "print the mission status"), ("abort", "hold, then land")):
+        _add_stack_target(ops.add_parser(name, help=text))
+
+
+def _cmd_mission(args: argparse.Namespace) -> int:
+    from canopy.mission_cli import (
+        MissionClientError,
+        print_plan_summary,
+        progress_line,
+        request,
+        wait_for_mission,
+    )
+    from protocol.keys import Keys
+
+    keys = Keys(namespace=args.namespace, vehicle_id=args.vehicle_id)
+    try:
+        if args.op == "send":
+            if not args.file.is_file():
+                print(f"canopy mission send: no such file: {args.file}", file=sys.stderr)
+                return 2
+            reply = request(args.zenoh_endpoint, keys, "submit", path=str(args.file.resolve()))
+            if not reply["ok"]:
+                print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
+                return 2 if "invalid mission" in (reply["error"] or "") else 1
+            print(f"mission {reply['status']['mission']!r} accepted; planning")
+            if not args.wait:
+                return 0
+            status = wait_for_mission(args.zenoh_endpoint, keys, timeout_s=args.timeout)
+            if status["failure"]:
+                print(f"mission failed: {status['failure']}")
+            return 0 if status["phase"] == "completed" else 1
+        reply = request(args.zenoh_endpoint, keys, args.op)
+    except MissionClientError as exc:
+        print(f"canopy mission {args.op}: {exc}", file=sys.stderr)
+        return 1
+    status = reply["status"]
+    if args.op == "status":
+        print_plan_summary(status)
+        print(progress_line(status))
+        for event in status.get("events", [])[-5:]:
+            print(f"  {event}")
+        return 0
+    print("abort sent" if reply["ok"] else f"canopy mission abort: {reply['error']}")
+    return 0 if reply["ok"] else 1
+
+
+def _add_plan(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("plan", help="plan a mission only: plan.json and a top-view PNG")
+    p.add_argument("file", type=Path, help="mission TOML file")
+    p.add_argument("--out", type=Path, default=Path("plan"), help="output folder")
+    p.add_argument("--leg-budget", type=float, default=1.0, help="planning budget per leg, s")
+    p.add_argument("--seed", type=int, default=1, help="planner seed")
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from canopy.mission_cli import plan_to_dir
+
+    if not args.file.is_file():
+        print(f"canopy plan: no such file: {args.file}", file=sys.stderr)
+        return 2
+    return plan_to_dir(args.file, args.out, args.leg_budget, args.seed)
+
+
+def _add_forest(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("forest", help="forest files")
+    ops = p.add_subparsers(dest="op", required=True)
+    gen = ops.add_parser("generate", help="generate a random forest by rejection sampling")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--count", type=int, default=200, help="trunks wanted")
+    gen.add_argument("--size", type=float, default=20.0, help="side of the square, m")
+    gen.add_argument("--radius", type=float, nargs=2, default=(0.15, 0.25),
+                     metavar=("MIN_M", "MAX_M"), help="trunk radius range, m")
+    gen.add_argument("--min-spacing", type=float, default=1.0, help="centre spacing, m")
+    gen.add_argument("--max-spacing", type=float, default=None, help="optional, m")
+    gen.add_argument("--height", type=float, default=2.0, help="trunk height, m")
+    gen.add_argument("--clear", type=float, nargs=2, action="append", default=[],
+                     metavar=("X_M", "Y_M"),
+                     help="keep a disc around this point free of trunks (repeatable)")
+    gen.add_argument("--clear-radius", type=float, default=1.0, help="keep-clear radius, m")
+    gen.add_argument("--out", type=Path, required=True, help="forest TOML to write")
+
+
+def _cmd_forest(args: argparse.Namespace) -> int:
+    from ground_station.forest_gen import generate_forest
+    from protocol.forest import dump_forest
+
+    try:
+        forest = generate_forest(args.seed, args.count, args.size, tuple(args.radius),
+                                 args.min_spacing, args.height, args.max_spacing,
+                                 clear_xy_m=[tuple(c) for c in args.clear],
+                                 clear_radius_m=args.clear_radius)
+    except ValueError as exc:
+        print(f"canopy forest generate: {exc}", file=sys.stderr)
+        return 2
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(dump_forest(forest))
+    print(f"wrote {args.out}: {len(forest.trunks)} of {args.count} trunks placed "
+          f"({args.size:g} x {args.size:g} m, spacing >= {args.min_spacing:g} m)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``canopy`` argument parser."""
     parser = argparse.ArgumentParser(prog="canopy", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_up(sub)
+    _add_mission(sub)
+    _add_plan(sub)
+    _add_forest(sub)
     _add_bench(sub)
     return parser
 
@@ -121,5 +241,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, getattr(args, "log_level", "info").upper()),
                         format="%(asctime)s %(levelname)-7s [canopy] %(name)s: %(message)s")
-    handlers = {"up": _cmd_up, "bench": _cmd_bench}
+    handlers = {"up": _cmd_up, "mission": _cmd_mission, "plan": _cmd_plan,
+                "forest": _cmd_forest, "bench": _cmd_bench}
     return handlers[args.command](args)

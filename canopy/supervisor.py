@@ -64,7 +64,7 @@ class StackConfig:
     vehicle_id: str = "cf1"
     speed: float | None = 1.0
     forest: str | None = None
-    controller: str = "hover"
+    controller: str = "pid"
     log_level: str = "info"
     restart: bool = True
     backoff_initial_s: float = 0.5
@@ -121,7 +121,7 @@ class Supervisor:
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list[object] = []
-        self._state_sub: zenoh.Subscriber | None = None  # type: ignore[type-arg]
+        self._state_sub: zenoh.Subscriber | None = None
         self.last_state: VehicleState | None = None
         self.started_wall = 0.0
 

@@ -1,8 +1,9 @@
 """The ground-station process shell.
 
-It joins the bus, declares its liveliness token, runs the MAVLink UDP gateway for stock
-tools (:mod:`ground_station.gateway`) and watches the vehicle's state stream (latest value
-only), logging a one-line status every few seconds. The mission daemon plugs in here.
+It joins the bus, declares its liveliness token and runs, each in its own thread: the
+MAVLink UDP gateway for stock tools (:mod:`ground_station.gateway`) and the mission daemon
+(:mod:`ground_station.daemon`: mission queryable, planning worker, MAVLink flight loop). The
+main loop logs a one-line vehicle status every few seconds.
 """
 
 from __future__ import annotations
@@ -10,9 +11,11 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+from typing import Any
 
 import zenoh
 
+from ground_station.daemon import MissionDaemon
 from ground_station.gateway import GatewayConfig, MavlinkUdpGateway
 from protocol.codec import decode_vehicle_state
 from protocol.errors import ProtocolError
@@ -23,13 +26,18 @@ logger = logging.getLogger(__name__)
 
 
 class GroundStationNode:
-    """Watches the vehicle state (latest value) and logs status."""
+    """Gateway + mission daemon + status log."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, status_period_s: float = 5.0,
-                 gateway: GatewayConfig | None = None) -> None:
+                 gateway: GatewayConfig | None = None,
+                 plan_options: dict[str, Any] | None = None) -> None:
         self.keys = keys
-        self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
         self.status_period_s = status_period_s
+        self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
+        self.daemon = MissionDaemon(session, keys, plan_options)
+        self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
+                                               daemon=True)
+        self._daemon_thread.start()
         self._state_sub = session.declare_subscriber(keys.vehicle_state,
                                                      zenoh.handlers.RingChannel(1))
         self._token = session.liveliness().declare_token(keys.alive("ground_station"))
@@ -42,7 +50,10 @@ class GroundStationNode:
         self._stop.set()
 
     def close(self) -> None:
-        """Undeclare everything this node declared."""
+        """Stop the threads and undeclare everything this node declared."""
+        self.daemon.stop()
+        self._daemon_thread.join(timeout=5.0)
+        self.daemon.close()
         if self.gateway is not None:
             self.gateway.close()
         for entity in (self._token, self._state_sub):
@@ -50,7 +61,7 @@ class GroundStationNode:
                 entity.undeclare()
 
     def run(self) -> None:
-        """Log the vehicle status every ``status_period_s`` until :meth:`stop`."""
+        """Log the vehicle and mission status every ``status_period_s`` until :meth:`stop`."""
         while not self._stop.wait(self.status_period_s):
             sample = self._state_sub.try_recv()
             if sample is not None:
@@ -60,9 +71,10 @@ class GroundStationNode:
                     self.rejected_states += 1
                     logger.warning("rejected vehicle state: %s", exc)
             state = self.last_state
+            mission = self.daemon.status()
             if state is None:
-                logger.info("no vehicle state yet")
+                logger.info("no vehicle state yet; mission %s", mission["phase"])
             else:
                 x, y, z = state.pos_world_m
-                logger.info("vehicle t=%.2f s step %d pos=(%.2f, %.2f, %.2f) m stalls %d",
-                            state.t_sim_s, state.step_id, x, y, z, state.stall_count)
+                logger.info("vehicle t=%.2f s pos=(%.2f, %.2f, %.2f) m; mission %s %s",
+                            state.t_sim_s, x, y, z, mission["phase"], mission.get("label", ""))

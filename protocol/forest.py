@@ -225,8 +225,8 @@ def _validate_document(doc: Any, source: str) -> Forest:
     try:
         model = _ForestModel.model_validate(doc)
     except ValidationError as exc:
-        problems = [(_loc_to_field(e["loc"]), _describe(dict(e))) for e in exc.errors()]
-        raise ForestFileError(source, problems) from None
+        errors = [(_loc_to_field(e["loc"]), _describe(dict(e))) for e in exc.errors()]
+        raise ForestFileError(source, errors) from None
 
     problems: list[tuple[str, str]] = []
     axes = {"x": model.bounds_m.x, "y": model.bounds_m.y, "z": model.bounds_m.z}

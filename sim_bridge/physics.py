@@ -168,6 +168,7 @@ class VehicleSim:
         )
         self._max_rpm = params.max_rpm
         self.link_stats = LinkStats()
+        self._speed_before = 0.0
         self._build_world()
         self.reset()
 

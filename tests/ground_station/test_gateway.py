@@ -55,7 +55,7 @@ def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
     vehicle = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
     ground = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
     gateway = MavlinkUdpGateway(ground, keys, GatewayConfig(gcs_port=gcs_port, api_port=api_port,
-                                                            gcs_max_rate_hz=5.0))
+                                                            gcs_max_rate_hz=1.0))
     try:
         down = vehicle.declare_publisher(keys.mavlink_down)
         up = vehicle.declare_subscriber(keys.mavlink_up)
@@ -76,7 +76,7 @@ def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
             gcs_msgs.append(m.get_type())
         assert api_msgs.count("HEARTBEAT") == 1 and api_msgs.count("ATTITUDE") == 50
         assert gcs_msgs.count("HEARTBEAT") == 1
-        assert 1 <= gcs_msgs.count("ATTITUDE") <= 3  # 50 frames in a burst at ≤ 5 Hz
+        assert 1 <= gcs_msgs.count("ATTITUDE") <= 2  # 50 frames in a burst at ≤ 1 Hz
         # Tool -> vehicle: the frame arrives unchanged, one per sample.
         api.mav.command_long_send(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                   1, 0, 0, 0, 0, 0, 0)

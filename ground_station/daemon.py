@@ -1,0 +1,188 @@
+"""The mission daemon: the ground station's mission queryable, planning worker and flight loop.
+
+- ``<ns>/gs/mission`` queryable (format in :mod:`protocol.mission_api`): ``submit`` validates
+  the mission file at once (a bad file is refused with the validator's message, nothing is
+  flown), then plans it in a worker process (OMPL holds the GIL; a ``spawn`` worker, since
+  Zenoh must not be forked); ``status`` reports progress; ``abort`` holds, then lands.
+- Once planned, a :class:`~ground_station.executor.MissionExecutor` flies it through MAVLink
+  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import threading
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from ground_station.executor import FINAL_PHASES, MissionExecutor
+from ground_station.mission import Mission, MissionFileError, load_mission
+from ground_station.plan import MissionPlan, plan_mission
+from protocol.errors import ProtocolError
+from protocol.keys import Keys
+from protocol.mission_api import decode_request, encode_reply
+
+logger = logging.getLogger(__name__)
+
+LOOP_PERIOD_S = 0.002
+
+
+def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
+    """Runs in the planning process; errors come back as text (exceptions may not pickle)."""
+    try:
+        return "ok", plan_mission(mission, **options)
+    except Exception as exc:
+        return "error", f"{type(exc).__name__}: {exc}"
+
+
+def plan_summary(plan: MissionPlan) -> dict[str, Any]:
+    """What ``canopy mission send`` prints: TSP order, leg lengths, planning times."""
+    return {
+        "mission": plan.mission, "tsp": plan.tsp, "planning_s": round(plan.planning_s, 3),
+        "targets_total": plan.targets_total,
+        "legs": [{"label": leg.label, "length_m": round(leg.length_m, 3),
+                  "planning_s": round(leg.planning_s, 3), "planner": leg.planner}
+                 for leg in plan.legs],
+    }
+
+
+class MissionDaemon:
+    """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close()."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys,
+                 plan_options: dict[str, Any] | None = None) -> None:
+        self.keys = keys
+        self.plan_options = dict(plan_options or {})
+        self._queries = session.declare_queryable(keys.mission)
+        self._down = session.declare_subscriber(keys.mavlink_down)
+        self._up = session.declare_publisher(keys.mavlink_up)
+        self._stop = threading.Event()
+        self._pool: ProcessPoolExecutor | None = None
+        self._planning: Future[tuple[str, Any]] | None = None
+        self.mission: Mission | None = None
+        self.plan: MissionPlan | None = None
+        self.executor: MissionExecutor | None = None
+        self.phase = "idle"
+        self.failure: str | None = None
+        self.rejected_requests = 0
+
+    # ------------------------------------------------------------------ status
+    def status(self) -> dict[str, Any]:
+        """The status map of :mod:`protocol.mission_api`."""
+        if self.executor is not None:
+            status = self.executor.progress.to_map()
+        else:
+            status = {"phase": self.phase, "label": "", "targets_inspected": 0,
+                      "targets_total": 0, "t_sim_s": 0.0, "paused": False,
+                      "failure": self.failure, "events": []}
+        status["mission"] = self.mission.name if self.mission is not None else None
+        if self.plan is not None:
+            status["plan"] = plan_summary(self.plan)
+        return status
+
+    def _busy(self) -> bool:
+        if self._planning is not None:
+            return True
+        return self.executor is not None and self.executor.progress.phase not in FINAL_PHASES
+
+    # ------------------------------------------------------------------ requests
+    def _handle(self, query: zenoh.Query) -> None:
+        with query:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode_request(payload)
+            except ProtocolError as exc:
+                self.rejected_requests += 1
+                logger.warning("rejected mission request: %s", exc)
+                query.reply(self.keys.mission, encode_reply(False, self.status(), str(exc)))
+                return
+            op = request["op"]
+            ok, error = True, None
+            if op == "submit":
+                ok, error = self._submit(request["path"])
+            elif op == "abort":
+                if self.executor is not None and self.executor.progress.phase not in \
+                        FINAL_PHASES:
+                    self.executor.abort()
+                elif self._planning is not None:
+                    self._planning.cancel()
+                    self._planning = None
+                    self.phase, self.failure = "aborted", "aborted while planning"
+                else:
+                    ok, error = False, "no mission is running"
+            query.reply(self.keys.mission, encode_reply(ok, self.status(), error))
+
+    def _submit(self, path: str) -> tuple[bool, str | None]:
+        if self._busy():
+            return False, "a mission is already running; abort it first"
+        try:
+            mission = load_mission(Path(path))
+        except MissionFileError as exc:
+            return False, str(exc)
+        self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self.phase = "planning"
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1,
+                                             mp_context=multiprocessing.get_context("spawn"))
+        self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
+        logger.info("mission %r accepted; planning %d task(s)", mission.name, len(mission.tasks))
+        return True, None
+
+    def _collect_plan(self) -> None:
+        assert self._planning is not None
+        if not self._planning.done():
+            return
+        future, self._planning = self._planning, None
+        kind, value = future.result()
+        if kind == "error":
+            self.phase, self.failure = "failed", f"planning failed: {value}"
+            logger.error("mission %s: %s", self.mission.name if self.mission else "?",
+                         self.failure)
+            return
+        self.plan = value
+        self.executor = MissionExecutor(value)
+        logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
+                    len(value.legs))
+
+    # ------------------------------------------------------------------ loop
+    def stop(self) -> None:
+        """Make :meth:`run` return."""
+        self._stop.set()
+
+    def run(self) -> None:
+        """Serve requests and fly until :meth:`stop`."""
+        while not self._stop.is_set():
+            now = time.monotonic()
+            busy = False
+            while (query := self._queries.try_recv()) is not None:
+                self._handle(query)
+            executor = self.executor
+            while (sample := self._down.try_recv()) is not None:
+                busy = True
+                if executor is not None:
+                    executor.on_frame(sample.payload.to_bytes(), now)
+                    for frame in executor.tick(now):
+                        self._up.put(frame)
+            if self._planning is not None:
+                self._collect_plan()
+            if executor is not None:
+                for frame in executor.tick(now):
+                    self._up.put(frame)
+            if not busy:
+                time.sleep(LOOP_PERIOD_S)
+
+    def close(self) -> None:
+        """Undeclare everything and stop the planning worker."""
+        self._stop.set()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+        for entity in (self._queries, self._down, self._up):
+            try:
+                entity.undeclare()
+            except zenoh.ZError:
+                logger.debug("undeclare failed", exc_info=True)

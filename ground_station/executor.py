@@ -1,0 +1,281 @@
+"""The mission executor: flies a :class:`~ground_station.plan.MissionPlan` through MAVLink.
+
+A pure state machine, driven like MAVSDK drives an offboard app: the caller feeds it the
+vehicle's frames (:meth:`MissionExecutor.on_frame`) and calls :meth:`MissionExecutor.tick`
+often (on every frame and at least at 20 Hz of wall time); both take the wall time as an
+argument, and every frame to send comes back as bytes.
+
+Phases: ``waiting`` (for telemetry) → ``arming`` (sets MIS_TAKEOFF_ALT, arms) →
+``taking_off`` → ``starting_offboard`` (streams the first setpoint for 0.5 s of sim time,
+then asks for OFFBOARD) → ``following`` (the reference of :mod:`ground_station.reference`,
+indexed by the sim time read from telemetry; a setpoint for every new telemetry sample and
+at least every 50 ms of wall time) → ``landing`` → ``completed``. ``abort`` → hold, then land
+→ ``aborted``. Failures (``failed``) say why: arming refused, the vehicle disarmed or
+crashed in the air, the link never came.
+
+Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
+reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
+streaming, so the vehicle holds; when telemetry returns the mission resumes, re-entering
+OFFBOARD if the vehicle left it meanwhile.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+from ground_station.plan import MissionPlan, build_segments
+from ground_station.reference import ReferenceFollower, ReferenceSample
+from ground_station.vehicle_client import VehicleClient
+
+logger = logging.getLogger(__name__)
+
+SETPOINT_PERIOD_WALL_S = 0.05
+GCS_HEARTBEAT_PERIOD_S = 1.0
+COMMAND_RETRY_S = 0.5
+OFFBOARD_PRESTREAM_SIM_S = 0.6
+TAKEOFF_REACHED_M = 0.1
+
+ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
+                 "landing", "aborting")
+FINAL_PHASES = ("completed", "aborted", "failed")
+
+
+@dataclass(slots=True)
+class Progress:
+    """What the mission daemon reports (``canopy mission status``)."""
+
+    phase: str = "waiting"
+    label: str = ""
+    segment: int = 0
+    segments_total: int = 0
+    targets_inspected: int = 0
+    targets_total: int = 0
+    t_sim_s: float = 0.0
+    paused: bool = False
+    failure: str | None = None
+    events: list[str] = field(default_factory=list)
+
+    def to_map(self) -> dict[str, Any]:
+        """A plain dict (msgpack/JSON)."""
+        return {"phase": self.phase, "label": self.label, "segment": self.segment,
+                "segments_total": self.segments_total,
+                "targets_inspected": self.targets_inspected,
+                "targets_total": self.targets_total, "t_sim_s": self.t_sim_s,
+                "paused": self.paused, "failure": self.failure, "events": self.events[-20:]}
+
+
+class MissionExecutor:
+    """Flies one plan. Not thread-safe: call from one loop."""
+
+    def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
+                 telemetry_timeout_s: float = 1.0) -> None:
+        self.plan = plan
+        self.client = client if client is not None else VehicleClient()
+        self.telemetry_timeout_s = telemetry_timeout_s
+        self.segments = build_segments(plan)
+        self.follower = ReferenceFollower(self.segments)
+        self._gated = {i for i, s in enumerate(self.segments) if s.release is not None}
+        self.progress = Progress(segments_total=len(self.segments),
+                                 targets_total=plan.targets_total)
+        self._last_command_wall: float | None = None
+        self._last_heartbeat_wall: float | None = None
+        self._last_setpoint_wall: float | None = None
+        self._last_setpoint: ReferenceSample | None = None
+        self._telemetry_t_at_send = -1.0
+        self._offboard_stream_from: float | None = None
+        self._was_armed = False
+        self._saw_airborne = False
+
+    # ------------------------------------------------------------------ inputs
+    def on_frame(self, frame: bytes, wall_s: float) -> None:
+        """One MAVLink frame from the vehicle."""
+        self.client.feed(frame, wall_s)
+
+    def abort(self, reason: str = "operator abort") -> None:
+        """Hold, then land; the mission ends ``aborted``."""
+        if self.progress.phase in FINAL_PHASES:
+            return
+        self._event(f"abort: {reason}")
+        self.progress.phase = "aborting"
+        self._last_command_wall = None
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, text: str) -> None:
+        logger.info("mission %s: %s", self.plan.mission, text)
+        self.progress.events.append(text)
+
+    def _fail(self, why: str) -> None:
+        self.progress.phase = "failed"
+        self.progress.failure = why
+        self._event(f"failed: {why}")
+
+    def _retry_due(self, wall_s: float) -> bool:
+        if self._last_command_wall is None or wall_s - self._last_command_wall >= COMMAND_RETRY_S:
+            self._last_command_wall = wall_s
+            return True
+        return False
+
+    def _setpoint(self, sample: ReferenceSample, wall_s: float) -> bytes:
+        self._last_setpoint = sample
+        self._last_setpoint_wall = wall_s
+        self._telemetry_t_at_send = self.client.telemetry.t_sim_s
+        return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
+                                    self.client.telemetry.t_sim_s)
+
+    def _first_sample(self) -> ReferenceSample:
+        pos, yaw = self.segments[0].start
+        return ReferenceSample((float(pos[0]), float(pos[1]), float(pos[2])), float(yaw), 0,
+                               self.segments[0].label, False, False)
+
+    # ------------------------------------------------------------------ the machine
+    def tick(self, wall_s: float) -> list[bytes]:
+        """Advance the mission; return the frames to send to the vehicle."""
+        out: list[bytes] = []
+        tel = self.client.telemetry
+        prog = self.progress
+        if self._last_heartbeat_wall is None or \
+                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S:
+            self._last_heartbeat_wall = wall_s
+            out.append(self.client.heartbeat())
+        if prog.phase in FINAL_PHASES:
+            return out
+        linked = tel.last_rx_wall_s is not None and \
+            wall_s - tel.last_rx_wall_s <= self.telemetry_timeout_s
+        if prog.phase != "waiting" and linked == prog.paused:
+            prog.paused = not linked
+            self._event("telemetry lost: pausing (vehicle holds)" if prog.paused
+                        else "telemetry back: resuming")
+        prog.t_sim_s = tel.t_sim_s
+        if tel.armed:
+            self._was_armed = True
+            if tel.pos_world_m is not None and tel.pos_world_m[2] > 0.3:
+                self._saw_airborne = True
+        crashed = any("crash" in t.lower() for t in tel.status_texts)
+        if crashed and prog.phase not in ("waiting", "arming"):
+            self._fail("the vehicle reported a crash")
+            return out
+        if prog.paused:
+            streaming = prog.phase in ("starting_offboard", "following")
+            due = wall_s - (self._last_setpoint_wall or 0.0) >= SETPOINT_PERIOD_WALL_S
+            if self._last_setpoint is not None and streaming and due:
+                out.append(self._setpoint(self._last_setpoint, wall_s))
+            return out
+        handler = getattr(self, f"_phase_{prog.phase}")
+        out += handler(wall_s)
+        return out
+
+    def _phase_waiting(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if tel.pos_world_m is None or tel.last_heartbeat_wall_s is None:
+            return []
+        self._event("vehicle linked; arming")
+        self.progress.phase = "arming"
+        self._last_command_wall = None
+        return [self.client.param_set("MIS_TAKEOFF_ALT", self.plan.takeoff_alt_m)]
+
+    def _phase_arming(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if tel.armed:
+            self._event("armed; taking off")
+            self.progress.phase = "taking_off"
+            self._last_command_wall = wall_s
+            return [self.client.takeoff()]
+        ack = self.client.acks.get(400)
+        if ack is not None and ack != 0:
+            texts = "; ".join(tel.status_texts[-2:])
+            self._fail(f"arming refused (MAV_RESULT {ack}){': ' + texts if texts else ''}")
+            return []
+        return [self.client.arm()] if self._retry_due(wall_s) else []
+
+    def _phase_taking_off(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if not tel.armed:
+            self._fail("the vehicle disarmed during take-off")
+            return []
+        assert tel.pos_world_m is not None
+        if tel.pos_world_m[2] >= self.plan.takeoff_alt_m - TAKEOFF_REACHED_M:
+            self._event("take-off altitude reached; starting offboard")
+            self.progress.phase = "starting_offboard"
+            self._offboard_stream_from = tel.t_sim_s
+            self._last_command_wall = None
+            return [self._setpoint(self._first_sample(), wall_s)]
+        ack = self.client.acks.get(22)
+        if ack is not None and ack != 0:
+            self._fail(f"take-off refused (MAV_RESULT {ack})")
+            return []
+        if ack is None and self._retry_due(wall_s):
+            return [self.client.takeoff()]
+        return []
+
+    def _stream(self, sample: ReferenceSample, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if tel.t_sim_s != self._telemetry_t_at_send or self._last_setpoint_wall is None or \
+                wall_s - self._last_setpoint_wall >= SETPOINT_PERIOD_WALL_S:
+            return [self._setpoint(sample, wall_s)]
+        return []
+
+    def _phase_starting_offboard(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        out = self._stream(self._first_sample(), wall_s)
+        if tel.in_offboard:
+            self._event("offboard: following the reference")
+            self.progress.phase = "following"
+            return out
+        if not tel.armed:
+            self._fail("the vehicle disarmed before offboard")
+            return out
+        assert self._offboard_stream_from is not None
+        if tel.t_sim_s - self._offboard_stream_from >= OFFBOARD_PRESTREAM_SIM_S and \
+                self._retry_due(wall_s):
+            out.append(self.client.set_mode_offboard())
+        return out
+
+    def _phase_following(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        prog = self.progress
+        if not tel.armed:
+            self._fail("the vehicle disarmed in flight")
+            return []
+        assert tel.pos_world_m is not None
+        sample = self.follower.update(tel.t_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
+        prog.segment = sample.segment_index
+        prog.label = sample.label
+        prog.targets_inspected = sum(1 for i in self.follower.released if i in self._gated)
+        out = self._stream(sample, wall_s)
+        if sample.done:
+            self._event("reference complete")
+            if self.plan.land:
+                prog.phase = "landing"
+                self._last_command_wall = wall_s
+                out.append(self.client.land())
+            else:
+                prog.phase = "completed"
+            return out
+        if not tel.in_offboard and self._retry_due(wall_s):
+            # A failsafe (e.g. setpoint loss at a scheduling hiccup) put the vehicle in hold.
+            self._event("vehicle left offboard; re-entering")
+            out.append(self.client.set_mode_offboard())
+        return out
+
+    def _phase_landing(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if not tel.armed:
+            aborted = self.progress.failure is None and any(
+                e.startswith("abort") for e in self.progress.events)
+            self.progress.phase = "aborted" if aborted else "completed"
+            self._event("landed and disarmed")
+            return []
+        if self.client.acks.get(21) is None and self._retry_due(wall_s):
+            return [self.client.land()]
+        return []
+
+    def _phase_aborting(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if not tel.armed:
+            self.progress.phase = "aborted"
+            return []
+        self.progress.phase = "landing"
+        self._last_command_wall = wall_s
+        return [self.client.set_mode_hold(), self.client.land()]

@@ -1,0 +1,256 @@
+"""Mission planning: a validated mission -> TSP order, collision-free legs, reference segments.
+
+:func:`plan_mission` is pure and picklable end to end (it runs in a worker process because
+OMPL holds the GIL): it resolves every target against the forest, orders ``inspect``
+targets with the TSP solver (:mod:`ground_station.tsp`), plans each leg with OMPL
+(:mod:`ground_station.rrt`) and returns a :class:`MissionPlan` of plain arrays. A leg that
+cannot be planned raises :class:`~ground_station.rrt.PlanningError` naming it: nothing is
+flown. :func:`build_segments` turns the plan into the time-indexed reference segments of
+:mod:`ground_station.reference` (closures, built in the process that flies them), and
+:func:`plan_to_json` into ``plan.json``.
+
+The flight: take off at the start to ``takeoff_alt_m`` (the autopilot's take-off), then per
+task a leg to its first pose followed by the task's behaviour, and at the end (``land``) a
+leg back above the start; the landing itself is the autopilot's.
+
+Frames and units: world ENU, m, s, rad.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ground_station import reference as ref
+from ground_station.mission import (
+    GotoTask,
+    InspectTask,
+    Mission,
+    OrbitTask,
+    PoseTarget,
+    ScanTask,
+    resolve_target,
+)
+from ground_station.rrt import DEFAULT_PLANNER, PlannedPath, plan_path
+from ground_station.tsp import solve
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_TAKEOFF_ALT_M = 1.0
+DEFAULT_LEG_BUDGET_S = 1.0
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Leg:
+    """A planned navigation leg (world ENU) and what follows it.
+
+    Attributes:
+        task: Index of the task the leg belongs to (``-1`` for the return to start).
+        label: Progress text (e.g. ``"task 0 inspect: target 2/8"``).
+        waypoints_m: (N, 3) polyline, m; consecutive points < 2.5 m apart.
+        yaw_rad: (N,) heading along it, rad (unwrapped).
+        length_m: Polyline length, m.
+        planning_s: Wall time spent planning it, s.
+        planner: The planner that produced it (``"direct"`` if the segment was free).
+        after: What the vehicle does at the end: ``("hold", pos(3), yaw, dwell_s)``,
+            ``("scan", pos(3), yaw, rate_rad_s, turns)``, ``("orbit", centre(2), radius,
+            z_start, z_end, turns, speed, bearing)``, ``("turn", pos(3), yaw)`` or ``None``.
+    """
+
+    task: int
+    label: str
+    waypoints_m: FloatArray
+    yaw_rad: FloatArray
+    length_m: float
+    planning_s: float
+    planner: str
+    after: tuple[Any, ...] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class MissionPlan:
+    """Everything planned before take-off (plain data: picklable, JSON-able)."""
+
+    mission: str
+    inflation_m: float
+    cruise_speed_m_s: float
+    takeoff_alt_m: float
+    start_m: tuple[float, float, float]
+    start_yaw_rad: float
+    tsp: dict[str, Any] | None
+    legs: tuple[Leg, ...]
+    land: bool
+    planning_s: float
+    targets_total: int
+    target_labels: tuple[str, ...] = field(default=())
+
+
+def _leg(forest_mission: Mission, start: FloatArray, goal: FloatArray, *, label: str,
+         task: int, goal_yaw: float, start_yaw: float, budget_s: float, planner: str,
+         seed: int, after: tuple[Any, ...] | None) -> Leg:
+    path: PlannedPath = plan_path(
+        forest_mission.forest, start, goal, inflation_m=forest_mission.inflation_m,
+        time_budget_s=budget_s, planner=planner, seed=seed, goal_yaw_rad=goal_yaw,
+        start_yaw_rad=start_yaw, query=label)
+    return Leg(task=task, label=label, waypoints_m=np.asarray(path.waypoints_m, dtype=float),
+               yaw_rad=np.asarray(path.yaw_rad, dtype=float), length_m=float(path.length_m),
+               planning_s=float(path.planning_s), planner=path.planner, after=after)
+
+
+def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT_M,
+                 leg_budget_s: float = DEFAULT_LEG_BUDGET_S, planner: str = DEFAULT_PLANNER,
+                 seed: int = 1) -> MissionPlan:
+    """Plan the whole mission (TSP + every leg) before take-off.
+
+    Raises:
+        ground_station.rrt.PlanningError: a leg could not be planned (named in the message).
+    """
+    started = time.perf_counter()
+    start = np.array([mission.start_xy_m[0], mission.start_xy_m[1], takeoff_alt_m])
+    pos, yaw = start.copy(), mission.start_yaw_enu_rad
+    legs: list[Leg] = []
+    tsp_info: dict[str, Any] | None = None
+    labels: list[str] = []
+
+    def go(goal: FloatArray, goal_yaw: float, label: str, task: int,
+           after: tuple[Any, ...] | None) -> None:
+        nonlocal pos, yaw
+        legs.append(_leg(mission, pos, goal, label=label, task=task, goal_yaw=goal_yaw,
+                         start_yaw=yaw, after=after, budget_s=leg_budget_s, planner=planner,
+                         seed=seed))
+        pos, yaw = goal.copy(), goal_yaw
+
+    for i, task in enumerate(mission.tasks):
+        if isinstance(task, InspectTask):
+            poses = [resolve_target(mission.forest, t, (float(pos[0]), float(pos[1])))
+                     for t in task.targets]
+            order: tuple[int, ...] = tuple(range(len(poses)))
+            if task.kind == "inspect" and len(poses) > 1:
+                tour = solve(np.array([p.pos_world_m[:2] for p in poses]), pos[:2])
+                order = tuple(int(k) for k in tour.order)
+                info = {"order": list(order), "length_m": float(tour.length_m),
+                        "exact": bool(tour.exact), "method": tour.method}
+                tsp_info = info if tsp_info is None else tsp_info
+            for n, k in enumerate(order, start=1):
+                target: PoseTarget = poses[k]
+                goal = np.array(target.pos_world_m)
+                label = f"task {i} {task.kind}: target {n}/{len(order)}"
+                labels.append(label)
+                go(goal, target.yaw_enu_rad, label, i,
+                   ("hold", tuple(goal), target.yaw_enu_rad, task.dwell_s))
+        elif isinstance(task, ScanTask):
+            goal = np.array(task.pos_world_m)
+            go(goal, yaw, f"task {i} scan", i,
+               ("scan", tuple(goal), yaw, task.yaw_rate_rad_s, task.turns))
+        elif isinstance(task, GotoTask):
+            goal = np.array(task.pos_world_m)
+            go(goal, task.yaw_enu_rad, f"task {i} goto", i, ("turn", tuple(goal),
+                                                           task.yaw_enu_rad))
+        elif isinstance(task, OrbitTask):
+            if task.trunk is not None:
+                trunk = mission.forest.trunk_by_id(task.trunk)
+                centre = (trunk.x_m, trunk.y_m)
+            else:
+                assert task.center_xy_m is not None
+                centre = task.center_xy_m
+            bearing = math.atan2(pos[1] - centre[1], pos[0] - centre[0])
+            if task.kind == "circle":
+                assert task.altitude_m is not None and task.laps is not None
+                z0, z1, turns = task.altitude_m, task.altitude_m, task.laps
+            else:
+                assert task.z_start_m is not None and task.z_end_m is not None
+                assert task.pitch_m is not None
+                z0, z1 = task.z_start_m, task.z_end_m
+                turns = max(abs(z1 - z0) / task.pitch_m, 1e-3)
+            entry = np.array([centre[0] + task.radius_m * math.cos(bearing),
+                              centre[1] + task.radius_m * math.sin(bearing), z0])
+            go(entry, bearing + math.pi, f"task {i} {task.kind}", i,
+               ("orbit", centre, task.radius_m, z0, z1, turns, task.speed_m_s, bearing))
+            # After the orbit the vehicle is where the curve ends.
+            theta = bearing + 2 * math.pi * turns
+            pos = np.array([centre[0] + task.radius_m * math.cos(theta),
+                            centre[1] + task.radius_m * math.sin(theta), z1])
+            yaw = theta + math.pi
+    if mission.land:
+        go(start, yaw, "return to start", -1, None)
+    return MissionPlan(
+        mission=mission.name, inflation_m=mission.inflation_m,
+        cruise_speed_m_s=mission.cruise_speed_m_s, takeoff_alt_m=takeoff_alt_m,
+        start_m=(float(start[0]), float(start[1]), float(start[2])),
+        start_yaw_rad=mission.start_yaw_enu_rad, tsp=tsp_info, legs=tuple(legs),
+        land=mission.land, planning_s=time.perf_counter() - started,
+        targets_total=len(labels), target_labels=tuple(labels))
+
+
+def build_segments(plan: MissionPlan,
+                   yaw_rate_rad_s: float = ref.DEFAULT_YAW_RATE_RAD_S) -> list[ref.Segment]:
+    """The reference segments of a plan, in flight order (each ends where the next starts).
+
+    Wherever a segment would start at another heading than the previous one ended with
+    (a leg's heading along its path, a view pose's yaw, an orbit's +x-at-the-axis), a turn in
+    place at the yaw-rate limit is inserted, so the reference is continuous in pose.
+    """
+    segments: list[ref.Segment] = []
+
+    def append(segment: ref.Segment) -> None:
+        if segments:
+            end_pos, end_yaw = segments[-1].end
+            start_yaw = segment.start[1]
+            delta = math.remainder(start_yaw - end_yaw, 2 * math.pi)
+            if abs(delta) > 1e-9:
+                segments.append(ref.turn_segment(end_pos, end_yaw, end_yaw + delta,
+                                                 yaw_rate_rad_s=yaw_rate_rad_s,
+                                                 label=segment.label))
+        segments.append(segment)
+
+    first = np.array(plan.start_m)
+    segments.append(ref.hold_segment(first, plan.start_yaw_rad, 0.5, release=None,
+                                     label="take-off hover"))
+    for leg in plan.legs:
+        if len(leg.waypoints_m) >= 2 and leg.length_m > 1e-6:
+            append(ref.path_segment(leg.waypoints_m, leg.yaw_rad,
+                                    speed_m_s=plan.cruise_speed_m_s,
+                                    yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+        after = leg.after
+        if after is None:
+            continue
+        kind = after[0]
+        if kind == "hold":
+            append(ref.hold_segment(np.array(after[1]), after[2], after[3], release="hold",
+                                    label=leg.label))
+        elif kind == "turn":
+            append(ref.hold_segment(np.array(after[1]), after[2], 0.0, release=None,
+                                    label=leg.label))
+        elif kind == "scan":
+            append(ref.scan_segment(np.array(after[1]), after[2], yaw_rate_rad_s=after[3],
+                                    turns=after[4], max_yaw_rate_rad_s=yaw_rate_rad_s,
+                                    label=leg.label))
+        elif kind == "orbit":
+            centre, radius, z0, z1, turns, orbit_speed, bearing = after[1:]
+            append(ref.orbit_segment(centre, radius, z_start_m=z0, z_end_m=z1, turns=turns,
+                                     speed_m_s=orbit_speed, start_bearing_rad=bearing,
+                                     yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+    return segments
+
+
+def plan_to_json(plan: MissionPlan) -> dict[str, Any]:
+    """``plan.json`` as the ground-station issue specifies (ENU world metres, degrees)."""
+    return {
+        "mission": plan.mission,
+        "inflation_m": plan.inflation_m,
+        "tsp": plan.tsp,
+        "legs": [{"task": leg.task, "label": leg.label,
+                  "waypoints_m": leg.waypoints_m.round(4).tolist(),
+                  "yaw_deg": np.degrees(leg.yaw_rad).round(3).tolist(),
+                  "length_m": round(leg.length_m, 4), "planning_s": round(leg.planning_s, 4),
+                  "planner": leg.planner} for leg in plan.legs],
+        "planning_s": round(plan.planning_s, 4),
+    }

@@ -1,0 +1,86 @@
+"""Mission planning end to end (pure): TSP order, clear legs, continuous reference."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ground_station import reference as ref
+from ground_station.forest_gen import generate_forest
+from ground_station.mission import load_mission
+from ground_station.plan import build_segments, plan_mission, plan_to_json
+from ground_station.rrt import InflatedTrunks, path_is_free
+from protocol.forest import dump_forest
+
+MISSION = """
+name = "four-targets"
+forest = "forest.toml"
+[start]
+position_m = [1.0, 1.0]
+[[task]]
+kind = "inspect"
+dwell_s = 1.0
+targets = [{ position_m = [8.0, 2.0, 1.0], yaw_deg = 0.0 },
+           { position_m = [8.0, 8.0, 1.2], yaw_deg = 90.0 },
+           { position_m = [2.0, 8.0, 0.8], yaw_deg = 180.0 },
+           { trunk = 0, altitude_m = 1.0 }]
+[[task]]
+kind = "circle"
+trunk = 1
+altitude_m = 1.0
+"""
+
+
+@pytest.fixture(scope="module")
+def mission_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("mission")
+    clear = [(1.0, 1.0), (8.0, 2.0), (8.0, 8.0), (2.0, 8.0)]
+    forest = generate_forest(3, 50, 10.0, (0.15, 0.25), 1.0, clear_xy_m=clear,
+                             clear_radius_m=0.9)
+    (folder / "forest.toml").write_text(dump_forest(forest))
+    (folder / "m.toml").write_text(MISSION)
+    return folder / "m.toml"
+
+
+def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
+        mission_file: Path) -> None:
+    mission = load_mission(mission_file)
+    sut = plan_mission(mission, leg_budget_s=0.5, seed=2)
+    assert sut.targets_total == 4
+    assert sut.tsp is not None and sorted(sut.tsp["order"]) == [0, 1, 2, 3]
+    assert sut.tsp["exact"] is True
+    trunks = InflatedTrunks.from_forest(mission.forest, mission.inflation_m * 0.999)
+    for leg in sut.legs:
+        assert path_is_free(leg.waypoints_m, trunks), leg.label
+        steps = np.linalg.norm(np.diff(leg.waypoints_m, axis=0), axis=1)
+        assert np.all(steps < 2.5), leg.label
+    # Consecutive legs are joined end to start, and the last one returns above the start.
+    for a, b in zip(sut.legs, sut.legs[1:], strict=False):
+        if a.after is None or a.after[0] != "orbit":
+            assert np.allclose(a.waypoints_m[-1], b.waypoints_m[0])
+    assert np.allclose(sut.legs[-1].waypoints_m[-1], [1.0, 1.0, sut.takeoff_alt_m])
+    segments = build_segments(sut)
+    assert ref.concatenate_check(segments, tol_m=1e-6) == []
+    kinds = [s.kind for s in segments]
+    assert sum(s.release == "hold" for s in segments) == 4
+    assert kinds.count("orbit") == 1 and kinds[0] == "hold"
+    doc = plan_to_json(sut)
+    assert set(doc) == {"mission", "inflation_m", "tsp", "legs", "planning_s"}
+    assert doc["legs"][0]["waypoints_m"][0] == [1.0, 1.0, 1.0]
+    assert all(set(leg) >= {"task", "waypoints_m", "yaw_deg", "length_m", "planning_s"}
+               for leg in doc["legs"])
+
+
+def test_that_the_trunk_target_faces_its_trunk(mission_file: Path) -> None:
+    mission = load_mission(mission_file)
+    sut = plan_mission(mission, leg_budget_s=0.5, seed=2)
+    trunk = mission.forest.trunks[0]
+    holds = [leg.after for leg in sut.legs if leg.after and leg.after[0] == "hold"]
+    near = [h for h in holds if math.dist(h[1][:2], (trunk.x_m, trunk.y_m)) < 1.01]
+    assert len(near) == 1
+    (_, pos, yaw, _dwell) = near[0]
+    bearing_to_trunk = math.atan2(trunk.y_m - pos[1], trunk.x_m - pos[0])
+    assert abs(math.remainder(yaw - bearing_to_trunk, 2 * math.pi)) < 1e-9
