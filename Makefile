@@ -15,6 +15,9 @@ $(STAMP): pyproject.toml
 
 $(DEVSTAMP): $(STAMP) pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
+	# MAVProxy's full dependency set is ~1 GB (vtk, opencv, wxPython); its console needs only
+	# pymavlink, pyserial and pexpect, installed above.
+	$(PY) -m pip install -q --no-deps mavproxy==1.8.75
 	touch $(DEVSTAMP)
 
 demo: $(STAMP)

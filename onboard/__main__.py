@@ -1,12 +1,25 @@
-"""``python -m onboard``: the autopilot process (MAVLink system 1 on the vehicle side)."""
+"""``python -m onboard``: the autopilot process (MAVLink system 1, component 1).
+
+Runs the autopilot state machine with the selected controller in lockstep with the sim and
+serves MAVLink on ``mavlink/up`` / ``mavlink/down``. ``--param NAME=VALUE`` sets any MAVLink
+parameter at start-up (e.g. ``COM_DL_LOSS_T=0`` to turn the GCS-loss failsafe off, or longer
+timeouts when the sim runs faster than real time: they count sim time).
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
 
-from onboard.node import OnboardNode, hover_controller
+from onboard.autopilot import Autopilot
+from onboard.controllers.base import Controller
+from onboard.controllers.pid import CascadedPidController
+from onboard.mavlink_endpoint import EndpointConfig, MavlinkEndpoint, signing_key_from_passphrase
+from onboard.node import OnboardNode
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
@@ -19,7 +32,24 @@ from protocol.session import open_session
 
 logger = logging.getLogger("onboard")
 
-CONTROLLERS = {"hover": hover_controller}
+
+def _pid() -> tuple[Controller, Controller | None]:
+    """The classical cascaded controller alone (it is its own fallback: faults → LAND)."""
+    return CascadedPidController(), None
+
+
+CONTROLLERS: dict[str, Callable[[], tuple[Controller, Controller | None]]] = {"pid": _pid}
+"""``--controller`` name → factory of (primary, fallback) controllers."""
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a number") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,8 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--controller",
         choices=sorted(CONTROLLERS),
-        default="hover",
-        help="onboard controller (default hover)",
+        default="pid",
+        help="onboard controller (default pid, the classical cascaded controller)",
     )
     parser.add_argument(
         "--answer-delay",
@@ -38,26 +68,87 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="artificial delay before each motor command, s (testing)",
     )
+    parser.add_argument(
+        "--origin",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("LAT_DEG", "LON_DEG", "ALT_M"),
+        help="geodetic origin of the world frame (default 47.397742 8.545594 488.0)",
+    )
+    parser.add_argument(
+        "--signing-key-file",
+        type=Path,
+        default=None,
+        help="file holding a MAVLink 2 signing passphrase (key = SHA-256 of it, as MAVProxy); "
+        "unsigned or wrongly signed input is then dropped",
+    )
+    parser.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a MAVLink parameter at start-up (repeatable)",
+    )
+    parser.add_argument(
+        "--no-world-geofence",
+        action="store_true",
+        help="keep the default geofence instead of the sim world's bounds",
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the onboard process until SIGTERM/SIGINT."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     setup_logging(args.log_level, "onboard")
     die_with_supervisor()
     keys = keys_from_args(args)
+    config_kw: dict[str, object] = {}
+    if args.origin is not None:
+        lat, lon, alt = args.origin
+        config_kw.update(origin_lat_deg=lat, origin_lon_deg=lon, origin_alt_m=alt)
+    if args.signing_key_file is not None:
+        try:
+            passphrase = args.signing_key_file.read_text().strip()
+        except OSError as exc:
+            parser.error(f"cannot read --signing-key-file: {exc}")
+        config_kw["signing_key"] = signing_key_from_passphrase(passphrase)
+    primary, fallback = CONTROLLERS[args.controller]()
+    autopilot = Autopilot(primary, fallback)
+    pids = [c for c in (primary, fallback) if isinstance(c, CascadedPidController)]
+    endpoint = MavlinkEndpoint(
+        autopilot, EndpointConfig(**config_kw), pid_controllers=pids, t_wall_s=time.time()  # type: ignore[arg-type]
+    )
+    for name, value in args.param:
+        try:
+            endpoint.set_param(name, value)
+        except (KeyError, ValueError) as exc:
+            parser.error(f"--param {name}={value}: {exc}")
     session = open_session(zenoh_config_from_args(args))
     try:
         node = OnboardNode(
-            session, keys, CONTROLLERS[args.controller], answer_delay_s=args.answer_delay
+            session,
+            keys,
+            autopilot,
+            endpoint,
+            answer_delay_s=args.answer_delay,
+            geofence_from_world=not args.no_world_geofence,
         )
         install_stop_handlers(node.stop)
-        logger.info("onboard up: vehicle %s, controller %s", keys.vehicle_id, args.controller)
+        logger.info(
+            "onboard up: vehicle %s, controller %s, signing %s",
+            keys.vehicle_id, args.controller, "on" if "signing_key" in config_kw else "off",
+        )
         node.run()
         node.close()
+        st = endpoint.stats
         logger.info(
-            "onboard stopped: %d states answered, %d rejected", node.answered, node.rejected_states
+            "onboard stopped: %d states answered, %d rejected; MAVLink %d frames in "
+            "(%d dropped), %d out",
+            node.answered, node.rejected_states, st.received, st.dropped, node.frames_sent,
         )
     finally:
         session.close()

@@ -1,4 +1,4 @@
-"""The onboard process shell: answers valid states, counts and drops garbage."""
+"""The onboard process shell: answers valid states, counts and drops garbage, serves MAVLink."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ import time
 import msgpack
 import numpy as np
 
-from onboard.node import OnboardNode, hover_controller
+from onboard.autopilot import Autopilot
+from onboard.controllers.pid import CascadedPidController
+from onboard.node import OnboardNode
 from protocol.codec import decode_motor_command, encode
 from protocol.keys import Keys
 from protocol.messages import VehicleState
@@ -33,7 +35,8 @@ def test_that_garbage_states_are_counted_and_valid_ones_answered(
     keys = Keys(namespace=namespace)
     node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
     test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
-    node = OnboardNode(node_session, keys, hover_controller)
+    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
+                       geofence_from_world=False)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:
@@ -57,7 +60,7 @@ def test_that_garbage_states_are_counted_and_valid_ones_answered(
             states.put(encode(_state(step)))
         answers = [decode_motor_command(motors.recv().payload.to_bytes()) for _ in range(5)]
         assert [a.step_id for a in answers] == [0, 1, 2, 3, 4]
-        assert all(a.motor_rpm == hover_controller(_state(0)) for a in answers)
+        assert all(a.motor_rpm == (0.0, 0.0, 0.0, 0.0) for a in answers)  # disarmed
         assert node.rejected_states == 5 * len(garbage)
         assert thread.is_alive()
         motors.undeclare()
@@ -69,3 +72,64 @@ def test_that_garbage_states_are_counted_and_valid_ones_answered(
         test_session.close()
         node_session.close()
     assert not thread.is_alive()
+
+
+def test_that_mavlink_flows_both_ways_and_the_heartbeat_needs_no_state(
+    zenoh_endpoint: str, namespace: str
+) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    keys = Keys(namespace=namespace)
+    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
+                       geofence_from_world=False)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    try:
+        down = test_session.declare_subscriber(keys.mavlink_down)
+        up = test_session.declare_publisher(keys.mavlink_up)
+        first = gcs.decode(bytearray(down.recv().payload.to_bytes()))  # no state sent at all
+        assert first.get_type() == "HEARTBEAT" and first.autopilot == 12
+        deadline = time.monotonic() + 5
+        while not up.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        up.put(b"\xfd garbage")
+        up.put(gcs.command_long_encode(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
+        deadline = time.monotonic() + 5
+        ack = None
+        while ack is None and time.monotonic() < deadline:
+            sample = down.try_recv()
+            if sample is None:
+                time.sleep(0.01)
+                continue
+            msg = gcs.decode(bytearray(sample.payload.to_bytes()))
+            if msg.get_type() == "COMMAND_ACK":
+                ack = msg
+        assert ack is not None and (ack.command, ack.result) == (31337, 3)
+        assert node.endpoint.stats.undecodable == 1
+        down.undeclare()
+        up.undeclare()
+    finally:
+        node.stop()
+        thread.join(timeout=5)
+        node.close()
+        test_session.close()
+        node_session.close()
+    assert not thread.is_alive()
+
+
+def test_that_the_world_bounds_become_the_geofence() -> None:
+    from protocol.codec import pack_map
+
+    node = OnboardNode.__new__(OnboardNode)  # only the world-map handling is exercised
+    node.autopilot = Autopilot(CascadedPidController())
+    world = {"schema_version": 1, "bounds_m": {"x": [0.0, 20.0], "y": [0.0, 20.0],
+                                               "z": [0.0, 3.0]}, "trunk": []}
+    node._apply_world(pack_map(world))
+    fence = node.autopilot.config.geofence
+    assert (fence.min_world_m, fence.max_world_m) == ((0.0, 0.0, 0.0), (20.0, 20.0, 3.0))
+    node._apply_world(b"not msgpack")  # kept, logged
+    node._apply_world(None)  # no forest loaded
+    assert node.autopilot.config.geofence == fence

@@ -1,0 +1,137 @@
+"""The MAVSDK (native 4.x) flight scenario, run as a child process by test_mavlink_tools.py.
+
+``python tests/system/_mavsdk_scenario.py PORT`` connects on ``udpin://127.0.0.1:PORT``,
+arms, takes off to 1 m, turns to face north in offboard, flies to a point 1.5 m north of the
+hover point with yaw 90°, measures how well it holds it, stops offboard, lands and waits
+for the disarm. It prints one JSON object (the measurements and each step's outcome) as its
+last stdout line. Running MAVSDK in a child keeps the C library's threads and sockets out of
+the pytest process and lets the test bound the whole scenario with a timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+from mavsdk.plugins.telemetry import FlightMode, Telemetry
+
+HOLD_WINDOW_S = 2.0
+SETTLE_TIMEOUT_S = 25.0
+
+
+def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> float:
+    start = time.monotonic()
+    while time.monotonic() - start < timeout_s:
+        if predicate():
+            return time.monotonic() - start
+        time.sleep(0.05)
+    raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def _yaw_error_deg(yaw_deg: float, target_deg: float) -> float:
+    return abs((yaw_deg - target_deg + 180.0) % 360.0 - 180.0)
+
+
+def _snapshot(telemetry: Telemetry) -> list[float]:
+    """(north, east, down) m and yaw deg as MAVSDK sees them now."""
+    p = telemetry.position_velocity_ned().position
+    return [round(p.north_m, 4), round(p.east_m, 4), round(p.down_m, 4),
+            round(telemetry.attitude_euler().yaw_deg, 2)]
+
+
+def main(port: int) -> dict[str, object]:
+    """Fly the scenario; return the measurements."""
+    result: dict[str, object] = {"steps": []}
+    steps: list[str] = result["steps"]  # type: ignore[assignment]
+    t_start = time.monotonic()
+
+    def step(name: str) -> None:
+        steps.append(f"{name} @{time.monotonic() - t_start:.2f}s")
+
+    mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        t0 = time.monotonic()
+        system = mavsdk.first_autopilot(timeout_s=15.0)
+        if system is None:
+            raise RuntimeError("no autopilot found")
+        result["connect_s"] = round(time.monotonic() - t0, 2)
+        result["autopilot"] = str(system.autopilot_type())
+        step("first_autopilot")
+        action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
+        _wait(lambda: telemetry.health().is_armable, 10.0, "is_armable")
+        step("is_armable")
+        action.arm()
+        step("arm")
+        action.set_takeoff_altitude(1.0)
+        step("set_takeoff_altitude")
+        action.takeoff()
+        step("takeoff")
+        _wait(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 10.0, "mode TAKEOFF")
+        _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 30.0, "take-off to end in HOLD")
+        hover = telemetry.position_velocity_ned().position
+        result["hover_ned_m"] = [hover.north_m, hover.east_m, hover.down_m]
+        step("hold after take-off")
+        # The vehicle starts facing east (NED yaw 90°): face north first, so that the
+        # 90° of the target is a real turn.
+        here = (hover.north_m, hover.east_m, hover.down_m)
+        offboard.set_position_ned(PositionNedYaw(*here, 0.0))
+        offboard.start()
+        _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
+        step("offboard start")
+        _wait(lambda: _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 0.0) < 1.0, 15.0,
+              "facing north")
+        step("facing north")
+        target = (hover.north_m + 1.5, hover.east_m, hover.down_m)
+        offboard.set_position_ned(PositionNedYaw(*target, 90.0))
+
+        result["at_offboard_start"] = _snapshot(telemetry)
+
+        def errors() -> tuple[float, float]:
+            p = telemetry.position_velocity_ned().position
+            pos_err = math.dist((p.north_m, p.east_m, p.down_m), target)
+            yaw_err = _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 90.0)
+            if not (math.isfinite(pos_err) and math.isfinite(yaw_err)):
+                raise RuntimeError(f"non-finite telemetry: {_snapshot(telemetry)}")
+            return pos_err, yaw_err
+
+        result["settle_wall_s"] = round(
+            _wait(lambda: errors()[0] < 0.03 and errors()[1] < 2.0, SETTLE_TIMEOUT_S,
+                  "the offboard target"), 2)
+        worst_pos, worst_yaw = 0.0, 0.0
+        end = time.monotonic() + HOLD_WINDOW_S
+        samples = 0
+        while time.monotonic() < end:
+            pos_err, yaw_err = errors()
+            worst_pos, worst_yaw = max(worst_pos, pos_err), max(worst_yaw, yaw_err)
+            samples += 1
+            time.sleep(0.02)
+        result["at_hold_end"] = _snapshot(telemetry)
+        result["hold_max_pos_err_m"] = worst_pos
+        result["hold_max_yaw_err_deg"] = worst_yaw
+        result["hold_samples"] = samples
+        step("hold offboard target")
+        offboard.stop()
+        _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 10.0, "HOLD after stop")
+        step("offboard stop")
+        action.land()
+        step("land")
+        result["land_wall_s"] = round(_wait(lambda: not telemetry.armed(), 40.0, "disarm"), 2)
+        step("disarmed")
+        result["ok"] = True
+    except Exception as exc:  # report what failed, as JSON, to the test
+        result["ok"] = False
+        result["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        mavsdk.destroy()
+    return result
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(int(sys.argv[1]))), flush=True)

@@ -1,0 +1,397 @@
+"""Stock MAVLink tools against the whole stack on loopback: pymavlink, MAVSDK, MAVProxy.
+
+Each test starts the three processes with the :class:`Supervisor` on a private Zenoh endpoint
+and namespace, with the ground station's UDP gateway on free loopback ports, and talks to the
+vehicle exactly as an outside tool would: over UDP through the gateway. Every wait is bounded;
+the supervisor stops every child on exit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ["MAVLINK20"] = "1"  # before mavutil picks its dialect
+
+from pymavlink import mavutil
+
+from canopy.supervisor import StackConfig, Supervisor
+from onboard.mavlink_endpoint import signing_key_from_passphrase
+from protocol.keys import Keys
+from protocol.session import ZenohConfig, open_session
+
+mavutil.set_dialect("common")
+mavlink = mavutil.mavlink
+
+pytestmark = pytest.mark.system
+
+LOITER = (4 << 16) | (3 << 24)
+OFFBOARD = 6 << 16
+HERE = Path(__file__).parent
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@contextmanager
+def _stack(endpoint: str, namespace: str, log_dir: Path, *, speed: float | None,
+           onboard_args: tuple[str, ...] = ()) -> Iterator[tuple[Supervisor, int, int]]:
+    api_port, gcs_port = _free_udp_port(), _free_udp_port()
+    config = StackConfig(
+        endpoint=endpoint, namespace=namespace, speed=speed, log_dir=log_dir,
+        log_level="info", restart=False,
+        extra_args={"ground_station": ("--api-port", str(api_port), "--gcs-port", str(gcs_port)),
+                    "onboard": onboard_args})
+    with Supervisor(config) as supervisor:
+        assert supervisor.wait_until_alive(30.0), "stack did not come up"
+        yield supervisor, api_port, gcs_port
+
+
+class Client:
+    """A pymavlink GCS on ``udpin`` that drains its socket every call (mavlink.md §3.3)."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=245,
+                                               source_component=191)
+        self.latest: dict[str, object] = {}
+        self.texts: list[str] = []
+        self.acks: list[tuple[int, int]] = []
+        self.history: dict[str, list] = {}
+        self.record: set[str] = set()
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def pump(self) -> None:
+        while (msg := self.conn.recv_match(blocking=False)) is not None:
+            kind = msg.get_type()
+            self.latest[kind] = msg
+            if kind == "STATUSTEXT":
+                self.texts.append(msg.text)
+            elif kind == "COMMAND_ACK":
+                self.acks.append((msg.command, msg.result))
+            if kind in self.record:
+                self.history.setdefault(kind, []).append(msg)
+
+    def wait(self, predicate: Callable[[], bool], timeout_s: float, what: str,
+             every: Callable[[], None] | None = None) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.pump()
+            if predicate():
+                return
+            if every is not None:
+                every()
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+    def heartbeat(self):
+        return self.latest.get("HEARTBEAT")
+
+    def command(self, command: int, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(1, 1, command, 0, *p)
+
+    def ack_for(self, command: int, timeout_s: float = 5.0) -> int:
+        self.acks.clear()
+        found: list[int] = []
+
+        def got() -> bool:
+            found.extend(r for c, r in self.acks if c == command)
+            self.acks.clear()
+            return bool(found)
+
+        self.wait(got, timeout_s, f"COMMAND_ACK {command}")
+        return found[0]
+
+    def setpoint(self, n: float, e: float, d: float, yaw_rad: float) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 2552, n, e, d, 0, 0, 0, 0, 0, 0, yaw_rad, 0)
+
+    def position(self) -> tuple[float, float, float]:
+        lp = self.latest["LOCAL_POSITION_NED"]
+        return (lp.x, lp.y, lp.z)
+
+    def hover_error_m(self) -> float:
+        t = self.latest["POSITION_TARGET_LOCAL_NED"]
+        return math.dist(self.position(), (t.x, t.y, t.z))
+
+    def arm_and_take_off(self, altitude_m: float = 1.0) -> None:
+        self.wait(lambda: self.heartbeat() is not None and "SYS_STATUS" in self.latest, 15,
+                  "telemetry")
+        self.wait(lambda: self.latest["SYS_STATUS"].onboard_control_sensors_health
+                  & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 10, "pre-arm checks")
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert self.ack_for(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == 0
+        nan = float("nan")
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, altitude_m)
+        assert self.ack_for(mavlink.MAV_CMD_NAV_TAKEOFF) == 0
+        self.wait(lambda: self.heartbeat().custom_mode == LOITER
+                  and self.latest["EXTENDED_SYS_STATE"].landed_state == 2
+                  and "POSITION_TARGET_LOCAL_NED" in self.latest, 30, "take-off to finish")
+
+
+# ----------------------------------------------------------------------------- pymavlink
+
+
+def test_that_a_pymavlink_client_flies_offboard_and_the_loss_failsafe_holds(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    speed = 2.0
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=speed) as (_sup, api_port, _gcs):
+        client = Client(api_port)
+        try:
+            client.wait(lambda: client.heartbeat() is not None, 15, "a heartbeat")
+            hb = client.heartbeat()
+            assert (hb.type, hb.autopilot, hb.custom_mode, hb.system_status) == (2, 12, LOITER, 3)
+            client.arm_and_take_off(1.0)
+            n, e, d = client.position()
+            assert d == pytest.approx(-1.0, abs=0.06)  # 1 m above home (home z ≈ 0.0125)
+            # Offboard is refused before any setpoint ...
+            client.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+            assert client.ack_for(mavlink.MAV_CMD_DO_SET_MODE) == mavlink.MAV_RESULT_DENIED
+            # ... and accepted once they stream (20 Hz of wall time).
+            target = (n + 0.5, e, d)
+            last = [0.0]
+
+            def stream() -> None:
+                if time.monotonic() - last[0] >= 0.05:
+                    last[0] = time.monotonic()
+                    client.setpoint(*target, math.pi / 2)
+
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                stream()
+                time.sleep(0.01)
+            client.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+            client.acks.clear()
+            client.wait(lambda: (176, 0) in client.acks, 5, "offboard ACK", every=stream)
+            client.wait(lambda: client.heartbeat().custom_mode == OFFBOARD, 5, "OFFBOARD",
+                        every=stream)
+            client.wait(lambda: math.dist(client.position(), target) < 0.05, 20,
+                        "the offboard target", every=stream)
+            # Stop streaming: after COM_OF_LOSS_T (1 s of sim time) the vehicle holds.
+            stopped = time.monotonic()
+            client.wait(lambda: client.heartbeat().custom_mode == LOITER, 5, "failsafe HOLD")
+            lost_after_s = time.monotonic() - stopped
+            assert 0.8 / speed <= lost_after_s <= 3.0
+            assert any("offboard lost" in t for t in client.texts)
+            time.sleep(1.0)
+            client.pump()
+            assert math.dist(client.position(), target) < 0.1  # held where it was
+            client.command(mavlink.MAV_CMD_NAV_LAND)
+            assert client.ack_for(mavlink.MAV_CMD_NAV_LAND) == 0
+            client.wait(lambda: not client.heartbeat().base_mode & 128, 30, "landed, disarmed")
+        finally:
+            client.close()
+
+
+def _garbage(rng: np.random.Generator, templates: list[bytes]) -> bytes:
+    kind = int(rng.integers(5))
+    if kind == 0:
+        return rng.bytes(int(rng.integers(0, 280)))
+    frame = bytearray(templates[int(rng.integers(len(templates)))])
+    if kind == 1:  # bit flips: bad CRC (or a wrong length)
+        for _ in range(int(rng.integers(1, 4))):
+            frame[int(rng.integers(len(frame)))] ^= int(rng.integers(1, 256))
+    elif kind == 2:  # truncated
+        frame = frame[: int(rng.integers(0, len(frame)))]
+    elif kind == 3:  # an unknown message id
+        frame[7:10] = rng.integers(200, 256, size=3, dtype=np.uint8).tobytes()
+    else:  # random bytes with a valid-looking header
+        frame = frame[:10] + bytearray(rng.bytes(len(frame) - 10))
+    return bytes(frame)
+
+
+def test_that_ten_thousand_garbled_frames_leave_onboard_alive_and_hovering(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0) as (sup, api_port, _gcs):
+        client = Client(api_port)
+        session = None
+        try:
+            client.arm_and_take_off(1.0)
+            onboard_pid = sup.children["onboard"].pid
+            time.sleep(1.0)
+            client.pump()
+            before = client.latest["SYS_STATUS"].errors_comm
+            mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+            nan = float("nan")
+            templates = [
+                mav.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(mav),
+                mav.command_long_encode(1, 1, 176, 0, 129, 4, 6, 0, 0, 0, 0).pack(mav),
+                mav.set_position_target_local_ned_encode(
+                    0, 1, 1, 1, 2552, 2.0, 2.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav),
+                mav.set_position_target_local_ned_encode(
+                    0, 1, 1, 1, 2552, nan, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav),
+                mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 0.0, 9).pack(mav),
+            ]
+            session = open_session(ZenohConfig.for_client(zenoh_endpoint))
+            pub = session.declare_publisher(Keys(namespace=namespace).mavlink_up)
+            rng = np.random.default_rng(42)
+            client.record = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"}
+            for _ in range(10_000):
+                pub.put(_garbage(rng, templates))
+            pub.undeclare()
+            errors: list[float] = []
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                client.pump()
+                errors.append(client.hover_error_m())
+                time.sleep(0.02)
+            client.pump()
+            status = client.latest["SYS_STATUS"]
+            assert sup.children["onboard"].pid == onboard_pid  # never restarted
+            assert sup.children["onboard"].restarts == 0
+            assert client.heartbeat().custom_mode == LOITER and client.heartbeat().base_mode & 128
+            assert max(errors) < 0.05, f"hover error {max(errors):.3f} m"
+            assert status.errors_comm - before >= 9_000
+            print(f"hover error under the garbage burst: max {max(errors) * 100:.2f} cm, "
+                  f"{len(errors)} samples; SYS_STATUS errors_comm {status.errors_comm}")
+        finally:
+            client.close()
+            if session is not None:
+                session.close()
+
+
+def test_that_with_signing_only_correctly_signed_commands_are_obeyed(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    key_file = tmp_path / "signing.key"
+    key_file.write_text("canopy test passphrase\n")
+    key = signing_key_from_passphrase("canopy test passphrase")
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0,
+                onboard_args=("--signing-key-file", str(key_file))) as (_sup, api_port, _gcs):
+        client = Client(api_port)
+        try:
+            # Telemetry flows (signed) to a client without the key.
+            client.wait(lambda: client.heartbeat() is not None and "SYS_STATUS" in client.latest,
+                        15, "telemetry")
+            client.wait(lambda: client.latest["SYS_STATUS"].onboard_control_sensors_health
+                        & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 10, "pre-arm checks")
+            arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+            def refused() -> None:
+                client.acks.clear()
+                client.command(arm, 1)
+                time.sleep(2.0)
+                client.pump()
+                assert not [a for a in client.acks if a[0] == arm]
+                assert not client.heartbeat().base_mode & 128
+
+            refused()  # unsigned
+            client.conn.setup_signing(signing_key_from_passphrase("wrong"), sign_outgoing=True,
+                                      allow_unsigned_callback=lambda _mav, _msg_id: True)
+            refused()  # wrongly signed
+            client.conn.setup_signing(key, sign_outgoing=True)
+            client.command(arm, 1)
+            assert client.ack_for(arm) == 0
+            client.wait(lambda: client.heartbeat().base_mode & 128, 5, "armed")
+            assert client.heartbeat()._signed  # verified with the key
+            client.command(arm, 0)
+            assert client.ack_for(arm) == 0
+        finally:
+            client.close()
+
+
+# ----------------------------------------------------------------------------- MAVSDK
+
+
+def test_that_mavsdk_arms_takes_off_holds_an_offboard_target_and_lands(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0) as (sup, api_port, _gcs):
+        proc = subprocess.run(
+            [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port)],
+            capture_output=True, text=True, timeout=180, stdin=subprocess.DEVNULL, check=False)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
+        result = json.loads(lines[-1])
+        print(f"MAVSDK scenario: {result}")
+        assert result["ok"], result
+        assert result["hold_max_pos_err_m"] < 0.05
+        assert result["hold_max_yaw_err_deg"] < 3.0
+        assert sup.children["onboard"].restarts == 0
+
+
+# ----------------------------------------------------------------------------- MAVProxy
+
+
+def _mavproxy() -> str:
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    if exe.exists():
+        return str(exe)
+    found = shutil.which("mavproxy.py")
+    if found is None:
+        pytest.skip("MAVProxy not installed (pip install --no-deps mavproxy)")
+    return found
+
+
+def test_that_mavproxy_connects_shows_the_mode_and_downloads_the_parameters(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    mavproxy = _mavproxy()
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0) as (_sup, _api, gcs_port):
+        home = tmp_path / "mp-home"
+        home.mkdir()
+        env = dict(os.environ, HOME=str(home))
+        proc = subprocess.run(
+            ["timeout", "15", sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{gcs_port}",
+             "--non-interactive", "--no-state"],
+            capture_output=True, text=True, env=env, cwd=home, timeout=30,
+            stdin=subprocess.DEVNULL, check=False)
+        out = proc.stdout + proc.stderr
+        assert proc.returncode == 124, out[-3000:]  # ran until the timeout
+        assert "online system 1" in out, out[-3000:]
+        assert "Mode " in out or "LOITER" in out, out[-3000:]
+        import re
+
+        match = re.search(r"Received (\d+) parameters", out)
+        assert match is not None, out[-3000:]
+        assert int(match.group(1)) >= 20
+
+
+def test_that_mavproxy_arms_and_takes_off_under_pexpect(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    pexpect = pytest.importorskip("pexpect")
+    mavproxy = _mavproxy()
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0) as (_sup, api_port, gcs_port):
+        home = tmp_path / "mp-home"
+        home.mkdir()
+        env = dict(os.environ, HOME=str(home))
+        child = pexpect.spawn(
+            sys.executable, [mavproxy, f"--master=udpin:127.0.0.1:{gcs_port}", "--no-state"],
+            env=env, cwd=str(home), encoding="utf-8", timeout=20)
+        client = Client(api_port)
+        try:
+            child.expect("online system 1")
+            child.expect(r"Received \d+ parameters")
+            client.wait(lambda: client.heartbeat() is not None and "SYS_STATUS" in client.latest
+                        and client.latest["SYS_STATUS"].onboard_control_sensors_health
+                        & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 10, "pre-arm checks")
+            child.sendline("arm throttle")
+            child.expect("COMPONENT_ARM_DISARM: ACCEPTED")
+            child.sendline("takeoff 1.0")
+            child.expect("NAV_TAKEOFF: ACCEPTED")
+            client.wait(lambda: client.heartbeat().custom_mode == LOITER
+                        and client.latest["EXTENDED_SYS_STATE"].landed_state == 2, 30,
+                        "take-off to finish")
+            assert client.position()[2] == pytest.approx(-1.0, abs=0.06)
+            child.sendline("param show COM_OF_LOSS_T")
+            child.expect(r"COM_OF_LOSS_T\s+1\.0")
+        finally:
+            client.close()
+            child.sendline("exit")
+            child.close(force=True)
