@@ -34,8 +34,12 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
     p.add_argument("--namespace", default=DEFAULT_NAMESPACE)
     p.add_argument("--forest", default=None, help="forest TOML file (default: no trunks)")
+    p.add_argument("--spawn", type=float, nargs=3, default=None, metavar=("X_M", "Y_M", "YAW_DEG"),
+                   help="where the vehicle starts on the ground (default 0 0 0)")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--record", type=Path, default=None,
+                   help="record a flight log (Parquet chunks) into this folder")
     p.add_argument("--duration", type=float, default=None,
                    help="run this many seconds of wall time, then shut down cleanly")
     p.add_argument("--controller", default="pid", choices=["pid"],
@@ -68,7 +72,9 @@ def _cmd_up(args: argparse.Namespace) -> int:
                          controller=args.controller, log_level=args.log_level,
                          restart=not args.no_restart, log_dir=args.log_dir,
                          backoff_initial_s=args.restart_backoff[0],
-                         backoff_max_s=args.restart_backoff[1])
+                         backoff_max_s=args.restart_backoff[1],
+                         spawn=tuple(args.spawn) if args.spawn else None,
+                         record_dir=args.record)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:

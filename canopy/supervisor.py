@@ -57,6 +57,8 @@ class StackConfig:
         stop_timeout_s: Grace period between SIGTERM and SIGKILL at shutdown, s.
         log_dir: Write each child's output to ``<log_dir>/<process>.log`` (None: inherit).
         extra_args: Extra command-line arguments per process name.
+        spawn: Start pose on the ground (x_m, y_m, yaw_deg), ENU (None: the origin).
+        record_dir: Run the flight recorder into this folder (None: no recorder).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -73,6 +75,13 @@ class StackConfig:
     stop_timeout_s: float = 5.0
     log_dir: Path | None = None
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    spawn: tuple[float, float, float] | None = None
+    record_dir: Path | None = None
+
+    @property
+    def processes(self) -> tuple[str, ...]:
+        """The children to run: the three stack processes, plus the recorder if asked."""
+        return PROCESS_NAMES + (("canopy.recorder",) if self.record_dir is not None else ())
 
     def child_argv(self, process: str) -> list[str]:
         """The command line of one child process."""
@@ -83,8 +92,12 @@ class StackConfig:
             argv += ["--speed", "max" if self.speed is None else repr(self.speed)]
             if self.forest:
                 argv += ["--forest", str(self.forest)]
+            if self.spawn is not None:
+                argv += ["--spawn", *(repr(float(v)) for v in self.spawn)]
         elif process == "onboard":
             argv += ["--controller", self.controller]
+        elif process == "canopy.recorder":
+            argv += ["--out", str(self.record_dir)]
         argv += list(self.extra_args.get(process, ()))
         return argv
 
@@ -116,7 +129,7 @@ class Supervisor:
     def __init__(self, config: StackConfig) -> None:
         self.config = config
         self.keys = Keys(namespace=config.namespace, vehicle_id=config.vehicle_id)
-        self.children = {name: ChildStatus(name) for name in PROCESS_NAMES}
+        self.children = {name: ChildStatus(name) for name in config.processes}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
@@ -151,7 +164,7 @@ class Supervisor:
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         name = Keys.process_of_alive_key(str(sample.key_expr))
-        child = self.children.get(name)
+        child = self.children.get("canopy.recorder" if name == "recorder" else name)
         if child is None:
             return
         alive = sample.kind == zenoh.SampleKind.PUT

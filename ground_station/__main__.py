@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--api-port", type=int, default=14540,
                         help="UDP port of the API profile (udpout, full rate; default 14540)")
     parser.add_argument("--no-gateway", action="store_true", help="run no MAVLink UDP gateway")
+    parser.add_argument("--leg-budget", type=float, default=1.0,
+                        help="planning budget per mission leg, s (default 1.0)")
+    parser.add_argument("--plan-seed", type=int, default=1, help="planner seed")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
@@ -38,7 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         gateway = None if args.no_gateway else GatewayConfig(gcs_port=args.gcs_port,
                                                              api_port=args.api_port)
-        node = GroundStationNode(session, keys, gateway=gateway)
+        node = GroundStationNode(session, keys, gateway=gateway,
+                                 plan_options={"leg_budget_s": args.leg_budget,
+                                               "seed": args.plan_seed})
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

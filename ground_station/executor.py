@@ -22,6 +22,7 @@ OFFBOARD if the vehicle left it meanwhile.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,9 +34,11 @@ logger = logging.getLogger(__name__)
 
 SETPOINT_PERIOD_WALL_S = 0.05
 GCS_HEARTBEAT_PERIOD_S = 1.0
+GCS_HEARTBEAT_PERIOD_SIM_S = 0.5
 COMMAND_RETRY_S = 0.5
 OFFBOARD_PRESTREAM_SIM_S = 0.6
 TAKEOFF_REACHED_M = 0.1
+START_TOLERANCE_M = 0.5
 
 ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
                  "landing", "aborting")
@@ -81,12 +84,11 @@ class MissionExecutor:
                                  targets_total=plan.targets_total)
         self._last_command_wall: float | None = None
         self._last_heartbeat_wall: float | None = None
+        self._last_heartbeat_sim = 0.0
         self._last_setpoint_wall: float | None = None
         self._last_setpoint: ReferenceSample | None = None
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
-        self._was_armed = False
-        self._saw_airborne = False
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: bytes, wall_s: float) -> None:
@@ -135,9 +137,13 @@ class MissionExecutor:
         out: list[bytes] = []
         tel = self.client.telemetry
         prog = self.progress
+        # Proof of life for the vehicle's GCS-loss failsafe, which counts sim time: at least
+        # 1 Hz of wall time *and* 2 Hz of sim time (at --speed max the sim runs ~30x).
         if self._last_heartbeat_wall is None or \
-                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S:
+                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S or \
+                tel.t_sim_s - self._last_heartbeat_sim >= GCS_HEARTBEAT_PERIOD_SIM_S:
             self._last_heartbeat_wall = wall_s
+            self._last_heartbeat_sim = tel.t_sim_s
             out.append(self.client.heartbeat())
         if prog.phase in FINAL_PHASES:
             return out
@@ -148,10 +154,6 @@ class MissionExecutor:
             self._event("telemetry lost: pausing (vehicle holds)" if prog.paused
                         else "telemetry back: resuming")
         prog.t_sim_s = tel.t_sim_s
-        if tel.armed:
-            self._was_armed = True
-            if tel.pos_world_m is not None and tel.pos_world_m[2] > 0.3:
-                self._saw_airborne = True
         crashed = any("crash" in t.lower() for t in tel.status_texts)
         if crashed and prog.phase not in ("waiting", "arming"):
             self._fail("the vehicle reported a crash")
@@ -169,6 +171,13 @@ class MissionExecutor:
     def _phase_waiting(self, wall_s: float) -> list[bytes]:
         tel = self.client.telemetry
         if tel.pos_world_m is None or tel.last_heartbeat_wall_s is None:
+            return []
+        dx = tel.pos_world_m[0] - self.plan.start_m[0]
+        dy = tel.pos_world_m[1] - self.plan.start_m[1]
+        if math.hypot(dx, dy) > START_TOLERANCE_M:
+            self._fail(f"the vehicle is at ({tel.pos_world_m[0]:.2f}, {tel.pos_world_m[1]:.2f})"
+                       f" m, not at the mission start ({self.plan.start_m[0]:.2f}, "
+                       f"{self.plan.start_m[1]:.2f}) m")
             return []
         self._event("vehicle linked; arming")
         self.progress.phase = "arming"

@@ -1,0 +1,235 @@
+"""The flight recorder: every vehicle state, motor command, reference setpoint and event.
+
+Runs as its own process (``python -m canopy.recorder``, started by the supervisor with
+``canopy up --record DIR``), a plain Zenoh subscriber of the stack's keys. It writes a
+columnar log: a folder of Parquet files, one per table and chunk (``states-000001.parquet``,
+``motors-…``, ``setpoints-…``, ``events-…``), each written to a temporary name and renamed
+when complete, every ``flush_period_s`` (1 s). So a crash of any process, the recorder's
+own included, loses at most the last second, and every file on disk is whole.
+
+Why Parquet chunks rather than MCAP: the metrics and figures are column-wise numpy work
+(pyarrow reads a column straight into an array), a chunk file per second makes crash
+safety a rename instead of a recovery step, and pandas/polars/DuckDB read the folder as
+one dataset. (MCAP would open in Foxglove; :func:`read_flight_log` is the one reader the
+project needs.)
+
+Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
+
+- ``states``: step_id, t_sim_s, x/y/z_m, vx/vy/vz_m_s, qx/qy/qz/qw, p/q/r_rad_s (body FLU),
+  rpm0..3, in_contact, collision, collision_count, stall_count, rejected_commands;
+- ``motors``: step_id, t_sim_s, cmd_rpm0..3;
+- ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
+  x/y/z_m, yaw_rad, type_mask, frame;
+- ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import zenoh
+from pymavlink.dialects.v20 import common as mavlink2
+
+from protocol.codec import decode_motor_command, decode_vehicle_state
+from protocol.errors import ProtocolError
+from protocol.frames import yaw_ned_to_enu_rad
+from protocol.keys import Keys
+from protocol.process import (
+    add_common_arguments,
+    die_with_supervisor,
+    install_stop_handlers,
+    keys_from_args,
+    setup_logging,
+    zenoh_config_from_args,
+)
+from protocol.session import open_session
+
+logger = logging.getLogger(__name__)
+
+TABLES = ("states", "motors", "setpoints", "events")
+
+
+class FlightRecorder:
+    """Subscribes to the stack and writes Parquet chunks. Call :meth:`run`, then :meth:`close`."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, out_dir: Path,
+                 flush_period_s: float = 1.0) -> None:
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.flush_period_s = flush_period_s
+        self._subs = {
+            "states": session.declare_subscriber(keys.vehicle_state),
+            "motors": session.declare_subscriber(keys.vehicle_motors),
+            "up": session.declare_subscriber(keys.mavlink_up),
+            "down": session.declare_subscriber(keys.mavlink_down),
+        }
+        self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self._chunk = 0
+        self._stop = threading.Event()
+        self._parser_up = mavlink2.MAVLink(None)
+        self._parser_up.robust_parsing = True
+        self._parser_down = mavlink2.MAVLink(None)
+        self._parser_down.robust_parsing = True
+        self._t_sim_s = 0.0
+        self._mode: int | None = None
+        self._armed: bool | None = None
+        self.rejected = 0
+        self.rows_written = 0
+
+    def stop(self) -> None:
+        """Make :meth:`run` return (thread- and signal-safe)."""
+        self._stop.set()
+
+    # ------------------------------------------------------------------ decoding
+    def _on_state(self, payload: bytes) -> None:
+        s = decode_vehicle_state(payload)
+        self._t_sim_s = s.t_sim_s
+        (x, y, z), (vx, vy, vz) = s.pos_world_m, s.vel_world_m_s
+        qx, qy, qz, qw = s.quat_world_xyzw
+        p, q, r = s.omega_body_rad_s
+        r0, r1, r2, r3 = s.motor_rpm
+        self._rows["states"].append({
+            "step_id": s.step_id, "t_sim_s": s.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
+            "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "qx": qx, "qy": qy, "qz": qz, "qw": qw,
+            "p_rad_s": p, "q_rad_s": q, "r_rad_s": r, "rpm0": r0, "rpm1": r1, "rpm2": r2,
+            "rpm3": r3, "in_contact": s.in_contact, "collision": s.collision,
+            "collision_count": s.collision_count, "stall_count": s.stall_count,
+            "rejected_commands": s.rejected_commands})
+
+    def _on_motors(self, payload: bytes) -> None:
+        m = decode_motor_command(payload)
+        r0, r1, r2, r3 = m.motor_rpm
+        self._rows["motors"].append({"step_id": m.step_id, "t_sim_s": m.t_sim_s,
+                                     "cmd_rpm0": r0, "cmd_rpm1": r1, "cmd_rpm2": r2,
+                                     "cmd_rpm3": r3})
+
+    def _on_up(self, payload: bytes) -> None:
+        for msg in self._parser_up.parse_buffer(payload) or []:
+            if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                self._rows["setpoints"].append({
+                    "t_sim_s": msg.time_boot_ms / 1000.0, "x_m": msg.y, "y_m": msg.x,
+                    "z_m": -msg.z, "yaw_rad": float(yaw_ned_to_enu_rad(msg.yaw)),
+                    "type_mask": msg.type_mask, "frame": msg.coordinate_frame})
+
+    def _on_down(self, payload: bytes) -> None:
+        for msg in self._parser_down.parse_buffer(payload) or []:
+            kind = msg.get_type()
+            if kind == "STATUSTEXT":
+                raw = msg.text
+                text = raw if isinstance(raw, str) else raw.decode("utf-8", "replace")
+                self._event("statustext", text.rstrip("\0"))
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                if msg.custom_mode != self._mode:
+                    self._mode = msg.custom_mode
+                    main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+                    self._event("mode", f"px4 main {main} sub {sub}")
+                if armed != self._armed:
+                    self._armed = armed
+                    self._event("armed", "armed" if armed else "disarmed")
+
+    def _event(self, kind: str, text: str) -> None:
+        self._rows["events"].append({"t_sim_s": self._t_sim_s, "kind": kind, "text": text})
+
+    # ------------------------------------------------------------------ writing
+    def flush(self) -> None:
+        """Write every non-empty table as one new chunk file (atomic rename)."""
+        if not any(self._rows.values()):
+            return
+        self._chunk += 1
+        for table, rows in list(self._rows.items()):
+            if not rows:
+                continue
+            arrow = pa.Table.from_pylist(rows)
+            final = self.out_dir / f"{table}-{self._chunk:06d}.parquet"
+            tmp = final.with_suffix(".parquet.tmp")
+            pq.write_table(arrow, tmp)
+            os.replace(tmp, final)
+            self.rows_written += len(rows)
+        self._rows.clear()
+
+    def run(self) -> None:
+        """Record until :meth:`stop`; flush every ``flush_period_s``, and once more at the end."""
+        handlers = {"states": self._on_state, "motors": self._on_motors, "up": self._on_up,
+                    "down": self._on_down}
+        next_flush = time.monotonic() + self.flush_period_s
+        while not self._stop.is_set():
+            idle = True
+            for name, sub in self._subs.items():
+                for _ in range(2000):
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
+                    idle = False
+                    try:
+                        handlers[name](sample.payload.to_bytes())
+                    except (ProtocolError, mavlink2.MAVError) as exc:
+                        self.rejected += 1
+                        logger.debug("recorder skipped a sample on %s: %s", name, exc)
+            if time.monotonic() >= next_flush:
+                self.flush()
+                next_flush = time.monotonic() + self.flush_period_s
+            if idle:
+                time.sleep(0.005)
+        self.flush()
+
+    def close(self) -> None:
+        """Undeclare the subscribers."""
+        for sub in self._subs.values():
+            try:
+                sub.undeclare()
+            except zenoh.ZError:
+                logger.debug("undeclare failed", exc_info=True)
+
+
+def read_flight_log(folder: Path) -> dict[str, pa.Table]:
+    """Read every whole chunk of a flight log; one table per kind, rows in chunk order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no flight log folder at {folder}")
+    out = {}
+    for table in TABLES:
+        parts = sorted(folder.glob(f"{table}-*.parquet"))
+        out[table] = pa.concat_tables([pq.read_table(p) for p in parts]) if parts else \
+            pa.table({})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m canopy.recorder --out DIR``: record until SIGTERM/SIGINT."""
+    parser = argparse.ArgumentParser(prog="python -m canopy.recorder", description=__doc__)
+    add_common_arguments(parser)
+    parser.add_argument("--out", type=Path, required=True, help="flight log folder")
+    parser.add_argument("--flush-period", type=float, default=1.0, help="chunk period, s")
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level, "recorder")
+    die_with_supervisor()
+    session = open_session(zenoh_config_from_args(args))
+    try:
+        recorder = FlightRecorder(session, keys_from_args(args), args.out, args.flush_period)
+        install_stop_handlers(recorder.stop)
+        token = session.liveliness().declare_token(keys_from_args(args).alive("recorder"))
+        logger.info("recording to %s", args.out)
+        recorder.run()
+        token.undeclare()
+        recorder.close()
+        logger.info("recorder stopped: %d rows written", recorder.rows_written)
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""A whole inspection mission through the real stack: CLI request -> plan -> MAVLink -> land.
+
+`canopy up` (the Supervisor, in this process) with the PID controller, a 50-trunk forest and
+the flight recorder; the mission goes in through the ground station's queryable exactly as
+`canopy mission send` sends it.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from canopy.mission_cli import request, wait_for_mission
+from canopy.recorder import read_flight_log
+from canopy.supervisor import StackConfig, Supervisor
+from ground_station.forest_gen import generate_forest
+from protocol.forest import dump_forest
+from protocol.keys import Keys
+
+pytestmark = pytest.mark.system
+
+TARGETS = [(8.0, 2.0, 1.0, 0.0), (8.0, 8.0, 1.2, 90.0), (2.0, 8.0, 0.8, 180.0)]
+
+
+def _write_mission(folder: Path) -> Path:
+    clear = [(1.0, 1.0)] + [(x, y) for x, y, _z, _yaw in TARGETS]
+    forest = generate_forest(3, 50, 10.0, (0.15, 0.25), 1.0, clear_xy_m=clear,
+                             clear_radius_m=0.9)
+    (folder / "forest.toml").write_text(dump_forest(forest))
+    targets = ",\n  ".join(f"{{ position_m = [{x}, {y}, {z}], yaw_deg = {yaw} }}"
+                           for x, y, z, yaw in TARGETS)
+    (folder / "mission.toml").write_text(f"""
+name = "four-targets"
+forest = "forest.toml"
+[start]
+position_m = [1.0, 1.0]
+[[task]]
+kind = "inspect"
+dwell_s = 1.0
+targets = [
+  {targets},
+  {{ trunk = 0, altitude_m = 1.0 }},
+]
+""")
+    return folder / "mission.toml"
+
+
+def _stack(tmp_path: Path, endpoint: str, namespace: str) -> StackConfig:
+    return StackConfig(endpoint=endpoint, namespace=namespace, speed=None,
+                       forest=str(tmp_path / "forest.toml"), controller="pid",
+                       spawn=(1.0, 1.0, 0.0), log_dir=tmp_path / "logs", log_level="info",
+                       record_dir=tmp_path / "flight",
+                       extra_args={"ground_station": ("--leg-budget", "0.3", "--no-gateway")})
+
+
+def test_that_a_four_target_inspection_completes_without_collision(
+        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
+    mission = _write_mission(tmp_path)
+    keys = Keys(namespace=namespace)
+    with Supervisor(_stack(tmp_path, zenoh_endpoint, namespace)) as supervisor:
+        assert supervisor.wait_until_alive(30.0)
+        reply = request(zenoh_endpoint, keys, "submit", path=str(mission))
+        assert reply["ok"], reply
+        status = wait_for_mission(zenoh_endpoint, keys, timeout_s=240, show=False)
+        time.sleep(1.5)  # let the recorder flush its last chunk
+    assert status["phase"] == "completed", status
+    assert status["targets_inspected"] == status["targets_total"] == 4
+    log = read_flight_log(tmp_path / "flight")
+    states = log["states"]
+    assert states.num_rows > 1000
+    assert max(states["collision_count"].to_pylist()) == 0
+    assert max(states["z_m"].to_pylist()) > 0.7  # it flew
+    assert states["z_m"].to_pylist()[-1] < 0.05  # and landed
+    kinds = {e["text"] for e in log["events"].to_pylist() if e["kind"] == "armed"}
+    assert kinds == {"armed", "disarmed"}
+    assert log["setpoints"].num_rows > 100
+
+
+def test_that_a_bad_mission_file_is_refused_and_nothing_flies(
+        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
+    mission = _write_mission(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mission.read_text().replace('kind = "inspect"', 'kind = "inspekt"'))
+    keys = Keys(namespace=namespace)
+    config = _stack(tmp_path, zenoh_endpoint, namespace)
+    with Supervisor(config) as supervisor:
+        assert supervisor.wait_until_alive(30.0)
+        reply = request(zenoh_endpoint, keys, "submit", path=str(bad))
+        assert not reply["ok"]
+        assert "bad.toml" in reply["error"] and "task[0]" in reply["error"]
+        assert "task kind must be one of" in reply["error"]
+        status = request(zenoh_endpoint, keys, "status")["status"]
+        assert status["phase"] == "idle"
+        state = supervisor.latest_state()
+        assert state is not None and state.pos_world_m[2] < 0.05
+
+
+def test_that_an_aborted_mission_holds_then_lands(tmp_path: Path, zenoh_endpoint: str,
+                                                  namespace: str) -> None:
+    mission = _write_mission(tmp_path)
+    keys = Keys(namespace=namespace)
+    with Supervisor(_stack(tmp_path, zenoh_endpoint, namespace)) as supervisor:
+        assert supervisor.wait_until_alive(30.0)
+        assert request(zenoh_endpoint, keys, "submit", path=str(mission))["ok"]
+        deadline = time.monotonic() + 120
+        while request(zenoh_endpoint, keys, "status")["status"]["phase"] != "following":
+            assert time.monotonic() < deadline, "never reached offboard"
+            time.sleep(0.1)
+        assert request(zenoh_endpoint, keys, "abort")["ok"]
+        status = wait_for_mission(zenoh_endpoint, keys, timeout_s=120, show=False)
+        state = supervisor.latest_state()
+    assert status["phase"] == "aborted", status
+    assert status["targets_inspected"] < 4
+    assert state is not None and state.pos_world_m[2] < 0.05 and state.collision_count == 0
