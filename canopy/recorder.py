@@ -69,12 +69,13 @@ class FlightRecorder:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.flush_period_s = flush_period_s
-        self._subs = {
-            "states": session.declare_subscriber(keys.vehicle_state),
-            "motors": session.declare_subscriber(keys.vehicle_motors),
-            "up": session.declare_subscriber(keys.mavlink_up),
-            "down": session.declare_subscriber(keys.mavlink_down),
-        }
+        # One subscriber for every key, so samples are handled in the order they arrived
+        # (an event is stamped with the sim time of the last state before it).
+        self._sub = session.declare_subscriber(keys.vehicle_all,
+                                               zenoh.handlers.FifoChannel(65536))
+        self._handlers = {keys.vehicle_state: self._on_state,
+                          keys.vehicle_motors: self._on_motors,
+                          keys.mavlink_up: self._on_up, keys.mavlink_down: self._on_down}
         self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
         self._chunk = 0
         self._stop = threading.Event()
@@ -162,22 +163,23 @@ class FlightRecorder:
 
     def run(self) -> None:
         """Record until :meth:`stop`; flush every ``flush_period_s``, and once more at the end."""
-        handlers = {"states": self._on_state, "motors": self._on_motors, "up": self._on_up,
-                    "down": self._on_down}
         next_flush = time.monotonic() + self.flush_period_s
         while not self._stop.is_set():
             idle = True
-            for name, sub in self._subs.items():
-                for _ in range(2000):
-                    sample = sub.try_recv()
-                    if sample is None:
-                        break
-                    idle = False
-                    try:
-                        handlers[name](sample.payload.to_bytes())
-                    except (ProtocolError, mavlink2.MAVError) as exc:
-                        self.rejected += 1
-                        logger.debug("recorder skipped a sample on %s: %s", name, exc)
+            for _ in range(5000):
+                sample = self._sub.try_recv()
+                if sample is None:
+                    break
+                idle = False
+                key = str(sample.key_expr)
+                handler = self._handlers.get(key)
+                if handler is None:
+                    continue
+                try:
+                    handler(sample.payload.to_bytes())
+                except (ProtocolError, mavlink2.MAVError) as exc:
+                    self.rejected += 1
+                    logger.debug("recorder skipped a sample on %s: %s", key, exc)
             if time.monotonic() >= next_flush:
                 self.flush()
                 next_flush = time.monotonic() + self.flush_period_s
@@ -186,12 +188,11 @@ class FlightRecorder:
         self.flush()
 
     def close(self) -> None:
-        """Undeclare the subscribers."""
-        for sub in self._subs.values():
-            try:
-                sub.undeclare()
-            except zenoh.ZError:
-                logger.debug("undeclare failed", exc_info=True)
+        """Undeclare the subscriber."""
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            logger.debug("undeclare failed", exc_info=True)
 
 
 def read_flight_log(folder: Path) -> dict[str, pa.Table]:

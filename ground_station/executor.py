@@ -37,7 +37,9 @@ GCS_HEARTBEAT_PERIOD_S = 1.0
 GCS_HEARTBEAT_PERIOD_SIM_S = 0.5
 COMMAND_RETRY_S = 0.5
 OFFBOARD_PRESTREAM_SIM_S = 0.6
-TAKEOFF_REACHED_M = 0.1
+TAKEOFF_SETTLED_M = 0.05
+TAKEOFF_SETTLED_M_S = 0.05
+TAKEOFF_SETTLE_SIM_S = 0.5
 START_TOLERANCE_M = 0.5
 
 ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
@@ -89,6 +91,7 @@ class MissionExecutor:
         self._last_setpoint: ReferenceSample | None = None
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
+        self._settled_since: float | None = None
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: bytes, wall_s: float) -> None:
@@ -204,8 +207,18 @@ class MissionExecutor:
             self._fail("the vehicle disarmed during take-off")
             return []
         assert tel.pos_world_m is not None
-        if tel.pos_world_m[2] >= self.plan.takeoff_alt_m - TAKEOFF_REACHED_M:
-            self._event("take-off altitude reached; starting offboard")
+        # Done when the vehicle has settled at the take-off altitude for TAKEOFF_SETTLE_SIM_S of
+        # sim time (judged on the sim-clock position stream, not on the wall-clock heartbeat),
+        # so offboard starts from the same steady hover at any --speed.
+        settled = abs(tel.pos_world_m[2] - self.plan.takeoff_alt_m) <= TAKEOFF_SETTLED_M and \
+            abs(tel.vel_world_m_s[2]) <= TAKEOFF_SETTLED_M_S
+        if not settled:
+            self._settled_since = None
+        elif self._settled_since is None:
+            self._settled_since = tel.t_sim_s
+        if self._settled_since is not None and \
+                tel.t_sim_s - self._settled_since >= TAKEOFF_SETTLE_SIM_S:
+            self._event("take-off complete; starting offboard")
             self.progress.phase = "starting_offboard"
             self._offboard_stream_from = tel.t_sim_s
             self._last_command_wall = None

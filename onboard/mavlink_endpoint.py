@@ -319,6 +319,7 @@ class MavlinkEndpoint:
         self._next_due_s: dict[int, float] = {msg_id: 0.0 for msg_id in self._intervals_s}
         self._next_any_due_s = 0.0
         self._next_any_due_sim_s = 0.0
+        self._last_mode_armed: tuple[object, bool] | None = None
         self._last_own_text_s = -math.inf
         self._last_drop_log_s = -math.inf
         self._param_names = self._build_param_names()
@@ -404,11 +405,19 @@ class MavlinkEndpoint:
         if self._first_pos_world_m is None:
             self._first_pos_world_m = state.pos_world_m
         if not tick.events and t_wall_s < self._next_any_due_s \
-                and state.t_sim_s < self._next_any_due_sim_s:
+                and state.t_sim_s < self._next_any_due_sim_s \
+                and (tick.mode, tick.armed) == self._last_mode_armed:
             return []
         out: Frames = []
         for event in tick.events:
             self._emit(self._statustext(int(event.severity), event.text), out)
+        if self._last_mode_armed is None:
+            self._last_mode_armed = (tick.mode, tick.armed)
+        elif (tick.mode, tick.armed) != self._last_mode_armed:
+            # A mode or arming change is announced at once with an extra HEARTBEAT (the 1 Hz
+            # wall-clock one would report it up to ~30 s of sim time late at --speed max).
+            self._last_mode_armed = (tick.mode, tick.armed)
+            self._emit(self._heartbeat(), out)
         if t_wall_s >= self._next_any_due_s or state.t_sim_s >= self._next_any_due_sim_s:
             self._stream(t_wall_s, out)
         return out

@@ -79,6 +79,11 @@ class Keys:
         """ground_station queryable: mission submit / status / abort."""
         return f"{self.namespace}/gs/mission"
 
+    @property
+    def vehicle_all(self) -> str:
+        """Key expression matching every data key of this vehicle (recorders, tools)."""
+        return f"{self._vehicle}/**"
+
     def alive(self, process: str) -> str:
         """Liveliness token of one process (``sim_bridge``, ``onboard``, ``ground_station``)."""
         return f"{self._vehicle}/alive/{_check_chunk('process', process)}"
