@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 import uuid
 from collections.abc import Callable
 
@@ -33,3 +34,25 @@ def namespace() -> str:
 def free_port() -> Callable[[], int]:
     """A factory of free loopback TCP/UDP port numbers."""
     return free_loopback_port
+
+
+_EXIT_STATUS: list[int] = []
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Remember the exit status for :func:`pytest_unconfigure`."""
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Leave without running interpreter finalisers once pytest has reported.
+
+    OMPL's nanobind bindings print hundreds of "leaked ..." lines at interpreter exit, after
+    pytest's summary; exiting here keeps the summary the last thing printed. Every test
+    closes its own sessions and processes, so nothing is lost.
+    """
+    if _EXIT_STATUS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[-1])
