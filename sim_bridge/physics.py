@@ -29,7 +29,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -161,7 +163,6 @@ class VehicleSim:
         self.config = config if config is not None else SimConfig()
         self._client = BulletClient(connection_mode=pybullet.DIRECT)
         self._cid = self._client._client
-        self._urdf_path = write_urdf(params)
         self._mixer_rows = tuple(tuple(float(v) for v in row) for row in params.mixer)
         self._alpha = (
             1.0 if params.motor_tau_s == 0 else 1.0 - math.exp(-PHYSICS_DT_S / params.motor_tau_s)
@@ -192,8 +193,11 @@ class VehicleSim:
                                          baseVisualShapeIndex=visual,
                                          basePosition=[trunk.x_m, trunk.y_m, trunk.height_m / 2])
                 self._trunk_ids[body] = index
-        self._body_id = c.loadURDF(str(self._urdf_path), [0, 0, 1], [0, 0, 0, 1],
-                                   flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+        # PyBullet reads the file at load time only: a throw-away folder leaves nothing behind.
+        with tempfile.TemporaryDirectory(prefix="canopy-urdf-") as folder:
+            urdf = write_urdf(self.params, Path(folder))
+            self._body_id = c.loadURDF(str(urdf), [0, 0, 1], [0, 0, 0, 1],
+                                       flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
         c.changeDynamics(self._body_id, -1, linearDamping=0.0, angularDamping=0.0)
 
     @property
