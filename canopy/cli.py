@@ -18,6 +18,9 @@ from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger("canopy")
 
+CONTROLLERS = ("pid",)
+DEFAULT_CONTROLLER = "pid"
+
 
 def _speed(text: str) -> float | None:
     from sim_bridge.__main__ import parse_speed
@@ -42,8 +45,8 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="record a flight log (Parquet chunks) into this folder")
     p.add_argument("--duration", type=float, default=None,
                    help="run this many seconds of wall time, then shut down cleanly")
-    p.add_argument("--controller", default="pid", choices=["pid"],
-                   help="onboard controller (default pid, the classical cascaded controller)")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER, choices=CONTROLLERS,
+                   help=f"onboard controller (default {DEFAULT_CONTROLLER})")
     p.add_argument("--no-restart", action="store_true", help="do not restart crashed children")
     p.add_argument("--restart-backoff", type=float, nargs=2, default=(0.5, 8.0),
                    metavar=("FIRST_S", "MAX_S"),
@@ -229,15 +232,85 @@ def _cmd_forest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("fly", help="fly a scenario or mission end to end and write a report",
+                       description="Start the stack, fly one mission, write report.json, the "
+                                   "flight log and figures, stop. Exit 0 completed, 1 failed, "
+                                   "2 bad input.")
+    p.add_argument("target", nargs="?", default="forest",
+                   help="a shipped scenario (see `canopy scenarios`) or a mission TOML file "
+                        "(default: forest)")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER, choices=CONTROLLERS,
+                   help=f"onboard controller (default {DEFAULT_CONTROLLER})")
+    p.add_argument("--speed", type=_speed, default=None,
+                   help="speed factor, or 'max' (default max)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run folder (default runs/<scenario>-<controller>-<time>/)")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise, gusts and the planner")
+    p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
+    p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--log-level", default="warning",
+                   choices=["debug", "info", "warning", "error"])
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    from canopy.fly import fly
+    from canopy.scenarios import SCENARIOS
+
+    if args.target not in SCENARIOS and not Path(args.target).is_file():
+        print(f"canopy fly: {args.target!r} is neither a scenario ({', '.join(SCENARIOS)}) nor "
+              "a mission file", file=sys.stderr)
+        return 2
+    return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
+               seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout)
+
+
+def _cmd_scenarios(_args: argparse.Namespace) -> int:
+    from canopy.scenarios import SCENARIOS, scenario_path
+
+    for name in SCENARIOS:
+        path = scenario_path(name)
+        first = next((line[2:] for line in path.read_text().splitlines()
+                      if line.startswith("# ")), "")
+        print(f"{name:<11} {path}\n            {first}")
+    return 0
+
+
+def _add_plot(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("plot", help="regenerate a flight's figures from its log folder")
+    p.add_argument("log", type=Path, help="the flight log folder (a run's flight/)")
+    p.add_argument("--out", type=Path, default=None, help="figure folder (default LOG/../figures)")
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from canopy.figures import plot_flight
+
+    if not args.log.is_dir():
+        print(f"canopy plot: no flight log folder at {args.log}", file=sys.stderr)
+        return 2
+    try:
+        paths = plot_flight(args.log, args.out or args.log.parent / "figures")
+    except (ValueError, OSError) as exc:
+        print(f"canopy plot: {exc}", file=sys.stderr)
+        return 1
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``canopy`` argument parser."""
     parser = argparse.ArgumentParser(prog="canopy", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_fly(sub)
+    sub.add_parser("scenarios", help="list the shipped scenarios")
     _add_up(sub)
     _add_mission(sub)
     _add_plan(sub)
     _add_forest(sub)
+    _add_plot(sub)
     _add_bench(sub)
     return parser
 
@@ -247,6 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, getattr(args, "log_level", "info").upper()),
                         format="%(asctime)s %(levelname)-7s [canopy] %(name)s: %(message)s")
-    handlers = {"up": _cmd_up, "mission": _cmd_mission, "plan": _cmd_plan,
+    handlers = {"fly": _cmd_fly, "scenarios": _cmd_scenarios, "plot": _cmd_plot,
+                "up": _cmd_up, "mission": _cmd_mission, "plan": _cmd_plan,
                 "forest": _cmd_forest, "bench": _cmd_bench}
     return handlers[args.command](args)

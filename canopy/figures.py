@@ -6,13 +6,14 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Circle
 
 from ground_station.mission import Mission
-from ground_station.plan import MissionPlan
+from ground_station.plan import MissionPlan, build_segments
 
 
 def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
@@ -22,9 +23,12 @@ def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
         ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + plan.inflation_m,
                             color="tab:orange", alpha=0.15, lw=0))
         ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    # The whole reference (legs, orbits, holds), sampled every 0.1 s of its nominal time.
+    reference = np.array([seg.at(tau)[0] for seg in build_segments(plan)
+                          for tau in np.arange(0.0, seg.duration_s + 0.1, 0.1)])
+    ax.plot(reference[:, 0], reference[:, 1], "-", color="tab:blue", lw=1.2, label="reference")
     for leg in plan.legs:
         wp = leg.waypoints_m
-        ax.plot(wp[:, 0], wp[:, 1], "-", color="tab:blue", lw=1.2)
         ax.plot(wp[:, 0], wp[:, 1], ".", color="tab:blue", ms=3)
     n = 0
     for leg in plan.legs:
@@ -51,3 +55,118 @@ def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
+    """The flight's figures from its log folder alone (log + plan.json + forest.toml).
+
+    ``top_view.png``: trunks and inflated trunks, targets with their yaw arrows and visiting
+    order, the planned legs, and the flown path coloured by the position error to the current
+    reference, with body +x arrows at the inspected targets. ``timeseries.png``: x, y, z and
+    yaw against the reference over sim time, and the position and yaw errors.
+    """
+    import json
+
+    from matplotlib.collections import LineCollection
+
+    from canopy.metrics import wrap_deg, yaw_from_quat_xyzw
+    from canopy.recorder import read_flight_log
+    from protocol.forest import load_forest
+
+    flight_dir, out_dir = Path(flight_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = read_flight_log(flight_dir)
+    plan = json.loads((flight_dir / "plan.json").read_text()) \
+        if (flight_dir / "plan.json").is_file() else {"legs": [], "inflation_m": 0.0}
+    forest = load_forest(flight_dir / "forest.toml")
+    st, sp = log["states"], log["setpoints"]
+    if st.num_rows == 0:
+        raise ValueError(f"{flight_dir}: the flight log has no vehicle states")
+    t = np.asarray(st["t_sim_s"])
+    pos = np.column_stack([st["x_m"], st["y_m"], st["z_m"]]).astype(float)
+    yaw = np.degrees(yaw_from_quat_xyzw(*(np.asarray(st[k]) for k in ("qx", "qy", "qz", "qw"))))
+    have_ref = sp.num_rows > 0
+    if have_ref:
+        order = np.argsort(np.asarray(sp["t_sim_s"]), kind="stable")
+        ts = np.asarray(sp["t_sim_s"])[order]
+        ref = np.column_stack([sp["x_m"], sp["y_m"], sp["z_m"]]).astype(float)[order]
+        ref_yaw = np.degrees(np.asarray(sp["yaw_rad"]))[order]
+        idx = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, None)
+        active = (np.searchsorted(ts, t, side="right") > 0) & (pos[:, 2] > 0.15) & (t <= ts[-1])
+        err = np.where(active, np.linalg.norm(pos - ref[idx], axis=1), np.nan)
+    else:
+        err = np.full(len(t), np.nan)
+
+    # ---------------------------------------------------------------- top view
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    inflation = float(plan.get("inflation_m", 0.0))
+    for trunk in forest.trunks:
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
+                            color="tab:orange", alpha=0.15, lw=0))
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    for leg in plan["legs"]:
+        wp = np.asarray(leg["waypoints_m"])
+        ax.plot(wp[:, 0], wp[:, 1], "--", color="tab:blue", lw=0.8)
+    segments = np.stack([pos[:-1, :2], pos[1:, :2]], axis=1)
+    colour = np.nan_to_num(err[:-1], nan=0.0)
+    lines = LineCollection(segments, cmap="viridis", lw=2.0)
+    lines.set_array(colour)
+    ax.add_collection(lines)
+    fig.colorbar(lines, ax=ax, fraction=0.046, pad=0.04, label="position error (m)")
+    n = 0
+    for leg in plan["legs"]:
+        if leg.get("hold_pose_m") is None:
+            continue
+        n += 1
+        x, y, _z = leg["hold_pose_m"]
+        target_yaw = math.radians(leg["hold_yaw_deg"])
+        ax.arrow(x, y, 0.6 * math.cos(target_yaw), 0.6 * math.sin(target_yaw), width=0.03,
+                 color="tab:green", length_includes_head=True)
+        ax.annotate(str(n), (x, y), xytext=(6, 6), textcoords="offset points")
+        near = np.linalg.norm(pos[:, :2] - (x, y), axis=1)
+        k = int(np.argmin(near))
+        if near[k] < 0.3:  # body +x where the vehicle was closest to the view pose
+            ax.arrow(pos[k, 0], pos[k, 1], 0.5 * math.cos(math.radians(yaw[k])),
+                     0.5 * math.sin(math.radians(yaw[k])), width=0.015, color="tab:red",
+                     length_includes_head=True)
+    ax.plot(pos[0, 0], pos[0, 1], "k^", ms=9)
+    b = forest.bounds_m
+    ax.set_xlim(*b.x_m)
+    ax.set_ylim(*b.y_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(f"{plan.get('mission', '')}: planned (dashed), flown (colour = error); "
+                 "green target yaw, red body +x", fontsize=9)
+    fig.tight_layout()
+    top = out_dir / "top_view.png"
+    fig.savefig(top)
+    plt.close(fig)
+
+    # ---------------------------------------------------------------- time series
+    fig, axes = plt.subplots(5, 1, figsize=(10, 11), dpi=100, sharex=True)
+    names = ("x (m)", "y (m)", "z (m)")
+    for k in range(3):
+        axes[k].plot(t, pos[:, k], label="flown")
+        if have_ref:
+            axes[k].step(ts, ref[:, k], where="post", label="reference", lw=0.8)
+        axes[k].set_ylabel(names[k])
+    axes[3].plot(t, yaw, label="flown")
+    if have_ref:
+        axes[3].step(ts, wrap_deg(ref_yaw), where="post", label="reference", lw=0.8)
+    axes[3].set_ylabel("yaw (deg)")
+    axes[4].plot(t, err, color="tab:red", label="position error (m)")
+    if have_ref:
+        yaw_err = np.where(active, np.abs(wrap_deg(yaw - ref_yaw[idx])), np.nan)
+        twin = axes[4].twinx()
+        twin.plot(t, yaw_err, color="tab:purple", lw=0.8)
+        twin.set_ylabel("yaw error (deg)", color="tab:purple")
+    axes[4].set_ylabel("pos error (m)", color="tab:red")
+    axes[4].set_xlabel("sim time (s)")
+    axes[0].legend(loc="upper right")
+    fig.suptitle(f"{plan.get('mission', '')}: flown vs reference")
+    fig.tight_layout()
+    series = out_dir / "timeseries.png"
+    fig.savefig(series)
+    plt.close(fig)
+    return [top, series]

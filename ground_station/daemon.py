@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing
 import threading
@@ -22,7 +23,7 @@ import zenoh
 
 from ground_station.executor import FINAL_PHASES, MissionExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
-from ground_station.plan import MissionPlan, plan_mission
+from ground_station.plan import MissionPlan, plan_mission, plan_to_json
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_request, encode_reply
@@ -70,6 +71,7 @@ class MissionDaemon:
         self.phase = "idle"
         self.failure: str | None = None
         self.rejected_requests = 0
+        self._plan_out: Path | None = None
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict[str, Any]:
@@ -104,7 +106,9 @@ class MissionDaemon:
             op = request["op"]
             ok, error = True, None
             if op == "submit":
-                ok, error = self._submit(request["path"])
+                plan_out = request.get("plan_out")
+                ok, error = self._submit(request["path"],
+                                         plan_out if isinstance(plan_out, str) else None)
             elif op == "abort":
                 if self.executor is not None and self.executor.progress.phase not in \
                         FINAL_PHASES:
@@ -117,7 +121,7 @@ class MissionDaemon:
                     ok, error = False, "no mission is running"
             query.reply(self.keys.mission, encode_reply(ok, self.status(), error))
 
-    def _submit(self, path: str) -> tuple[bool, str | None]:
+    def _submit(self, path: str, plan_out: str | None = None) -> tuple[bool, str | None]:
         if self._busy():
             return False, "a mission is already running; abort it first"
         try:
@@ -125,6 +129,7 @@ class MissionDaemon:
         except MissionFileError as exc:
             return False, str(exc)
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1,
@@ -145,6 +150,12 @@ class MissionDaemon:
                          self.failure)
             return
         self.plan = value
+        if self._plan_out is not None:
+            try:
+                self._plan_out.parent.mkdir(parents=True, exist_ok=True)
+                self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
+            except OSError as exc:
+                logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
         self.executor = MissionExecutor(value)
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))

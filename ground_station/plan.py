@@ -241,16 +241,25 @@ def build_segments(plan: MissionPlan,
     return segments
 
 
+def _leg_json(leg: Leg) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "task": leg.task, "label": leg.label, "waypoints_m": leg.waypoints_m.round(4).tolist(),
+        "yaw_deg": np.degrees(leg.yaw_rad).round(3).tolist(),
+        "length_m": round(leg.length_m, 4), "planning_s": round(leg.planning_s, 4),
+        "planner": leg.planner, "then": None if leg.after is None else leg.after[0]}
+    if leg.after is not None and leg.after[0] == "hold":
+        out["hold_pose_m"] = [float(v) for v in leg.after[1]]
+        out["hold_yaw_deg"] = math.degrees(leg.after[2])
+        out["dwell_s"] = leg.after[3]
+    return out
+
+
 def plan_to_json(plan: MissionPlan) -> dict[str, Any]:
     """``plan.json`` as the ground-station issue specifies (ENU world metres, degrees)."""
     return {
         "mission": plan.mission,
         "inflation_m": plan.inflation_m,
         "tsp": plan.tsp,
-        "legs": [{"task": leg.task, "label": leg.label,
-                  "waypoints_m": leg.waypoints_m.round(4).tolist(),
-                  "yaw_deg": np.degrees(leg.yaw_rad).round(3).tolist(),
-                  "length_m": round(leg.length_m, 4), "planning_s": round(leg.planning_s, 4),
-                  "planner": leg.planner} for leg in plan.legs],
+        "legs": [_leg_json(leg) for leg in plan.legs],
         "planning_s": round(plan.planning_s, 4),
     }

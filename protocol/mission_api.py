@@ -2,7 +2,8 @@
 
 A request is a msgpack map ``{"v": 1, "op": OP, ...}``:
 
-- ``{"op": "submit", "path": "/abs/path/mission.toml"}`` — plan, then fly it;
+- ``{"op": "submit", "path": "/abs/path/mission.toml"}`` — plan, then fly it (optional
+  ``"plan_out": "/abs/path/plan.json"``: where to write the plan once made);
 - ``{"op": "status"}`` — the current (or last) mission's progress;
 - ``{"op": "abort"}`` — hold, then land.
 

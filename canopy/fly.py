@@ -1,0 +1,213 @@
+"""``canopy fly``: the main job — start the stack, fly one mission, write a report, stop.
+
+The run folder (default ``runs/<scenario>-<controller>-<time>/``) holds ``report.json``,
+``flight/`` (the flight log, with ``plan.json`` and a copy of the forest, so
+``canopy plot`` needs nothing else), ``figures/`` and ``logs/`` (each process's output).
+Exit codes: 0 the mission completed, 1 it failed (collision, timeout, planning failure,
+the report says which), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import shutil
+import subprocess
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from canopy.mission_cli import MissionClientError, print_plan_summary, request
+from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
+from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
+from protocol.keys import Keys
+from protocol.session import DEFAULT_ENDPOINT
+from sim_bridge.params import CRAZYFLIE_21
+
+logger = logging.getLogger(__name__)
+
+REPORT_KEYS = (
+    "scenario", "controller", "completed", "failure", "collisions", "targets_total",
+    "targets_inspected", "duration_sim_s", "wall_s", "realtime_factor", "pos_err_rmse_m",
+    "pos_err_max_m", "yaw_err_rmse_deg", "yaw_err_max_deg", "cross_track_rmse_m",
+    "cross_track_max_m", "min_clearance_m", "view_pose_err_m", "view_pose_err_deg",
+    "radial_err_rmse_m", "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg",
+    "planning_s", "policy", "git_rev")
+
+
+def git_rev() -> str | None:
+    """The checkout's git revision (None outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], check=False,
+                             capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() or None
+
+
+def policy_info(controller: str) -> dict[str, str] | None:
+    """The shipped policy's file and SHA-256 when the RL controller flies."""
+    if controller != "rl":
+        return None
+    try:
+        from onboard.policy import DEFAULT_POLICY_PATH
+    except ImportError:
+        return None
+    path = Path(DEFAULT_POLICY_PATH)
+    if not path.is_file():
+        return None
+    return {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
+    out = []
+    for task in mission.tasks:
+        if isinstance(task, OrbitTask):
+            if task.trunk is not None:
+                trunk = mission.forest.trunk_by_id(task.trunk)
+                out.append((trunk.x_m, trunk.y_m, task.radius_m))
+            elif task.center_xy_m is not None:
+                out.append((*task.center_xy_m, task.radius_m))
+    return out
+
+
+def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
+                 failure: str | None, wall_s: float) -> dict[str, Any]:
+    """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
+    from canopy.metrics import flight_metrics
+    from canopy.recorder import read_flight_log
+
+    report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
+    report.update(scenario=mission.name, controller=controller, wall_s=round(wall_s, 2),
+                  policy=policy_info(controller), git_rev=git_rev(),
+                  targets_total=status.get("targets_total"),
+                  targets_inspected=status.get("targets_inspected"))
+    plan_path = run_dir / "flight" / "plan.json"
+    plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
+    report["planning_s"] = plan.get("planning_s")
+    try:
+        log = read_flight_log(run_dir / "flight")
+    except FileNotFoundError:
+        log = None
+    collisions = 0
+    if log is not None and log["states"].num_rows:
+        states = log["states"]
+        collisions = int(max(states["collision_count"].to_pylist()))
+        z = states["z_m"].to_pylist()
+        t = states["t_sim_s"].to_pylist()
+        flying = [ti for ti, zi in zip(t, z, strict=True) if zi > 0.05]
+        report["duration_sim_s"] = round(flying[-1] - flying[0], 2) if flying else 0.0
+        report["realtime_factor"] = round(t[-1] / wall_s, 2) if wall_s > 0 else None
+        report.update(flight_metrics(log, plan, mission.forest,
+                                     body_radius_m=CRAZYFLIE_21.collision_radius_m,
+                                     task_kinds=[task.kind for task in mission.tasks],
+                                     orbit_centres=_orbit_centres(mission)))
+    report["collisions"] = collisions
+    if failure is None and collisions:
+        failure = f"collision ({collisions})"
+    report["failure"] = failure
+    report["completed"] = failure is None and status.get("phase") == "completed"
+    for key, value in report.items():
+        if isinstance(value, float):
+            report[key] = round(value, 5)
+        elif isinstance(value, list) and value and isinstance(value[0], float):
+            report[key] = [round(v, 5) for v in value]
+    return report
+
+
+def fly(target: str, *, controller: str = "rl", speed: float | None = None,
+        out_dir: Path | None = None, seed: int = 0, endpoint: str = DEFAULT_ENDPOINT,
+        timeout_s: float | None = None, show: bool = True) -> int:
+    """Fly one scenario or mission file; return the exit code."""
+    from canopy.scenarios import SCENARIOS, scenario_path
+
+    mission_path = scenario_path(target) if target in SCENARIOS else Path(target)
+    try:
+        mission = load_mission(mission_path)
+    except MissionFileError as exc:
+        print(f"canopy fly: {exc}", file=sys.stderr)
+        return 2
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = out_dir or Path("runs") / f"{mission.name}-{controller}-{stamp}"
+    flight_dir = run_dir / "flight"
+    flight_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copy(mission.forest_path, flight_dir / "forest.toml")
+    shutil.copy(mission_path, flight_dir / "mission.toml")
+    keys = Keys()
+    config = StackConfig(
+        endpoint=endpoint, speed=speed, forest=str(mission.forest_path), controller=controller,
+        spawn=(mission.start_xy_m[0], mission.start_xy_m[1],
+               math.degrees(mission.start_yaw_enu_rad)),
+        log_dir=run_dir / "logs", record_dir=flight_dir, restart=False,
+        extra_args={"sim_bridge": ("--seed", str(seed)),
+                    "ground_station": ("--plan-seed", str(seed + 1))})
+    supervisor = Supervisor(config)
+    install_signal_handlers(supervisor)
+    started = time.monotonic()
+    status: dict[str, Any] = {"phase": "not started"}
+    failure: str | None = None
+    try:
+        supervisor.start()
+        if not supervisor.wait_until_alive(60.0):
+            failure = "the stack did not come up within 60 s"
+        else:
+            reply = request(endpoint, keys, "submit", path=str(mission_path.resolve()),
+                            plan_out=str((flight_dir / "plan.json").resolve()))
+            if not reply["ok"]:
+                failure = f"mission refused: {reply['error']}"
+            else:
+                status, failure = _watch(endpoint, keys, supervisor, started,
+                                           timeout_s=timeout_s, show=show)
+    except MissionClientError as exc:
+        failure = str(exc)
+    finally:
+        time.sleep(1.2)  # the recorder's last chunk
+        supervisor.shutdown()
+    wall_s = time.monotonic() - started
+    report = build_report(mission, run_dir, controller=controller, status=status,
+                          failure=failure, wall_s=wall_s)
+    (run_dir / "report.json").write_text(json.dumps(report, indent=1))
+    try:
+        from canopy.figures import plot_flight
+
+        plot_flight(flight_dir, run_dir / "figures")
+    except Exception as exc:  # a figure must never hide the report
+        logger.error("figures failed: %s", exc)
+    if show:
+        print(f"\n{mission.name} with {controller}: "
+              f"{'completed' if report['completed'] else 'FAILED: ' + str(report['failure'])}")
+        print(f"report: {run_dir / 'report.json'}")
+    return 0 if report["completed"] else 1
+
+
+def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
+           timeout_s: float | None, show: bool) -> tuple[dict[str, Any], str | None]:
+    printed_plan = False
+    while True:
+        status = request(endpoint, keys, "status")["status"]
+        state = supervisor.latest_state()
+        if show and not printed_plan and status.get("plan"):
+            print_plan_summary(status)
+            printed_plan = True
+        wall = time.monotonic() - started
+        if show:
+            rtf = state.t_sim_s / wall if state is not None and wall > 0 else 0.0
+            sys.stdout.write(f"\r{status['phase']:<18} {status.get('label', ''):<30} targets "
+                             f"{status.get('targets_inspected', 0)}/"
+                             f"{status.get('targets_total', 0)}  t_sim "
+                             f"{status.get('t_sim_s', 0.0):7.1f} s  x{rtf:4.1f} real time ")
+            sys.stdout.flush()
+        if status["phase"] in ("completed", "aborted", "failed"):
+            return status, status.get("failure") if status["phase"] != "completed" else None
+        if state is not None and state.collision_count:
+            request(endpoint, keys, "abort")
+            return status, f"collision at t_sim {state.t_sim_s:.2f} s"
+        if timeout_s is not None and wall > timeout_s:
+            request(endpoint, keys, "abort")
+            return status, f"timeout after {timeout_s:.0f} s of wall time"
+        time.sleep(0.25)

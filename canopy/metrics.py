@@ -1,0 +1,179 @@
+"""Flight metrics for ``report.json``, computed from a flight log, its plan and its forest.
+
+All positions world ENU (m), yaw in degrees at this edge. Definitions:
+
+- ``pos_err_*`` / ``yaw_err_*``: vehicle vs the *current reference* — the newest setpoint the
+  ground station had sent at each state's sim time — over the offboard part of the flight.
+- ``cross_track_*``: distance from the vehicle to the planned navigation legs (the union of
+  their polylines), over the states flown while the reference was on a leg (a setpoint that
+  lies on a leg polyline within 2 cm).
+- ``min_clearance_m``: the vehicle body (its collision radius) to the nearest trunk surface,
+  horizontally, over the airborne states below the trunk tops.
+- ``view_pose_err_m`` / ``view_pose_err_deg``: per inspected target, the mean position/yaw
+  error over the states whose reference was that target's view pose (the dwell).
+- ``radial_err_rmse_m`` / ``pointing_err_rmse_deg`` (circle, helix): over the orbit (the
+  reference on the ring and pointing at the axis), the horizontal distance to the trunk axis
+  minus the radius, and the angle between body +x and the bearing to the axis.
+- ``altitude_err_max_m`` / ``yaw_coverage_deg`` (scan): over the scan, the largest altitude
+  error and how much of the 360° circle the heading swept (1° bins).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+
+from protocol.forest import Forest
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _col(table: pa.Table, name: str) -> FloatArray:
+    return np.asarray(table[name].to_numpy(zero_copy_only=False), dtype=float)
+
+
+def yaw_from_quat_xyzw(qx: FloatArray, qy: FloatArray, qz: FloatArray,
+                       qw: FloatArray) -> FloatArray:
+    """ENU yaw (rad) of body-to-world quaternions."""
+    return np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+
+def wrap_deg(angle_deg: FloatArray) -> FloatArray:
+    """Wrap to (-180, 180] degrees."""
+    return (np.asarray(angle_deg) + 180.0) % 360.0 - 180.0
+
+
+def _segment_distances(points: FloatArray, polyline: FloatArray) -> FloatArray:
+    """Distance of each point (N, 3) to a polyline (M, 3)."""
+    if len(polyline) == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+    best = np.full(len(points), np.inf)
+    for k in range(len(a)):
+        t = np.clip(((points - a[k]) @ ab[k]) / denom[k], 0.0, 1.0)
+        d = np.linalg.norm(points - (a[k] + t[:, None] * ab[k]), axis=1)
+        best = np.minimum(best, d)
+    return best
+
+
+def _rmse(x: FloatArray) -> float | None:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
+
+
+def _max(x: FloatArray) -> float | None:
+    return float(np.max(np.abs(x))) if len(x) else None
+
+
+def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Forest, *,
+                   body_radius_m: float, task_kinds: list[str],
+                   orbit_centres: list[tuple[float, float, float]]) -> dict[str, Any]:
+    """Compute the error, clearance and behaviour metrics of one flight.
+
+    Args:
+        log: The flight log tables (:func:`canopy.recorder.read_flight_log`).
+        plan: ``plan.json`` as written by the ground station.
+        forest: The forest flown in.
+        body_radius_m: The vehicle's collision radius, m.
+        task_kinds: The mission's task kinds, in order.
+        orbit_centres: (x, y, radius) of each circle/helix task, world ENU, m.
+
+    Returns:
+        A dict with the keys of the module docstring (None where not applicable).
+    """
+    out: dict[str, Any] = dict.fromkeys(
+        ("pos_err_rmse_m", "pos_err_max_m", "yaw_err_rmse_deg", "yaw_err_max_deg",
+         "cross_track_rmse_m", "cross_track_max_m", "min_clearance_m", "view_pose_err_m",
+         "view_pose_err_deg", "radial_err_rmse_m", "pointing_err_rmse_deg",
+         "altitude_err_max_m", "yaw_coverage_deg"))
+    states, setpoints = log["states"], log["setpoints"]
+    if states.num_rows == 0:
+        return out
+    t = _col(states, "t_sim_s")
+    pos = np.column_stack([_col(states, "x_m"), _col(states, "y_m"), _col(states, "z_m")])
+    yaw = np.degrees(yaw_from_quat_xyzw(_col(states, "qx"), _col(states, "qy"),
+                                        _col(states, "qz"), _col(states, "qw")))
+    airborne = pos[:, 2] > 0.15
+    if forest.trunks:
+        centres = np.array([(tr.x_m, tr.y_m) for tr in forest.trunks])
+        radii = np.array([tr.radius_m for tr in forest.trunks])
+        tops = np.array([tr.height_m for tr in forest.trunks])
+        sel = airborne
+        if sel.any():
+            d = np.linalg.norm(pos[sel, None, :2] - centres[None], axis=2) - radii[None]
+            d = np.where(pos[sel, 2:3] <= tops[None], d, np.inf) - body_radius_m
+            out["min_clearance_m"] = float(d.min())
+    if setpoints.num_rows == 0:
+        return out
+    ts = _col(setpoints, "t_sim_s")
+    order = np.argsort(ts, kind="stable")
+    ts = ts[order]
+    ref = np.column_stack([_col(setpoints, "x_m"), _col(setpoints, "y_m"),
+                           _col(setpoints, "z_m")])[order]
+    ref_yaw = np.degrees(_col(setpoints, "yaw_rad"))[order]
+    idx = np.searchsorted(ts, t, side="right") - 1
+    # While the ground station streams (landing and take-off are the autopilot's own).
+    active = (idx >= 0) & airborne & (t <= ts[-1])
+    idx = np.clip(idx, 0, None)
+    err = np.linalg.norm(pos - ref[idx], axis=1)[active]
+    yaw_err = wrap_deg(yaw - ref_yaw[idx])[active]
+    out.update(pos_err_rmse_m=_rmse(err), pos_err_max_m=_max(err),
+               yaw_err_rmse_deg=_rmse(yaw_err), yaw_err_max_deg=_max(yaw_err))
+    p_act, r_act, y_act, ry_act = pos[active], ref[idx][active], yaw[active], ref_yaw[idx][active]
+    # Navigation legs: states whose reference lies on a planned leg polyline.
+    legs = [np.asarray(leg["waypoints_m"], dtype=float) for leg in plan.get("legs", [])]
+    if legs:
+        on_leg = np.min(np.stack([_segment_distances(r_act, leg) for leg in legs]), axis=0)
+        nav = on_leg < 0.02
+        if nav.any():
+            cross = np.min(np.stack([_segment_distances(p_act[nav], leg) for leg in legs]),
+                           axis=0)
+            out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
+    # Inspected view poses: the dwell is where the reference sits on the target pose.
+    holds = [leg for leg in plan.get("legs", []) if leg.get("hold_pose_m") is not None]
+    pose_m, pose_deg = [], []
+    for leg in holds:
+        target = np.asarray(leg["hold_pose_m"], dtype=float)
+        at = np.linalg.norm(r_act - target, axis=1) < 1e-3
+        at &= np.abs(wrap_deg(ry_act - leg["hold_yaw_deg"])) < 0.01
+        if at.any():
+            pose_m.append(float(np.mean(np.linalg.norm(p_act[at] - target, axis=1))))
+            pose_deg.append(float(np.mean(np.abs(wrap_deg(y_act[at] - leg["hold_yaw_deg"])))))
+    if pose_m:
+        out.update(view_pose_err_m=pose_m, view_pose_err_deg=pose_deg)
+    # Orbits: the reference on the ring of a circle/helix task.
+    if orbit_centres:
+        radial, pointing = [], []
+        for cx, cy, radius in orbit_centres:
+            ring = np.abs(np.hypot(r_act[:, 0] - cx, r_act[:, 1] - cy) - radius) < 1e-3
+            # ... and pointing at the axis: the orbit itself, not the turn in place before it.
+            ref_bearing = np.degrees(np.arctan2(cy - r_act[:, 1], cx - r_act[:, 0]))
+            ring &= np.abs(wrap_deg(ry_act - ref_bearing)) < 0.5
+            if ring.any():
+                radial.append(np.hypot(p_act[ring, 0] - cx, p_act[ring, 1] - cy) - radius)
+                bearing = np.degrees(np.arctan2(cy - p_act[ring, 1], cx - p_act[ring, 0]))
+                pointing.append(wrap_deg(y_act[ring] - bearing))
+        if radial:
+            out.update(radial_err_rmse_m=_rmse(np.concatenate(radial)),
+                       pointing_err_rmse_deg=_rmse(np.concatenate(pointing)))
+    # Scan: the reference holds a position while its yaw turns.
+    if "scan" in task_kinds:
+        moving_yaw = np.abs(np.gradient(np.unwrap(np.radians(ry_act)))) > 1e-5
+        still = np.zeros(len(r_act), dtype=bool)
+        still[1:] = np.linalg.norm(np.diff(r_act, axis=0), axis=1) < 1e-6
+        scan = moving_yaw & still
+        if scan.any():
+            out["altitude_err_max_m"] = _max(p_act[scan, 2] - r_act[scan, 2])
+            bins = np.unique(np.floor(wrap_deg(y_act[scan]) % 360.0).astype(int))
+            out["yaw_coverage_deg"] = float(len(bins))
+    return out
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """JSON-safe number."""
+    return None if value is None or not math.isfinite(value) else value
