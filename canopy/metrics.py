@@ -10,12 +10,14 @@ All positions world ENU (m), yaw in degrees at this edge. Definitions:
 - ``min_clearance_m``: the vehicle body (its collision radius) to the nearest trunk surface,
   horizontally, over the airborne states below the trunk tops.
 - ``view_pose_err_m`` / ``view_pose_err_deg``: per inspected target, the mean position/yaw
-  error over the states whose reference was that target's view pose (the dwell).
+  error over the last ``dwell_s`` of sim time its view pose was the reference (the dwell that
+  released the target).
 - ``radial_err_rmse_m`` / ``pointing_err_rmse_deg`` (circle, helix): over the orbit (the
   reference on the ring and pointing at the axis), the horizontal distance to the trunk axis
   minus the radius, and the angle between body +x and the bearing to the axis.
 - ``altitude_err_max_m`` / ``yaw_coverage_deg`` (scan): over the scan, the largest altitude
-  error and how much of the 360° circle the heading swept (1° bins).
+  error, and how much of the circle of headings body +x swept (the number of 1° bins visited
+  while the reference turned and in the 3 s after).
 """
 
 from __future__ import annotations
@@ -136,12 +138,16 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
             out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
     # Inspected view poses: the dwell is where the reference sits on the target pose.
     holds = [leg for leg in plan.get("legs", []) if leg.get("hold_pose_m") is not None]
+    t_act = t[active]
     pose_m, pose_deg = [], []
     for leg in holds:
         target = np.asarray(leg["hold_pose_m"], dtype=float)
         at = np.linalg.norm(r_act - target, axis=1) < 1e-3
         at &= np.abs(wrap_deg(ry_act - leg["hold_yaw_deg"])) < 0.01
         if at.any():
+            # The dwell that released the target: its last dwell_s of sim time at the pose.
+            last = t_act[at].max()
+            at &= t_act >= last - float(leg.get("dwell_s") or 0.0)
             pose_m.append(float(np.mean(np.linalg.norm(p_act[at] - target, axis=1))))
             pose_deg.append(float(np.mean(np.abs(wrap_deg(y_act[at] - leg["hold_yaw_deg"])))))
     if pose_m:
@@ -169,7 +175,10 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
         scan = moving_yaw & still
         if scan.any():
             out["altitude_err_max_m"] = _max(p_act[scan, 2] - r_act[scan, 2])
-            bins = np.unique(np.floor(wrap_deg(y_act[scan]) % 360.0).astype(int))
+            # The heading swept while the reference turned, and while the vehicle caught up
+            # in the 3 s after it stopped turning.
+            window = (t_act >= t_act[scan].min()) & (t_act <= t_act[scan].max() + 3.0)
+            bins = np.unique(np.floor(y_act[window] % 360.0).astype(int))
             out["yaw_coverage_deg"] = float(len(bins))
     return out
 
