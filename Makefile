@@ -21,7 +21,7 @@ $(DEVSTAMP): $(STAMP) pyproject.toml
 	touch $(DEVSTAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/canopy up --duration 10
+	$(VENV)/bin/canopy fly
 
 test: $(DEVSTAMP)
 	$(VENV)/bin/ruff check .

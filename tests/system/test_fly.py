@@ -1,0 +1,113 @@
+"""`canopy fly` on the shipped scenarios, the flight log's crash safety, `canopy plot`."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from canopy.fly import REPORT_KEYS
+from canopy.recorder import read_flight_log
+from protocol.codec import decode_vehicle_state
+from protocol.keys import Keys
+from protocol.session import ZenohConfig, open_session
+
+pytestmark = pytest.mark.system
+
+
+def _fly(tmp_path: Path, scenario: str, endpoint: str) -> tuple[int, dict[str, object]]:
+    out = tmp_path / scenario
+    proc = subprocess.run(
+        [sys.executable, "-m", "canopy", "fly", scenario, "--controller", "pid", "--speed",
+         "max", "--out", str(out), "--zenoh-endpoint", endpoint, "--timeout", "240"],
+        capture_output=True, text=True, timeout=300, check=False)
+    report = json.loads((out / "report.json").read_text())
+    return proc.returncode, report
+
+
+@pytest.mark.parametrize("scenario", ["circle", "scan"])
+def test_that_a_shipped_scenario_flies_and_reports(tmp_path: Path, zenoh_endpoint: str,
+                                                   scenario: str) -> None:
+    code, report = _fly(tmp_path, scenario, zenoh_endpoint)
+    assert set(report) == set(REPORT_KEYS)
+    assert code == 0, report
+    assert report["completed"] is True and report["failure"] is None
+    assert report["scenario"] == scenario and report["controller"] == "pid"
+    assert report["collisions"] == 0
+    assert report["min_clearance_m"] > 0.05
+    assert report["cross_track_rmse_m"] < 0.10
+    if scenario == "circle":
+        assert report["radial_err_rmse_m"] < 0.05
+        assert report["pointing_err_rmse_deg"] < 15.0  # the classical baseline, measured ~7°
+        assert report["altitude_err_max_m"] is None
+    else:
+        assert report["altitude_err_max_m"] < 0.05
+        assert report["yaw_coverage_deg"] >= 350.0
+        assert report["radial_err_rmse_m"] is None
+    figures = tmp_path / scenario / "figures"
+    for name in ("top_view.png", "timeseries.png"):
+        image = np.asarray(Image.open(figures / name).convert("L"), dtype=float)
+        assert image.shape[0] > 400 and image.shape[1] > 400
+        assert image.std() > 10.0  # not blank
+
+
+def test_that_canopy_plot_regenerates_the_figures_from_the_log_alone(tmp_path: Path,
+                                                                    zenoh_endpoint: str) -> None:
+    code, _report = _fly(tmp_path, "circle", zenoh_endpoint)
+    assert code == 0
+    flight = tmp_path / "circle" / "flight"
+    out = tmp_path / "replot"
+    proc = subprocess.run([sys.executable, "-m", "canopy", "plot", str(flight), "--out",
+                           str(out)], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("top_view.png", "timeseries.png"):
+        a = np.asarray(Image.open(out / name).convert("L"), dtype=float)
+        b = np.asarray(Image.open(tmp_path / "circle" / "figures" / name).convert("L"),
+                       dtype=float)
+        assert a.shape == b.shape and a.std() > 10.0
+        assert np.mean(np.abs(a - b)) < 1.0  # the same picture
+
+
+def test_that_killing_the_recorder_mid_flight_keeps_the_log_whole(tmp_path: Path,
+                                                                 zenoh_endpoint: str) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "canopy", "fly", "circle", "--controller", "pid", "--speed", "2",
+         "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "200"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        flight = out / "flight"
+        deadline = time.monotonic() + 60
+        while len(list(flight.glob("states-*.parquet"))) < 8:
+            assert time.monotonic() < deadline, "the recorder never wrote"
+            time.sleep(0.2)
+        recorder = int(subprocess.run(["pgrep", "-f", f"canopy.recorder.*{out}"],
+                                      capture_output=True, text=True, check=False)
+                       .stdout.split()[0])
+        watcher = open_session(ZenohConfig.for_client(zenoh_endpoint))
+        try:
+            sub = watcher.declare_subscriber(Keys().vehicle_state)
+            step_at_kill = decode_vehicle_state(sub.recv().payload.to_bytes()).step_id
+            os.kill(recorder, signal.SIGKILL)
+            sub.undeclare()
+        finally:
+            watcher.close()
+        time.sleep(1.0)
+        log = read_flight_log(flight)  # every file on disk is whole
+        steps = np.asarray(log["states"]["step_id"])
+        assert len(steps) > 200
+        assert np.all(np.diff(steps) == 1), "the log has a gap"
+        # Everything up to the kill but the last chunk (1 s of wall time at --speed 2, i.e.
+        # 200 ticks; allow one more chunk of slack for a loaded machine).
+        assert steps[-1] >= step_at_kill - 400, (steps[-1], step_at_kill)
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=60)
