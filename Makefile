@@ -33,6 +33,7 @@ lint: $(DEVSTAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/canopy bench sim
+	$(VENV)/bin/canopy bench
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 from tqdm import tqdm
 
@@ -99,3 +100,75 @@ def bench_sim(steps: int = 5000, repeats: int = 3) -> dict[str, float]:
     print(f"ratio (b)/(a): {b / a:.3f}   (best of {repeats} x {steps} steps; "
           f"all runs a: {[round(x) for x in in_process]}, b: {[round(x) for x in lockstep]})")
     return {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}
+
+
+HEADLINE = (("completed", "done"), ("collisions", "coll."), ("targets_inspected", "targets"),
+            ("cross_track_rmse_m", "cross-track RMSE m"), ("min_clearance_m", "clearance m"),
+            ("view_pose_err_m", "view-pose err m (max)"),
+            ("view_pose_err_deg", "view-pose err ° (max)"),
+            ("radial_err_rmse_m", "radial RMSE m"), ("pointing_err_rmse_deg", "pointing RMSE °"),
+            ("altitude_err_max_m", "alt. err max m"), ("yaw_coverage_deg", "yaw coverage °"),
+            ("pos_err_rmse_m", "pos err RMSE m"), ("duration_sim_s", "sim s"),
+            ("realtime_factor", "× real time"))
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, list):
+        value = max(value) if value else None
+        return _cell(value)
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    if isinstance(value, float):
+        return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
+    return str(value)
+
+
+def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
+                    speed: float | None = None, endpoint: str | None = None) -> int:
+    """Fly every scenario with every controller; write bench.json, bench.md and bench.png."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from canopy.fly import fly
+    from protocol.session import DEFAULT_ENDPOINT
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    failures = 0
+    runs = [(s, c) for s in scenarios for c in controllers]
+    for scenario, controller in tqdm(runs, desc="bench", unit="flight"):
+        run_dir = out_dir / f"{scenario}-{controller}"
+        code = fly(scenario, controller=controller, speed=speed, out_dir=run_dir,
+                   endpoint=endpoint or DEFAULT_ENDPOINT, show=False)
+        report = json.loads((run_dir / "report.json").read_text())
+        failures += code != 0
+        rows.append(report)
+    (out_dir / "bench.json").write_text(json.dumps(rows, indent=1))
+    header = "| scenario | controller | " + " | ".join(h for _k, h in HEADLINE) + " |"
+    lines = [header, "|" + "---|" * (len(HEADLINE) + 2)]
+    for r in rows:
+        lines.append(f"| {r['scenario']} | {r['controller']} | "
+                     + " | ".join(_cell(r[k]) for k, _h in HEADLINE) + " |")
+    table = "\n".join(lines) + "\n"
+    (out_dir / "bench.md").write_text(table)
+    print(table)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), dpi=100)
+    for ax, key, label in zip(axes, ("pos_err_rmse_m", "cross_track_rmse_m", "min_clearance_m"),
+                              ("position error RMSE (m)", "cross-track RMSE (m)",
+                               "min clearance (m)"), strict=True):
+        names = [f"{r['scenario']}\n{r['controller']}" for r in rows]
+        ax.bar(names, [r[key] or 0.0 for r in rows],
+               color=["tab:blue" if r["controller"] == "rl" else "tab:gray" for r in rows])
+        ax.set_title(label)
+        ax.tick_params(axis="x", labelsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "bench.png")
+    plt.close(fig)
+    print(f"wrote {out_dir / 'bench.json'}, bench.md, bench.png")
+    return 0 if failures == 0 else 1

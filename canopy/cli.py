@@ -100,11 +100,19 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("bench", help="benchmarks")
-    what = p.add_subparsers(dest="what", required=True)
-    sim = what.add_parser("sim", help="PyBullet stepping vs the lockstep loop over Zenoh")
-    sim.add_argument("--steps", type=int, default=5000, help="control steps per measurement")
-    sim.add_argument("--repeats", type=int, default=3, help="repeats (best is reported)")
+    p = sub.add_parser("bench", help="benchmarks: every scenario x controller, or the sim",
+                       description="`canopy bench` flies every scenario with every controller "
+                                   "and writes bench.json, bench.md and bench.png; "
+                                   "`canopy bench sim` measures the simulator loop.")
+    p.add_argument("what", nargs="?", default="scenarios", choices=["scenarios", "sim"])
+    p.add_argument("--scenarios", default=None,
+                   help="comma-separated scenarios (default: all five)")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS),
+                   help=f"comma-separated controllers (default {','.join(CONTROLLERS)})")
+    p.add_argument("--out", type=Path, default=Path("runs/bench"), help="output folder")
+    p.add_argument("--speed", type=_speed, default=None, help="speed factor (default max)")
+    p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
+    p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -113,7 +121,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         bench_sim(steps=args.steps, repeats=args.repeats)
         return 0
-    return 2
+    from canopy.bench import bench_scenarios
+    from canopy.scenarios import SCENARIOS
+
+    scenarios = args.scenarios.split(",") if args.scenarios else list(SCENARIOS)
+    controllers = args.controllers.split(",")
+    bad = [s for s in scenarios if s not in SCENARIOS] + \
+        [c for c in controllers if c not in CONTROLLERS]
+    if bad:
+        print(f"canopy bench: unknown scenario/controller: {', '.join(bad)}", file=sys.stderr)
+        return 2
+    return bench_scenarios(scenarios, controllers, args.out, speed=args.speed)
 
 
 def _add_stack_target(p: argparse.ArgumentParser) -> None:
