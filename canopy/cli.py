@@ -18,7 +18,7 @@ from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger("canopy")
 
-CONTROLLERS = ("pid",)
+CONTROLLERS = ("rl", "pid")
 DEFAULT_CONTROLLER = "pid"
 
 

@@ -38,7 +38,15 @@ def _pid() -> tuple[Controller, Controller | None]:
     return CascadedPidController(), None
 
 
-CONTROLLERS: dict[str, Callable[[], tuple[Controller, Controller | None]]] = {"pid": _pid}
+def _rl() -> tuple[Controller, Controller | None]:
+    """The shipped RL policy, with the classical controller as the runtime-assurance backup."""
+    from onboard.policy import RlController
+
+    return RlController(), CascadedPidController()
+
+
+CONTROLLERS: dict[str, Callable[[], tuple[Controller, Controller | None]]] = {
+    "rl": _rl, "pid": _pid}
 """``--controller`` name → factory of (primary, fallback) controllers."""
 
 

@@ -51,11 +51,12 @@ def _free_udp_port() -> int:
 
 @contextmanager
 def _stack(endpoint: str, namespace: str, log_dir: Path, *, speed: float | None,
-           onboard_args: tuple[str, ...] = ()) -> Iterator[tuple[Supervisor, int, int]]:
+           onboard_args: tuple[str, ...] = (),
+           controller: str = "pid") -> Iterator[tuple[Supervisor, int, int]]:
     api_port, gcs_port = _free_udp_port(), _free_udp_port()
     config = StackConfig(
         endpoint=endpoint, namespace=namespace, speed=speed, log_dir=log_dir,
-        log_level="info", restart=False,
+        log_level="info", restart=False, controller=controller,
         extra_args={"ground_station": ("--api-port", str(api_port), "--gcs-port", str(gcs_port)),
                     "onboard": onboard_args})
     with Supervisor(config) as supervisor:
@@ -310,10 +311,12 @@ def test_that_with_signing_only_correctly_signed_commands_are_obeyed(
 # ----------------------------------------------------------------------------- MAVSDK
 
 
+@pytest.mark.parametrize("controller", ["pid", "rl"])
 def test_that_mavsdk_arms_takes_off_holds_an_offboard_target_and_lands(
-        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+        zenoh_endpoint: str, namespace: str, tmp_path: Path, controller: str) -> None:
     pytest.importorskip("mavsdk")
-    with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0) as (sup, api_port, _gcs):
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0, controller=controller) as (
+            sup, api_port, _gcs):
         proc = subprocess.run(
             [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port)],
             capture_output=True, text=True, timeout=180, stdin=subprocess.DEVNULL, check=False)
@@ -325,6 +328,8 @@ def test_that_mavsdk_arms_takes_off_holds_an_offboard_target_and_lands(
         assert result["hold_max_pos_err_m"] < 0.05
         assert result["hold_max_yaw_err_deg"] < 3.0
         assert sup.children["onboard"].restarts == 0
+        onboard_log = (tmp_path / "onboard.log").read_text()
+        assert "takes over" not in onboard_log  # no runtime-assurance switch to the backup
 
 
 # ----------------------------------------------------------------------------- MAVProxy
