@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from protocol.keys import Keys
@@ -172,3 +173,42 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
     plt.close(fig)
     print(f"wrote {out_dir / 'bench.json'}, bench.md, bench.png")
     return 0 if failures == 0 else 1
+
+
+def bench_controllers(steps: int = 20000) -> dict[str, float]:
+    """Per-step compute time (µs) of the onboard controllers, on a hovering vehicle's state."""
+    import math
+
+    from onboard.controllers.base import Reference
+    from onboard.controllers.pid import CascadedPidController
+
+    sim = VehicleSim()
+    state = sim.reset((0.0, 0.0, 1.0), motor_rpm=(CRAZYFLIE_21.hover_rpm,) * 4)
+    reference = Reference(pos_world_m=(0.3, -0.2, 1.1), yaw_enu_rad=math.radians(30.0))
+    results = {}
+    controllers: list[tuple[str, object]] = [("pid", CascadedPidController())]
+    try:
+        from onboard.policy import Policy, RlController
+
+        rl = RlController()
+        controllers.append(("rl", rl))
+        obs = np.zeros(17)
+        start = time.perf_counter()
+        for _ in range(steps):
+            rl.policy.act(obs)
+        results["rl_policy_forward_us"] = (time.perf_counter() - start) / steps * 1e6
+        del Policy
+    except (ImportError, FileNotFoundError) as exc:
+        print(f"(no RL policy: {exc})")
+    for name, controller in controllers:
+        compute = controller.compute  # type: ignore[attr-defined]
+        for _ in range(200):
+            compute(state, reference, 0.0)
+        start = time.perf_counter()
+        for k in range(steps):
+            compute(state, reference, k * 0.01)
+        results[f"{name}_step_us"] = (time.perf_counter() - start) / steps * 1e6
+    sim.close()
+    for key, value in results.items():
+        print(f"{key:<24} {value:8.1f} µs")
+    return results

@@ -104,7 +104,8 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                        description="`canopy bench` flies every scenario with every controller "
                                    "and writes bench.json, bench.md and bench.png; "
                                    "`canopy bench sim` measures the simulator loop.")
-    p.add_argument("what", nargs="?", default="scenarios", choices=["scenarios", "sim"])
+    p.add_argument("what", nargs="?", default="scenarios",
+                   choices=["scenarios", "sim", "controllers"])
     p.add_argument("--scenarios", default=None,
                    help="comma-separated scenarios (default: all five)")
     p.add_argument("--controllers", default=",".join(CONTROLLERS),
@@ -120,6 +121,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from canopy.bench import bench_sim
 
         bench_sim(steps=args.steps, repeats=args.repeats)
+        return 0
+    if args.what == "controllers":
+        from canopy.bench import bench_controllers
+
+        bench_controllers()
         return 0
     from canopy.bench import bench_scenarios
     from canopy.scenarios import SCENARIOS

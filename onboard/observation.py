@@ -46,7 +46,7 @@ from protocol.frames import (
     quat_conjugate_xyzw,
     quat_multiply_xyzw,
     quat_xyzw_from_yaw_rad,
-    rotate_vector_inverse_xyzw,
+    rotation_matrix_from_quat_xyzw,
 )
 from protocol.messages import VehicleState
 
@@ -207,9 +207,11 @@ def build_observation(
             raise ValueError(f"{name} has batch size {x.shape[0]}, expected 1 or {n}")
 
     obs = np.empty((n, OBS_DIM))
-    obs[:, POS_ERR] = rotate_vector_inverse_xyzw(q, p - p_t)
+    # Body -> world; its transpose maps world vectors into the body frame.
+    rot = np.broadcast_to(rotation_matrix_from_quat_xyzw(q), (n, 3, 3))
+    obs[:, POS_ERR] = np.einsum("nji,nj->ni", rot, np.broadcast_to(p - p_t, (n, 3)))
     obs[:, QUAT_ERR] = error_quaternion_xyzw(q, q_t)
-    obs[:, LIN_VEL] = rotate_vector_inverse_xyzw(q, v)
+    obs[:, LIN_VEL] = np.einsum("nji,nj->ni", rot, np.broadcast_to(v, (n, 3)))
     obs[:, ANG_VEL] = w
     obs[:, LAST_ACT] = a
     if noise is not None:
