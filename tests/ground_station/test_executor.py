@@ -1,0 +1,136 @@
+"""The mission executor against a scripted vehicle (pure: frames in, frames out, fake clocks)."""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from ground_station.executor import MissionExecutor
+from ground_station.plan import Leg, MissionPlan
+
+
+def _plan() -> MissionPlan:
+    leg = Leg(task=0, label="task 0 goto", waypoints_m=np.array([[0.0, 0.0, 1.0],
+                                                                  [1.0, 0.0, 1.0]]),
+              yaw_rad=np.array([0.0, 0.0]), length_m=1.0, planning_s=0.0, planner="direct",
+              after=("hold", (1.0, 0.0, 1.0), 0.0, 0.5))
+    return MissionPlan(mission="unit", inflation_m=0.2, cruise_speed_m_s=0.5, takeoff_alt_m=1.0,
+                       start_m=(0.0, 0.0, 1.0), start_yaw_rad=0.0, tsp=None, legs=(leg,),
+                       land=True, planning_s=0.0, targets_total=1)
+
+
+class FakeVehicle:
+    """Answers like the onboard endpoint: follows setpoints at once, acks every command."""
+
+    def __init__(self) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.parser = mavlink2.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.armed = False
+        self.main, self.sub = 4, 3
+        self.pos = [0.0, 0.0, 0.0]
+        self.yaw = 0.0
+        self.t = 0.0
+        self.setpoints = 0
+        self.commands: list[int] = []
+
+    def handle(self, frames: list[bytes]) -> list[bytes]:
+        out = []
+        for frame in frames:
+            for msg in self.parser.parse_buffer(frame) or []:
+                kind = msg.get_type()
+                if kind == "COMMAND_LONG":
+                    self.commands.append(msg.command)
+                    if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+                        self.armed = msg.param1 == 1
+                    elif msg.command == mavlink2.MAV_CMD_NAV_TAKEOFF:
+                        self.pos[2] = 1.0  # an instant take-off
+                    elif msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
+                        self.main, self.sub = int(msg.param2), int(msg.param3)
+                    elif msg.command == mavlink2.MAV_CMD_NAV_LAND:
+                        self.pos[2], self.armed = 0.0, False
+                    out.append(self.mav.command_ack_encode(msg.command, 0).pack(self.mav))
+                elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+                    self.setpoints += 1
+                    if self.main == 6:
+                        self.pos = [msg.y, msg.x, -msg.z]
+                        self.yaw = math.pi / 2 - msg.yaw
+        return out
+
+    def telemetry(self) -> list[bytes]:
+        m = self.mav
+        custom = (self.main << 16) | (self.sub << 24)
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        ms = int(self.t * 1000)
+        return [m.heartbeat_encode(2, 12, base, custom, 4).pack(m),
+                m.local_position_ned_encode(ms, self.pos[1], self.pos[0], -self.pos[2],
+                                            0, 0, 0).pack(m),
+                m.attitude_encode(ms, 0, 0, math.pi / 2 - self.yaw, 0, 0, 0).pack(m)]
+
+
+def _run(sut: MissionExecutor, vehicle: FakeVehicle, steps: int, *, wall0: float = 0.0,
+         link: bool = True) -> float:
+    wall = wall0
+    for _ in range(steps):
+        vehicle.t += 0.05
+        wall += 0.05
+        if link:
+            for frame in vehicle.telemetry():
+                sut.on_frame(frame, wall)
+        replies = vehicle.handle(sut.tick(wall))
+        for frame in replies:
+            sut.on_frame(frame, wall)
+    return wall
+
+
+def test_that_a_plan_is_flown_from_arming_to_landing() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    _run(sut, vehicle, 400)
+    assert sut.progress.phase == "completed", sut.progress.events
+    assert sut.progress.targets_inspected == 1
+    assert vehicle.commands[:2] == [mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                                    mavlink2.MAV_CMD_NAV_TAKEOFF]
+    assert mavlink2.MAV_CMD_DO_SET_MODE in vehicle.commands
+    assert vehicle.commands[-1] == mavlink2.MAV_CMD_NAV_LAND
+    assert vehicle.setpoints > 20
+
+
+def test_that_telemetry_loss_pauses_and_its_return_resumes() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = _run(sut, vehicle, 40)
+    assert sut.progress.phase in ("starting_offboard", "following")
+    before = vehicle.setpoints
+    wall = _run(sut, vehicle, 40, wall0=wall, link=False)  # 2 s without telemetry
+    assert sut.progress.paused
+    assert vehicle.setpoints > before  # the last setpoint keeps streaming: the vehicle holds
+    assert "telemetry lost: pausing (vehicle holds)" in sut.progress.events
+    _run(sut, vehicle, 400, wall0=wall)
+    assert not sut.progress.paused
+    assert sut.progress.phase == "completed"
+    assert "telemetry back: resuming" in sut.progress.events
+
+
+def test_that_abort_holds_then_lands() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = _run(sut, vehicle, 45)
+    sut.abort()
+    _run(sut, vehicle, 40, wall0=wall)
+    assert sut.progress.phase == "aborted"
+    assert vehicle.commands[-2:] == [mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_CMD_NAV_LAND]
+    assert (vehicle.main, vehicle.sub) == (4, 3)  # the hold came first
+    assert not vehicle.armed
+
+
+def test_that_a_vehicle_away_from_the_start_is_refused() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    vehicle.pos = [3.0, 0.0, 0.0]
+    _run(sut, vehicle, 5)
+    assert sut.progress.phase == "failed"
+    assert "not at the mission start" in (sut.progress.failure or "")
+    assert vehicle.commands == []
