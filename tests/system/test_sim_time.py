@@ -73,4 +73,5 @@ def test_that_speed_1_and_speed_max_fly_the_same_step_response(
     fast = _fly(tmp_path / "max", zenoh_endpoint, f"{namespace}b", None)
     assert np.ptp(real_time[:, 0]) > 1.0  # the step was flown
     rms = float(np.sqrt(np.mean(np.sum((real_time - fast) ** 2, axis=1))))
+    print(f"speed 1 vs max: RMS difference {rms * 100:.2f} cm over 10 s of the step response")
     assert rms < 0.01, f"RMS difference {rms:.4f} m"
