@@ -1,8 +1,9 @@
 """The ``canopy`` command: one entry point for everything a user runs.
 
-Sub-commands: ``up`` (run the three-process stack), ``mission send|status|abort`` (talk to
-the running stack's ground station), ``plan`` (plan a mission only), ``forest generate``
-and ``bench``.
+Sub-commands: ``fly`` (the main job: one mission end to end, with a report), ``scenarios``,
+``up`` (run the three-process stack), ``mission send|status|abort`` (talk to the running
+stack's ground station), ``plan`` (plan a mission only), ``forest generate``, ``plot``,
+``train`` and ``eval`` (the RL policy) and ``bench``.
 Exit codes: 0 success, 1 failure, 2 bad input.
 """
 
@@ -323,6 +324,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_passthrough(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str,
+                     text: str) -> None:
+    # Listed for `canopy --help`; main() hands these command lines to training/ directly.
+    sub.add_parser(name, help=text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``canopy`` argument parser."""
     parser = argparse.ArgumentParser(prog="canopy", description=__doc__,
@@ -335,16 +342,33 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan(sub)
     _add_forest(sub)
     _add_plot(sub)
+    _add_passthrough(sub, "train", "train the paper's policy with PPO (--seed, --minutes|--steps, "
+                                   "--out)")
+    _add_passthrough(sub, "eval", "fly a policy in the PyBullet vehicle and write eval.json "
+                                  "(--policy, --episodes, --out)")
     _add_bench(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``canopy`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("train", "eval"):
+        # Hand the whole command line to the trainer's / evaluator's own parser.
+        logging.basicConfig(level=logging.INFO,
+                            format="%(asctime)s %(levelname)-7s [canopy] %(name)s: %(message)s")
+        if argv[0] == "train":
+            from training.ppo import main as train_main
+
+            return int(train_main(argv[1:]))
+        from training.evaluate import main as eval_main
+
+        return int(eval_main(argv[1:]))
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=getattr(logging, getattr(args, "log_level", "info").upper()),
                         format="%(asctime)s %(levelname)-7s [canopy] %(name)s: %(message)s")
-    handlers = {"fly": _cmd_fly, "scenarios": _cmd_scenarios, "plot": _cmd_plot,
-                "up": _cmd_up, "mission": _cmd_mission, "plan": _cmd_plan,
+    handlers = {"fly": _cmd_fly,
+                "scenarios": _cmd_scenarios, "plot": _cmd_plot, "up": _cmd_up,
+                "mission": _cmd_mission, "plan": _cmd_plan,
                 "forest": _cmd_forest, "bench": _cmd_bench}
     return handlers[args.command](args)
