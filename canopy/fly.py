@@ -204,6 +204,9 @@ def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
             sys.stdout.flush()
         if status["phase"] in ("completed", "aborted", "failed"):
             return status, status.get("failure") if status["phase"] != "completed" else None
+        if supervisor.stop_requested:
+            request(endpoint, keys, "abort")
+            return status, "interrupted by the operator"
         if state is not None and state.collision_count:
             request(endpoint, keys, "abort")
             return status, f"collision at t_sim {state.t_sim_s:.2f} s"

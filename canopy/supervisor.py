@@ -253,6 +253,11 @@ class Supervisor:
         """Make :meth:`run` return (thread- and signal-safe)."""
         self._stop.set()
 
+    @property
+    def stop_requested(self) -> bool:
+        """True once :meth:`request_stop` (e.g. Ctrl-C) or :meth:`shutdown` was called."""
+        return self._stop.is_set()
+
     def shutdown(self) -> None:
         """Stop every child (SIGTERM, then SIGKILL after the grace period) and close the hub."""
         self._stop.set()
