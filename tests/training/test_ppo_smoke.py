@@ -1,0 +1,84 @@
+"""PPO trainer: a CI smoke run (seconds, finite losses, a loadable file), GAE, export, trim."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from onboard.observation import OBS_DIM, POS_ERR
+from onboard.policy import DEFAULT_POLICY_PATH, Policy, load_actor
+from training.ppo import (
+    ActorCritic,
+    PpoArgs,
+    compute_gae,
+    measure_equilibrium,
+    train,
+    trim_actor,
+)
+
+
+def test_that_a_short_training_run_saves_a_policy_that_loads(tmp_path: Path) -> None:
+    args = PpoArgs(num_envs=64, rollout_steps=16, minibatch_size=256, epochs=2,
+                   eval_every_s=1e9, eval_episodes=8, progress=False)
+    out = tmp_path / "policy.pt"
+
+    meta = train(seed=0, steps=64 * 16 * 4, out=out, args=args)
+
+    assert meta["env_steps"] == 64 * 16 * 4
+    assert all(math.isfinite(v) for v in meta["final_losses"].values())
+    assert json.loads(out.with_suffix(".json").read_text())["seed"] == 0
+    for suffix in ("_train.csv", "_eval.csv", "_reward.png"):
+        assert (tmp_path / f"policy{suffix}").exists()
+    action = Policy.load(out, single_thread=False).act(np.zeros(OBS_DIM))
+    assert action.shape == (4,) and np.all(np.isfinite(action))
+
+
+def test_that_the_exported_actor_folds_the_observation_normalisation() -> None:
+    torch.manual_seed(0)
+    sut = ActorCritic(init_log_std=-0.7)
+    sut.obs_norm.update(torch.randn(1000, OBS_DIM) * 3.0 + 1.0)
+    obs = torch.randn(7, OBS_DIM)
+
+    exported = sut.export_actor()
+
+    torch.testing.assert_close(exported(obs), sut.mean_action(obs), atol=1e-5, rtol=1e-5)
+
+
+def test_that_gae_matches_a_hand_computation_and_stops_at_episode_ends() -> None:
+    rewards = torch.tensor([[1.0], [1.0], [1.0]])
+    values = torch.tensor([[0.5], [0.5], [0.5]])
+    dones = torch.tensor([[0.0], [1.0], [0.0]])
+    last = torch.tensor([2.0])
+
+    adv, ret = compute_gae(rewards, values, dones, last, gamma=0.9, gae_lambda=0.5)
+
+    d2 = 1.0 + 0.9 * 2.0 - 0.5  # last step bootstraps from last value
+    d1 = 1.0 - 0.5  # episode ended after step 1: no bootstrap
+    d0 = 1.0 + 0.9 * 0.5 - 0.5
+    expected = torch.tensor([[d0 + 0.45 * d1], [d1], [d2]])
+    torch.testing.assert_close(adv, expected)
+    torch.testing.assert_close(ret, expected + values)
+
+
+@pytest.mark.skipif(not DEFAULT_POLICY_PATH.exists(), reason="no shipped policy yet")
+def test_that_the_trim_removes_a_steady_state_offset() -> None:
+    actor = load_actor(DEFAULT_POLICY_PATH)
+    biased = copy.deepcopy(actor)
+    offset = torch.zeros(OBS_DIM)
+    offset[POS_ERR] = torch.tensor([0.03, -0.02, 0.01])  # the policy now hovers 3.7 cm off
+    with torch.no_grad():
+        biased.first_layer.bias.add_(biased.first_layer.weight @ offset)
+    before, _ = measure_equilibrium(biased)
+
+    sut, facts = trim_actor(biased)
+
+    after, ok = measure_equilibrium(sut, seed=1)
+    assert facts["applied"] and ok
+    assert np.linalg.norm(before[POS_ERR]) > 0.02
+    assert np.linalg.norm(after[POS_ERR]) < 0.002

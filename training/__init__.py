@@ -1,0 +1,12 @@
+"""Offline training of the paper's RL controller: reward, batched environment, PPO, evaluation.
+
+``training`` imports only the pure cores of the project (``protocol``, ``onboard.observation``,
+``onboard.action``, ``onboard.policy``, ``onboard.controllers``, ``sim_bridge.params``,
+``sim_bridge.physics``), never a process shell (see ``tests/test_architecture.py``).
+
+Modules:
+    reward: the paper's reward as named terms (numpy, batched).
+    env: batched quadrotor dynamics matching ``sim_bridge.physics.VehicleSim`` and the vector env.
+    ppo: the compact single-file PPO trainer (``canopy train``).
+    evaluate: flies a policy in the PyBullet vehicle (``canopy eval``).
+"""
