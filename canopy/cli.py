@@ -20,7 +20,7 @@ from protocol.session import DEFAULT_ENDPOINT
 logger = logging.getLogger("canopy")
 
 CONTROLLERS = ("rl", "pid")
-DEFAULT_CONTROLLER = "pid"
+DEFAULT_CONTROLLER = "rl"
 
 
 def _speed(text: str) -> float | None:

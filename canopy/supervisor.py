@@ -66,7 +66,7 @@ class StackConfig:
     vehicle_id: str = "cf1"
     speed: float | None = 1.0
     forest: str | None = None
-    controller: str = "pid"
+    controller: str = "rl"
     log_level: str = "info"
     restart: bool = True
     backoff_initial_s: float = 0.5

@@ -67,8 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--controller",
         choices=sorted(CONTROLLERS),
-        default="pid",
-        help="onboard controller (default pid, the classical cascaded controller)",
+        default="rl",
+        help="onboard controller: rl (the shipped policy, the classical controller as "
+        "runtime-assurance backup; default) or pid (the classical cascaded controller)",
     )
     parser.add_argument(
         "--answer-delay",
