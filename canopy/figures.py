@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -76,7 +77,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     flight_dir, out_dir = Path(flight_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log = read_flight_log(flight_dir)
-    plan = json.loads((flight_dir / "plan.json").read_text()) \
+    plan: dict[str, Any] = json.loads((flight_dir / "plan.json").read_text()) \
         if (flight_dir / "plan.json").is_file() else {"legs": [], "inflation_m": 0.0}
     forest = load_forest(flight_dir / "forest.toml")
     st, sp = log["states"], log["setpoints"]
@@ -109,7 +110,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
         ax.plot(wp[:, 0], wp[:, 1], "--", color="tab:blue", lw=0.8)
     segments = np.stack([pos[:-1, :2], pos[1:, :2]], axis=1)
     colour = np.nan_to_num(err[:-1], nan=0.0)
-    lines = LineCollection(segments, cmap="viridis", lw=2.0)
+    lines = LineCollection(list(segments), cmap="viridis", lw=2.0)
     lines.set_array(colour)
     ax.add_collection(lines)
     fig.colorbar(lines, ax=ax, fraction=0.046, pad=0.04, label="position error (m)")
