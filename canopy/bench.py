@@ -188,7 +188,7 @@ def bench_controllers(steps: int = 20000) -> dict[str, float]:
     results = {}
     controllers: list[tuple[str, object]] = [("pid", CascadedPidController())]
     try:
-        from onboard.policy import Policy, RlController
+        from onboard.policy import RlController
 
         rl = RlController()
         controllers.append(("rl", rl))
@@ -197,7 +197,6 @@ def bench_controllers(steps: int = 20000) -> dict[str, float]:
         for _ in range(steps):
             rl.policy.act(obs)
         results["rl_policy_forward_us"] = (time.perf_counter() - start) / steps * 1e6
-        del Policy
     except (ImportError, FileNotFoundError) as exc:
         print(f"(no RL policy: {exc})")
     for name, controller in controllers:
