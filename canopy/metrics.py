@@ -182,7 +182,3 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
             out["yaw_coverage_deg"] = float(len(bins))
     return out
 
-
-def finite_or_none(value: float | None) -> float | None:
-    """JSON-safe number."""
-    return None if value is None or not math.isfinite(value) else value
