@@ -22,7 +22,6 @@ All positions world ENU (m), yaw in degrees at this edge. Definitions:
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
