@@ -13,7 +13,7 @@ All positions world ENU (m), yaw in degrees at this edge. Definitions:
   error over the last ``dwell_s`` of sim time its view pose was the reference (the dwell that
   released the target).
 - ``radial_err_rmse_m`` / ``pointing_err_rmse_deg`` (circle, helix): over the orbit (the
-  reference on the ring and pointing at the axis), the horizontal distance to the trunk axis
+  reference on the ring and moving along it), the horizontal distance to the trunk axis
   minus the radius, and the angle between body +x and the bearing to the axis.
 - ``altitude_err_max_m`` / ``yaw_coverage_deg`` (scan): over the scan, the largest altitude
   error, and how much of the circle of headings body +x swept (the number of 1° bins visited
@@ -156,9 +156,10 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
         radial, pointing = [], []
         for cx, cy, radius in orbit_centres:
             ring = np.abs(np.hypot(r_act[:, 0] - cx, r_act[:, 1] - cy) - radius) < 1e-3
-            # ... and pointing at the axis: the orbit itself, not the turn in place before it.
-            ref_bearing = np.degrees(np.arctan2(cy - r_act[:, 1], cx - r_act[:, 0]))
-            ring &= np.abs(wrap_deg(ry_act - ref_bearing)) < 0.5
+            # ... and moving along it: the orbit itself, not the turn in place before it.
+            moving = np.zeros(len(r_act), dtype=bool)
+            moving[1:] = np.linalg.norm(np.diff(r_act, axis=0), axis=1) > 1e-6
+            ring &= moving
             if ring.any():
                 radial.append(np.hypot(p_act[ring, 0] - cx, p_act[ring, 1] - cy) - radius)
                 bearing = np.degrees(np.arctan2(cy - p_act[ring, 1], cx - p_act[ring, 0]))

@@ -38,6 +38,13 @@ from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
 logger = logging.getLogger(__name__)
 
 
+REFERENCE_LEAD_S = {"rl": 0.5, "pid": 0.0}
+"""Per controller, how far ahead (s) the ground station samples the setpoint position: the
+lead that cancels the controller's position lag on a moving reference (measured on a 0.5 m,
+0.25 m/s orbit: the RL policy's pointing error 14° -> 1°; the PID flies best without, its
+integrator does the work). See ``ground_station.executor.DEFAULT_LEAD_S``."""
+
+
 @dataclass(frozen=True, slots=True)
 class StackConfig:
     """What ``canopy up`` runs.
@@ -96,6 +103,8 @@ class StackConfig:
                 argv += ["--spawn", *(repr(float(v)) for v in self.spawn)]
         elif process == "onboard":
             argv += ["--controller", self.controller]
+        elif process == "ground_station":
+            argv += ["--reference-lead", repr(REFERENCE_LEAD_S.get(self.controller, 0.0))]
         elif process == "canopy.recorder":
             argv += ["--out", str(self.record_dir)]
         argv += list(self.extra_args.get(process, ()))

@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--leg-budget", type=float, default=1.0,
                         help="planning budget per mission leg, s (default 1.0)")
     parser.add_argument("--plan-seed", type=int, default=1, help="planner seed")
+    parser.add_argument("--reference-lead", type=float, default=0.0,
+                        help="sample the streamed setpoint position this many s ahead "
+                             "(lead compensation of the controller's lag; default 0)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
@@ -43,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
                                                              api_port=args.api_port)
         node = GroundStationNode(session, keys, gateway=gateway,
                                  plan_options={"leg_budget_s": args.leg_budget,
-                                               "seed": args.plan_seed})
+                                               "seed": args.plan_seed},
+                                 reference_lead_s=args.reference_lead)
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

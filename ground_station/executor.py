@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ground_station.plan import MissionPlan, build_segments
+from ground_station.plan import ARRIVAL_SUFFIX, MissionPlan, build_segments
 from ground_station.reference import ReferenceFollower, ReferenceSample
 from ground_station.vehicle_client import VehicleClient
 
@@ -41,6 +41,17 @@ TAKEOFF_SETTLED_M = 0.05
 TAKEOFF_SETTLED_M_S = 0.05
 TAKEOFF_SETTLE_SIM_S = 0.5
 START_TOLERANCE_M = 0.5
+DEFAULT_LEAD_S = 0.0
+"""Position lead of the streamed setpoint, s of reference time (``--reference-lead``).
+
+The supervisor picks it per controller (``canopy.supervisor.REFERENCE_LEAD_S``). Both
+controllers are pose stabilisers without a velocity input: on a moving reference their
+position trails the setpoint by about their closed-loop time constant while the yaw follows
+almost at once, so on an orbit body +x points ahead of the trunk. Measured in-process with
+the RL policy on a 0.5 m, 0.25 m/s circle: 14.9° pointing RMS without lead, 0.8° with a
+0.5 s position lead. The PID flies best without a lead (its position integrator only runs
+within 0.1 m of the setpoint, which a lead keeps it out of). So the position is sampled
+``lead_s`` ahead and the yaw is not; gated holds are never led into."""
 
 ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
                  "landing", "aborting")
@@ -75,13 +86,18 @@ class MissionExecutor:
     """Flies one plan. Not thread-safe: call from one loop."""
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
-                 telemetry_timeout_s: float = 1.0) -> None:
+                 telemetry_timeout_s: float = 1.0, lead_s: float = DEFAULT_LEAD_S) -> None:
+        if not 0.0 <= lead_s <= 2.0:
+            raise ValueError(f"lead_s must be in [0, 2] s, got {lead_s}")
         self.plan = plan
+        self.lead_s = lead_s
         self.client = client if client is not None else VehicleClient()
         self.telemetry_timeout_s = telemetry_timeout_s
         self.segments = build_segments(plan)
         self.follower = ReferenceFollower(self.segments)
-        self._gated = {i for i, s in enumerate(self.segments) if s.release is not None}
+        # Inspection targets: the gated holds, less the arrival gates of scans and orbits.
+        self._gated = {i for i, s in enumerate(self.segments)
+                       if s.release is not None and not s.label.endswith(ARRIVAL_SUFFIX)}
         self.progress = Progress(segments_total=len(self.segments),
                                  targets_total=plan.targets_total)
         self._last_command_wall: float | None = None
@@ -265,7 +281,7 @@ class MissionExecutor:
         prog.segment = sample.segment_index
         prog.label = sample.label
         prog.targets_inspected = sum(1 for i in self.follower.released if i in self._gated)
-        out = self._stream(sample, wall_s)
+        out = self._stream(self._lead(sample, tel.pos_world_m), wall_s)
         if sample.done:
             self._event("reference complete")
             if self.plan.land:
@@ -280,6 +296,30 @@ class MissionExecutor:
             self._event("vehicle left offboard; re-entering")
             out.append(self.client.set_mode_offboard())
         return out
+
+    def _lead(self, sample: ReferenceSample, pos_world_m: tuple[float, float, float]
+              ) -> ReferenceSample:
+        """The setpoint with its position ``lead_s`` ahead (see :data:`DEFAULT_LEAD_S`)."""
+        f = self.follower
+        if self.lead_s <= 0.0 or f.done or sample.clamped:
+            return sample
+        index, tau = f.index, f.tau_s + self.lead_s
+        segments = self.segments
+        while True:
+            seg = segments[index]
+            if seg.release is not None and index != f.index:
+                pos = seg.at(0.0)[0]  # stop at the next gated hold
+                break
+            if tau <= seg.duration_s or index == len(segments) - 1 or seg.release is not None:
+                pos = seg.at(tau)[0]
+                break
+            tau -= seg.duration_s
+            index += 1
+        if math.dist(pos, pos_world_m) > f.trust_radius_m:
+            return sample
+        return ReferenceSample((float(pos[0]), float(pos[1]), float(pos[2])),
+                               sample.yaw_enu_rad, sample.segment_index, sample.label,
+                               sample.done, sample.clamped)
 
     def _phase_landing(self, wall_s: float) -> list[bytes]:
         tel = self.client.telemetry

@@ -190,6 +190,18 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
         targets_total=len(labels), target_labels=tuple(labels))
 
 
+ARRIVAL_DWELL_S = 0.3
+ARRIVAL_SUFFIX = ": arrival"
+
+
+def _arrival(pos_world_m: FloatArray, yaw_enu_rad: float, label: str) -> ref.Segment:
+    """A gated hold at the start of a behaviour (scan, orbit): it begins once the vehicle is
+    there (within the hold tolerances for ``ARRIVAL_DWELL_S``), not while it still trails
+    the approach leg. Its label ends with :data:`ARRIVAL_SUFFIX` (not an inspection target)."""
+    return ref.hold_segment(np.asarray(pos_world_m, dtype=float), yaw_enu_rad, ARRIVAL_DWELL_S,
+                            release="hold", label=label + ARRIVAL_SUFFIX)
+
+
 def build_segments(plan: MissionPlan,
                    yaw_rate_rad_s: float = ref.DEFAULT_YAW_RATE_RAD_S) -> list[ref.Segment]:
     """The reference segments of a plan, in flight order (each ends where the next starts).
@@ -230,11 +242,13 @@ def build_segments(plan: MissionPlan,
             append(ref.hold_segment(np.array(after[1]), after[2], 0.0, release=None,
                                     label=leg.label))
         elif kind == "scan":
+            append(_arrival(np.array(after[1]), after[2], leg.label))
             append(ref.scan_segment(np.array(after[1]), after[2], yaw_rate_rad_s=after[3],
                                     turns=after[4], max_yaw_rate_rad_s=yaw_rate_rad_s,
                                     label=leg.label))
         elif kind == "orbit":
             centre, radius, z0, z1, turns, orbit_speed, bearing = after[1:]
+            append(_arrival(leg.waypoints_m[-1], bearing + math.pi, leg.label))
             append(ref.orbit_segment(centre, radius, z_start_m=z0, z_end_m=z1, turns=turns,
                                      speed_m_s=orbit_speed, start_bearing_rad=bearing,
                                      yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))

@@ -65,7 +65,8 @@ def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
     segments = build_segments(sut)
     assert ref.concatenate_check(segments, tol_m=1e-6) == []
     kinds = [s.kind for s in segments]
-    assert sum(s.release == "hold" for s in segments) == 4
+    assert sum(s.release == "hold" and not s.label.endswith(": arrival") for s in segments) == 4
+    assert sum(s.label.endswith(": arrival") for s in segments) == 1  # before the orbit
     assert kinds.count("orbit") == 1 and kinds[0] == "hold"
     doc = plan_to_json(sut)
     assert set(doc) == {"mission", "inflation_m", "tsp", "legs", "planning_s"}
