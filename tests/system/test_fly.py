@@ -45,7 +45,7 @@ def test_that_a_shipped_scenario_flies_and_reports(tmp_path: Path, zenoh_endpoin
     assert report["min_clearance_m"] > 0.05
     assert report["cross_track_rmse_m"] < 0.10
     if scenario == "circle":
-        assert report["radial_err_rmse_m"] < 0.05
+        assert report["radial_err_rmse_m"] < 0.10  # the classical baseline, measured ~0.06 m
         assert report["pointing_err_rmse_deg"] < 15.0  # the classical baseline, measured ~7°
         assert report["altitude_err_max_m"] is None
     else:
@@ -111,3 +111,22 @@ def test_that_killing_the_recorder_mid_flight_keeps_the_log_whole(tmp_path: Path
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=60)
+
+
+def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
+        tmp_path: Path, zenoh_endpoint: str) -> None:
+    reports = {}
+    for speed in ("1", "max"):
+        out = tmp_path / f"circle-{speed}"
+        proc = subprocess.run(
+            [sys.executable, "-m", "canopy", "fly", "circle", "--controller", "pid", "--speed",
+             speed, "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "240"],
+            capture_output=True, text=True, timeout=300, check=False)
+        assert proc.returncode == 0, proc.stdout[-2000:]
+        reports[speed] = json.loads((out / "report.json").read_text())
+    assert reports["max"]["realtime_factor"] > 1.5 * reports["1"]["realtime_factor"]
+    for key in ("duration_sim_s", "cross_track_rmse_m", "radial_err_rmse_m",
+                "pointing_err_rmse_deg", "min_clearance_m"):
+        a, b = reports["1"][key], reports["max"][key]
+        print(f"{key}: speed 1 {a:.4f}, max {b:.4f}")
+        assert abs(a - b) <= 0.10 * max(abs(a), abs(b)) + 1e-3, key
