@@ -10,7 +10,6 @@ transport's share. Best of ``repeats`` runs each (the 2-core box is noisy).
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -21,17 +20,10 @@ import numpy as np
 from tqdm import tqdm
 
 from protocol.keys import Keys
-from protocol.session import ZenohConfig, open_session
+from protocol.session import ZenohConfig, free_loopback_port, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
 from sim_bridge.params import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
-
-
-def free_loopback_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def measure_in_process(steps: int) -> float:

@@ -21,7 +21,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from canopy.mission_cli import MissionClientError, print_plan_summary, request
+from canopy.mission_cli import MissionClientError, print_plan_summary, progress_line, request
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
 from protocol.keys import Keys
@@ -197,10 +197,7 @@ def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
         wall = time.monotonic() - started
         if show:
             rtf = state.t_sim_s / wall if state is not None and wall > 0 else 0.0
-            sys.stdout.write(f"\r{status['phase']:<18} {status.get('label', ''):<30} targets "
-                             f"{status.get('targets_inspected', 0)}/"
-                             f"{status.get('targets_total', 0)}  t_sim "
-                             f"{status.get('t_sim_s', 0.0):7.1f} s  x{rtf:4.1f} real time ")
+            sys.stdout.write(f"\r{progress_line(status)}  x{rtf:4.1f} real time ")
             sys.stdout.flush()
         if status["phase"] in ("completed", "aborted", "failed"):
             return status, status.get("failure") if status["phase"] != "completed" else None

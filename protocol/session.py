@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import socket
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -94,6 +95,16 @@ class ZenohConfig:
         if self.mode == "client":
             cfg.insert_json5("connect/timeout_ms", json.dumps(5000))
         return cfg
+
+
+def free_loopback_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 that was free a moment ago (TCP by default; ``SOCK_DGRAM`` for UDP).
+
+    For private endpoints of tests and benchmarks, so parallel runs never meet.
+    """
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
 
 
 def open_session(config: ZenohConfig) -> zenoh.Session:

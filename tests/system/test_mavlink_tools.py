@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -29,7 +30,7 @@ from pymavlink import mavutil
 from canopy.supervisor import StackConfig, Supervisor
 from onboard.mavlink_endpoint import signing_key_from_passphrase
 from protocol.keys import Keys
-from protocol.session import ZenohConfig, open_session
+from protocol.session import ZenohConfig, free_loopback_port, open_session
 
 mavutil.set_dialect("common")
 mavlink = mavutil.mavlink
@@ -41,19 +42,11 @@ OFFBOARD = 6 << 16
 HERE = Path(__file__).parent
 
 
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @contextmanager
 def _stack(endpoint: str, namespace: str, log_dir: Path, *, speed: float | None,
            onboard_args: tuple[str, ...] = (),
            controller: str = "pid") -> Iterator[tuple[Supervisor, int, int]]:
-    api_port, gcs_port = _free_udp_port(), _free_udp_port()
+    api_port, gcs_port = (free_loopback_port(socket.SOCK_DGRAM) for _ in range(2))
     config = StackConfig(
         endpoint=endpoint, namespace=namespace, speed=speed, log_dir=log_dir,
         log_level="info", restart=False, controller=controller,
