@@ -22,7 +22,7 @@ from tqdm import tqdm
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 
 

@@ -26,7 +26,7 @@ from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
 from protocol.keys import Keys
 from protocol.session import DEFAULT_ENDPOINT
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 logger = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@
 ``rpm_i = rpm_hover · (1 + clip(a_i, −1, 1) / 2)`` (the paper), so a = 0 hovers, a = −1 is
 half the hover speed and a = +1 is 1.5 × hover (= the Crazyflie's top speed with
 thrust-to-weight 2.25). Motor order and spin directions are those of
-:mod:`sim_bridge.params`. Works on one action (4,) or a batch (N, 4).
+:mod:`protocol.airframe`. Works on one action (4,) or a batch (N, 4).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from sim_bridge.params import CRAZYFLIE_21, VehicleParams
+from protocol.airframe import CRAZYFLIE_21, VehicleParams
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -63,7 +63,7 @@ from onboard.failsafe import (
     controller_fault,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 
 logger = logging.getLogger(__name__)
 

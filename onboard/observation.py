@@ -67,7 +67,7 @@ LAST_ACT = slice(13, 17)
 OBS_DIM = 17
 """Length of the observation vector."""
 ACT_DIM = 4
-"""Length of the action vector (one per motor, motor order of :mod:`sim_bridge.params`)."""
+"""Length of the action vector (one per motor, motor order of :mod:`protocol.airframe`)."""
 
 OBS_SLICES: dict[str, slice] = {
     "pos_err": POS_ERR,

@@ -33,7 +33,7 @@ from onboard.action import action_to_rpm
 from onboard.controllers.base import MotorRpm, Reference
 from onboard.observation import ACT_DIM, OBS_DIM, ObservationNoise, observation_from_state
 from protocol.messages import VehicleState
-from sim_bridge.params import CRAZYFLIE_21, VehicleParams
+from protocol.airframe import CRAZYFLIE_21, VehicleParams
 
 logger = logging.getLogger(__name__)
 

@@ -24,6 +24,7 @@ Angle functions accept floats or arrays. Nothing here imports the rest of the pr
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -61,6 +62,18 @@ def wrap_angle_rad(angle_rad: ArrayLike) -> FloatArray | float:
     """
     a = np.asarray(angle_rad, dtype=np.float64)
     wrapped = a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
+    return float(wrapped) if wrapped.ndim == 0 else wrapped
+
+
+def wrap_angle_rad_scalar(angle_rad: float) -> float:
+    """Scalar twin of :func:`wrap_angle_rad` for hot paths: a float in (−π, π], rad."""
+    return angle_rad - 2.0 * math.pi * math.ceil((angle_rad - math.pi) / (2.0 * math.pi))
+
+
+def wrap_angle_deg(angle_deg: ArrayLike) -> FloatArray | float:
+    """Wrap an angle in degrees to (−180, 180], the same convention as :func:`wrap_angle_rad`."""
+    a = np.asarray(angle_deg, dtype=np.float64)
+    wrapped = a - 360.0 * np.ceil((a - 180.0) / 360.0)
     return float(wrapped) if wrapped.ndim == 0 else wrapped
 
 
@@ -375,3 +388,67 @@ def quat_wxyz_ned_frd_to_xyzw_enu_flu(q_ned_frd_wxyz: ArrayLike) -> FloatArray:
     q = _vec(q_ned_frd_wxyz, 4)
     out = quat_multiply_wxyz(quat_multiply_wxyz(Q_ENU_TO_NED_WXYZ, q), Q_FLU_TO_FRD_WXYZ)
     return quat_canonical_xyzw(quat_wxyz_to_xyzw(out))
+
+
+# --------------------------------------------------------------------------- scalar twins
+# One vehicle, one tick: plain-float versions of the functions above for the hot paths (the
+# PyBullet step, the autopilot tick). numpy's per-call overhead (~1-5 µs per ufunc on a
+# 4-vector) dominates there; the tests assert each twin equals its array version.
+
+Quat = tuple[float, float, float, float]
+
+
+def quat_multiply_xyzw_scalar(a_xyzw: Sequence[float], b_xyzw: Sequence[float]) -> Quat:
+    """Hamilton product ``a ⊗ b`` of two (x, y, z, w) quaternions given as floats."""
+    ax, ay, az, aw = a_xyzw
+    bx, by, bz, bw = b_xyzw
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def quat_xyzw_from_yaw_rad_scalar(yaw_rad: float) -> Quat:
+    """Level attitude rotated by ``yaw_rad`` about world z (ENU: counter-clockwise), (x, y, z, w)."""
+    return (0.0, 0.0, math.sin(0.5 * yaw_rad), math.cos(0.5 * yaw_rad))
+
+
+def yaw_rad_from_quat_xyzw_scalar(q_xyzw: Sequence[float]) -> float:
+    """The Z-Y-X yaw of one (x, y, z, w) quaternion, rad in (−π, π]."""
+    x, y, z, w = q_xyzw
+    return wrap_angle_rad_scalar(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def rotation_matrix_from_quat_xyzw_scalar(q_xyzw: Sequence[float]) -> FloatArray:
+    """(3, 3) body-to-world rotation matrix of one (x, y, z, w) quaternion."""
+    x, y, z, w = q_xyzw
+    return np.array([
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ])
+
+
+def quat_geodesic_angle_rad(a_xyzw: ArrayLike, b_xyzw: ArrayLike) -> FloatArray | float:
+    """Angle of the rotation between two attitudes, the shorter way round, rad in [0, π].
+
+    ``θ = 2·atan2(‖vec(q_err)‖, |w(q_err)|)`` with ``q_err = b⁻¹ ⊗ a`` — the same for q and −q,
+    and the inputs need not be exactly unit length. Shapes (..., 4), broadcast.
+    """
+    err = quat_multiply_xyzw(quat_conjugate_xyzw(b_xyzw), a_xyzw)
+    angle = 2.0 * np.arctan2(np.linalg.norm(err[..., :3], axis=-1), np.abs(err[..., 3]))
+    return float(angle) if np.ndim(angle) == 0 else angle
+
+
+def body_z_axis_world_from_quat_xyzw(q_xyzw: ArrayLike) -> FloatArray:
+    """The body +z axis in the world frame (third column of ``R(q)``), shape (..., 3).
+
+    Cheaper than the full matrix where only the thrust direction is needed (training).
+    """
+    q = _vec(q_xyzw, 4)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)], axis=-1
+    )

@@ -31,7 +31,7 @@ class VehicleState:
         quat_world_xyzw: Attitude, body FLU to world ENU, order (x, y, z, w), unit norm.
         omega_body_rad_s: Angular velocity in the body FLU frame, rad/s.
         motor_rpm: Actual (lagged) speed of motors 0..3, rpm, in the order of
-            :mod:`sim_bridge.params`.
+            :mod:`protocol.airframe`.
         in_contact: True while the body touches the ground or a trunk.
         collision: True if a collision (trunk contact, or ground impact above the
             configured speed) happened during the tick that produced this state.

@@ -40,13 +40,8 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from protocol.messages import VehicleState
-from sim_bridge.params import (
-    CONTROL_DT_S,
-    CRAZYFLIE_21,
-    PHYSICS_DT_S,
-    PHYSICS_SUBSTEPS,
-    VehicleParams,
-)
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from sim_bridge.urdf import write_urdf
 
 if TYPE_CHECKING:
@@ -266,7 +261,7 @@ class VehicleSim:
         """Advance one control tick (5 physics substeps) holding the motor command.
 
         Args:
-            motor_rpm_cmd: Commanded rotor speeds, rpm, motor order of :mod:`sim_bridge.params`;
+            motor_rpm_cmd: Commanded rotor speeds, rpm, motor order of :mod:`protocol.airframe`;
                 clamped to [0, max_rpm].
 
         Returns:

@@ -13,11 +13,10 @@ PROJECT = {"protocol", "sim_bridge", "onboard", "ground_station", "canopy", "tra
 # package -> the project modules it may import (a prefix match on the dotted name).
 ALLOWED = {
     "protocol": ("protocol",),
+    # Process packages import only the contract and themselves (the airframe is in protocol).
     "sim_bridge": ("protocol", "sim_bridge"),
-    # The vehicle's airframe numbers are the one pure-data module onboard shares.
-    "onboard": ("protocol", "onboard", "sim_bridge.params"),
-    # A ground station knows its airframe's size (the default trunk inflation).
-    "ground_station": ("protocol", "ground_station", "sim_bridge.params"),
+    "onboard": ("protocol", "onboard"),
+    "ground_station": ("protocol", "ground_station"),
     # training uses the pure cores only, never a process shell.
     "training": ("protocol", "training", "onboard.observation", "onboard.action",
                  "onboard.policy", "onboard.controllers", "sim_bridge.params",
@@ -56,7 +55,7 @@ def test_that_only_the_parameter_module_holds_the_vehicle_numbers() -> None:
     offenders = []
     for package in ("protocol", "sim_bridge", "onboard", "ground_station", "canopy", "training"):
         for path in _files(package):
-            if path.name == "params.py" and path.parent.name == "sim_bridge":
+            if path.name == "airframe.py" and path.parent.name == "protocol":
                 continue
             text = path.read_text()
             offenders += [f"{path.relative_to(ROOT)}: {n}" for n in needles if n in text]

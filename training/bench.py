@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 from training.env import EnvConfig, HoverVecEnv
 

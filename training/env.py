@@ -2,7 +2,7 @@
 
 :class:`BatchedQuadrotor` steps N Crazyflies in numpy array operations with the *same* model
 as :class:`sim_bridge.physics.VehicleSim` (checked by ``tests/training/test_parity.py``):
-parameters from :mod:`sim_bridge.params`, one 100 Hz control step = ``PHYSICS_SUBSTEPS``
+parameters from :mod:`protocol.airframe`, one 100 Hz control step = ``PHYSICS_SUBSTEPS``
 substeps of ``PHYSICS_DT_S``, and per substep
 
 1. the rotor lag, exactly discretised: ``rpm += (cmd − rpm)·(1 − exp(−dt/τ))``, with the
@@ -69,13 +69,8 @@ from onboard.observation import (
     target_quat_from_yaw,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import (
-    CONTROL_DT_S,
-    CRAZYFLIE_21,
-    PHYSICS_DT_S,
-    PHYSICS_SUBSTEPS,
-    VehicleParams,
-)
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from training.reward import REWARD_WEIGHTS, reward_terms
 
 logger = logging.getLogger(__name__)

@@ -4,7 +4,7 @@ The same cores as the SIL fly here: :class:`sim_bridge.physics.VehicleSim` (PyBu
 motor lag) and :class:`onboard.policy.RlController` (the shared observation builder, the
 policy, the shared action mapping), with the paper's observation noise
 (:data:`onboard.observation.PAPER_NOISE`). No randomisation of the vehicle: it is the nominal
-Crazyflie of :mod:`sim_bridge.params`.
+Crazyflie of :mod:`protocol.airframe`.
 
 Tests flown (target at ``TARGET_POS_WORLD_M``, world ENU):
 
@@ -43,7 +43,7 @@ import numpy.typing as npt
 from onboard.controllers.base import Reference
 from onboard.observation import PAPER_NOISE
 from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController
-from sim_bridge.params import CONTROL_RATE_HZ, CRAZYFLIE_21
+from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 
 logger = logging.getLogger(__name__)

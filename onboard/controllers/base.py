@@ -14,7 +14,7 @@ from protocol.messages import VehicleState
 
 Vec3 = tuple[float, float, float]
 MotorRpm = tuple[float, float, float, float]
-"""Commanded speeds of motors 0..3, rpm, motor order of :mod:`sim_bridge.params`."""
+"""Commanded speeds of motors 0..3, rpm, motor order of :mod:`protocol.airframe`."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,7 +67,7 @@ class Controller(Protocol):
             t_sim_s: Sim time of this tick, s (``state.t_sim_s`` in flight).
 
         Returns:
-            Commanded motor speeds, rpm, motor order of :mod:`sim_bridge.params`. May be
+            Commanded motor speeds, rpm, motor order of :mod:`protocol.airframe`. May be
             non-finite on a controller fault; the autopilot's runtime-assurance monitor checks.
         """
         ...

@@ -37,7 +37,7 @@ from dataclasses import dataclass, fields, replace
 
 from onboard.controllers.base import MotorRpm, Reference
 from protocol.messages import VehicleState
-from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 
 logger = logging.getLogger(__name__)
 
@@ -180,7 +180,7 @@ class CascadedPidController:
     """Position PID → attitude P → body-rate PI → mixer → rpm, with motor-lag compensation.
 
     Args:
-        gains: Gains and limits (defaults tuned for the Crazyflie 2.1 of :mod:`sim_bridge.params`).
+        gains: Gains and limits (defaults tuned for the Crazyflie 2.1 of :mod:`protocol.airframe`).
         params: Vehicle parameters (mass, inertia, mixer, motor range and lag).
         control_dt_s: Nominal control period, s (used for the first tick and the lag model).
     """

@@ -43,7 +43,7 @@ from onboard.failsafe import (
     clamp_to_trust_radius,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 HOVER = CRAZYFLIE_21.hover_rpm

@@ -25,7 +25,7 @@ from onboard.mavlink_endpoint import (
 )
 from protocol import frames
 from protocol.messages import VehicleState
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 WALL0 = 1.75e9  # a Unix time

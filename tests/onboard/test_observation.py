@@ -23,7 +23,7 @@ from onboard.observation import (
     target_quat_from_yaw,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 _ARG_NAMES = (

@@ -1,7 +1,7 @@
 """Tests of the cascaded PID controller against a small pure rigid-body model.
 
 The model (below, test-only) is a rigid body with the Crazyflie's mass and inertia, the
-mixer of :mod:`sim_bridge.params` and the first-order rotor lag (exact discretisation),
+mixer of :mod:`protocol.airframe` and the first-order rotor lag (exact discretisation),
 integrated at 500 Hz with 5 substeps per 100 Hz control tick — the same structure as the
 PyBullet vehicle, without PyBullet. The ground is a plane at z = rest height.
 """
@@ -22,7 +22,8 @@ from protocol.frames import (
     yaw_rad_from_quat_xyzw,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, PHYSICS_SUBSTEPS, VehicleParams
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from sim_bridge.params import PHYSICS_SUBSTEPS
 
 REST_Z_M = CRAZYFLIE_21.collision_height_m / 2
 

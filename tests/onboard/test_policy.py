@@ -21,7 +21,7 @@ from onboard.policy import (
     save_policy,
 )
 from protocol.messages import VehicleState
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 
 def _state() -> VehicleState:

@@ -230,4 +230,53 @@ def test_that_protocol_frames_imports_nothing_else_of_the_project() -> None:
         for node in ast.walk(tree)
         if isinstance(node, ast.ImportFrom)
     }
-    assert imported <= {"__future__", "math", "numpy"}
+    assert imported <= {"__future__", "collections", "math", "numpy"}
+
+
+# ------------------------------------------------------------------ scalar twins (hot paths)
+
+def _random_quats(n: int, seed: int = 0) -> np.ndarray:
+    q = np.random.default_rng(seed).standard_normal((n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_that_each_scalar_twin_equals_its_array_version() -> None:
+    from protocol import frames as fr
+
+    qs = _random_quats(200, 1)
+    for a, b in zip(qs[:-1], qs[1:], strict=True):
+        np.testing.assert_allclose(fr.quat_multiply_xyzw_scalar(a, b), fr.quat_multiply_xyzw(a, b),
+                                   atol=1e-15)
+        np.testing.assert_allclose(fr.rotation_matrix_from_quat_xyzw_scalar(a),
+                                   fr.rotation_matrix_from_quat_xyzw(a), atol=1e-15)
+        assert fr.yaw_rad_from_quat_xyzw_scalar(a) == pytest.approx(
+            float(fr.yaw_rad_from_quat_xyzw(a)), abs=1e-12)
+        np.testing.assert_allclose(fr.body_z_axis_world_from_quat_xyzw(a),
+                                   fr.rotation_matrix_from_quat_xyzw(a)[:, 2], atol=1e-15)
+    for yaw in np.linspace(-7.0, 7.0, 57):
+        np.testing.assert_allclose(fr.quat_xyzw_from_yaw_rad_scalar(yaw),
+                                   fr.quat_xyzw_from_yaw_rad(yaw), atol=1e-15)
+        assert fr.wrap_angle_rad_scalar(yaw) == pytest.approx(float(fr.wrap_angle_rad(yaw)),
+                                                              abs=1e-12)
+        assert fr.wrap_angle_deg(np.degrees(yaw)) == pytest.approx(
+            np.degrees(float(fr.wrap_angle_rad(yaw))), abs=1e-9)
+
+
+def test_that_the_wrap_convention_is_minus_pi_open_pi_closed() -> None:
+    from protocol import frames as fr
+
+    assert fr.wrap_angle_rad_scalar(math.pi) == pytest.approx(math.pi)
+    assert fr.wrap_angle_rad_scalar(-math.pi) == pytest.approx(math.pi)
+    assert fr.wrap_angle_deg(-180.0) == 180.0
+    assert fr.wrap_angle_deg(180.0) == 180.0
+
+
+def test_that_the_geodesic_angle_is_the_same_for_q_and_minus_q() -> None:
+    from protocol import frames as fr
+
+    a, b = _random_quats(2, 5)
+    theta = fr.quat_geodesic_angle_rad(a, b)
+    assert fr.quat_geodesic_angle_rad(-a, b) == pytest.approx(theta)
+    assert fr.quat_geodesic_angle_rad(a, a) == pytest.approx(0.0, abs=1e-7)
+    yaw90 = fr.quat_xyzw_from_yaw_rad(math.pi / 2)
+    assert fr.quat_geodesic_angle_rad(yaw90, np.array([0, 0, 0, 1.0])) == pytest.approx(math.pi / 2)

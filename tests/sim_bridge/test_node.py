@@ -17,7 +17,7 @@ from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
 from protocol.session import ZenohConfig, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 
 HOVER = CRAZYFLIE_21.hover_rpm

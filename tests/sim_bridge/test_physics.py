@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from protocol.forest import Bounds, Forest, Trunk
-from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21, PHYSICS_DT_S
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
+from sim_bridge.params import PHYSICS_DT_S
 from sim_bridge.physics import OdometryNoise, SimConfig, VehicleSim, Wind
 
 HOVER = CRAZYFLIE_21.hover_rpm

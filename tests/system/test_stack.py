@@ -19,7 +19,7 @@ from protocol.codec import decode_vehicle_state, encode
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
 from protocol.session import ZenohConfig, open_session
-from sim_bridge.params import CRAZYFLIE_21
+from protocol.airframe import CRAZYFLIE_21
 
 pytestmark = pytest.mark.system
 

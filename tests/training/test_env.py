@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from onboard.observation import OBS_DIM, POS_ERR, observation_from_state
-from sim_bridge.params import CONTROL_DT_S, CRAZYFLIE_21
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
 from training.env import CRITIC_OBS_DIM, BatchedQuadrotor, EnvConfig, HoverVecEnv
 
 

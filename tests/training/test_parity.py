@@ -9,7 +9,7 @@ import pytest
 
 from onboard.controllers.base import Reference
 from onboard.controllers.pid import CascadedPidController
-from sim_bridge.params import CONTROL_RATE_HZ, CRAZYFLIE_21
+from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 from training.env import BatchedQuadrotor
 
