@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from protocol.airframe import CRAZYFLIE_21
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
-from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 
 

@@ -24,9 +24,9 @@ from typing import Any
 from canopy.mission_cli import MissionClientError, print_plan_summary, progress_line, request
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
+from protocol.airframe import CRAZYFLIE_21
 from protocol.keys import Keys
 from protocol.session import DEFAULT_ENDPOINT
-from protocol.airframe import CRAZYFLIE_21
 
 logger = logging.getLogger(__name__)
 

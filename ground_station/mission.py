@@ -51,8 +51,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from protocol.forest import Forest, ForestFileError, load_forest
 from protocol.airframe import CRAZYFLIE_21
+from protocol.forest import Forest, ForestFileError, load_forest
 
 #: Tracking margin added to the vehicle's radius for the default inflation, m: about 3× the
 #: hover RMS error budget plus the controller's step overshoot (see the onboard issue).

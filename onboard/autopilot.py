@@ -62,8 +62,8 @@ from onboard.failsafe import (
     clamp_to_trust_radius,
     controller_fault,
 )
-from protocol.messages import VehicleState
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
 

@@ -32,8 +32,8 @@ from torch import nn
 from onboard.action import action_to_rpm
 from onboard.controllers.base import MotorRpm, Reference
 from onboard.observation import ACT_DIM, OBS_DIM, ObservationNoise, observation_from_state
-from protocol.messages import VehicleState
 from protocol.airframe import CRAZYFLIE_21, VehicleParams
+from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
 

@@ -411,7 +411,7 @@ def quat_multiply_xyzw_scalar(a_xyzw: Sequence[float], b_xyzw: Sequence[float]) 
 
 
 def quat_xyzw_from_yaw_rad_scalar(yaw_rad: float) -> Quat:
-    """Level attitude rotated by ``yaw_rad`` about world z (ENU: counter-clockwise), (x, y, z, w)."""
+    """Level attitude rotated by ``yaw_rad`` about world z (counter-clockwise), (x, y, z, w)."""
     return (0.0, 0.0, math.sin(0.5 * yaw_rad), math.cos(0.5 * yaw_rad))
 
 

@@ -27,11 +27,11 @@ from dataclasses import dataclass
 
 import zenoh
 
+from protocol.airframe import CONTROL_RATE_HZ
 from protocol.codec import decode_motor_command, encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
-from protocol.airframe import CONTROL_RATE_HZ
 from sim_bridge.physics import VehicleSim
 
 logger = logging.getLogger(__name__)

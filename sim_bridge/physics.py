@@ -39,8 +39,8 @@ import numpy.typing as npt
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
-from protocol.messages import VehicleState
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.messages import VehicleState
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from sim_bridge.urdf import write_urdf
 

@@ -68,8 +68,8 @@ from onboard.observation import (
     build_observation,
     target_quat_from_yaw,
 )
-from protocol.messages import VehicleState
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.messages import VehicleState
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from training.reward import REWARD_WEIGHTS, reward_terms
 

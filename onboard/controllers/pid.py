@@ -36,8 +36,8 @@ import math
 from dataclasses import dataclass, fields, replace
 
 from onboard.controllers.base import MotorRpm, Reference
-from protocol.messages import VehicleState
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
 

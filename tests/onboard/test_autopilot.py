@@ -42,8 +42,8 @@ from onboard.failsafe import (
     SetpointRejected,
     clamp_to_trust_radius,
 )
-from protocol.messages import VehicleState
 from protocol.airframe import CRAZYFLIE_21
+from protocol.messages import VehicleState
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 HOVER = CRAZYFLIE_21.hover_rpm

@@ -24,8 +24,8 @@ from onboard.mavlink_endpoint import (
     signing_key_from_passphrase,
 )
 from protocol import frames
-from protocol.messages import VehicleState
 from protocol.airframe import CRAZYFLIE_21
+from protocol.messages import VehicleState
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 WALL0 = 1.75e9  # a Unix time

@@ -22,8 +22,8 @@ from onboard.observation import (
     observation_from_state,
     target_quat_from_yaw,
 )
-from protocol.messages import VehicleState
 from protocol.airframe import CRAZYFLIE_21
+from protocol.messages import VehicleState
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 _ARG_NAMES = (

@@ -16,13 +16,13 @@ import pytest
 
 from onboard.controllers import Controller, Reference
 from onboard.controllers.pid import CascadedPidController, PidGains, param_name
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from protocol.frames import (
     quat_multiply_xyzw,
     rotation_matrix_from_quat_xyzw,
     yaw_rad_from_quat_xyzw,
 )
 from protocol.messages import VehicleState
-from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from sim_bridge.params import PHYSICS_SUBSTEPS
 
 REST_Z_M = CRAZYFLIE_21.collision_height_m / 2

@@ -20,8 +20,8 @@ from onboard.policy import (
     load_metadata,
     save_policy,
 )
-from protocol.messages import VehicleState
 from protocol.airframe import CRAZYFLIE_21
+from protocol.messages import VehicleState
 
 
 def _state() -> VehicleState:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -244,7 +245,7 @@ def test_that_each_scalar_twin_equals_its_array_version() -> None:
     from protocol import frames as fr
 
     qs = _random_quats(200, 1)
-    for a, b in zip(qs[:-1], qs[1:], strict=True):
+    for a, b in itertools.pairwise(qs):
         np.testing.assert_allclose(fr.quat_multiply_xyzw_scalar(a, b), fr.quat_multiply_xyzw(a, b),
                                    atol=1e-15)
         np.testing.assert_allclose(fr.rotation_matrix_from_quat_xyzw_scalar(a),

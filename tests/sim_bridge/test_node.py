@@ -11,13 +11,13 @@ import msgpack
 import numpy as np
 import zenoh
 
+from protocol.airframe import CRAZYFLIE_21
 from protocol.codec import decode_vehicle_state, encode, pack_map, unpack_map
 from protocol.forest import Bounds, Forest, Trunk, forest_from_map, forest_to_map
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
 from protocol.session import ZenohConfig, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
-from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
 
 HOVER = CRAZYFLIE_21.hover_rpm

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from protocol.forest import Bounds, Forest, Trunk
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
+from protocol.forest import Bounds, Forest, Trunk
 from sim_bridge.params import PHYSICS_DT_S
 from sim_bridge.physics import OdometryNoise, SimConfig, VehicleSim, Wind
 

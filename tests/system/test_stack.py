@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 from canopy.supervisor import StackConfig, Supervisor
+from protocol.airframe import CRAZYFLIE_21
 from protocol.codec import decode_vehicle_state, encode
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
 from protocol.session import ZenohConfig, open_session
-from protocol.airframe import CRAZYFLIE_21
 
 pytestmark = pytest.mark.system
 
