@@ -23,13 +23,12 @@ $(DEVSTAMP): $(STAMP) pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/canopy fly
 
-test: $(DEVSTAMP)
-	$(VENV)/bin/ruff check .
+test: lint
 	$(PY) -m pytest -q
 
 lint: $(DEVSTAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy protocol sim_bridge onboard ground_station canopy
+	$(VENV)/bin/mypy protocol sim_bridge onboard ground_station training canopy
 
 bench: $(STAMP)
 	$(VENV)/bin/canopy bench sim

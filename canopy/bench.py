@@ -2,9 +2,9 @@
 
 (a) :class:`~sim_bridge.physics.VehicleSim` stepped in this process with a constant hover
 command; (b) the real :class:`~sim_bridge.node.SimNode` loop in this process at ``--speed max``
-answered by the onboard process (``python -m onboard``, placeholder hover controller) over
-Zenoh on a private loopback port. Both report control steps per second; the ratio is the
-transport's share. Best of ``repeats`` runs each (the 2-core box is noisy).
+answered by the real onboard process (``python -m onboard``: autopilot and MAVLink endpoint,
+disarmed, so it answers with motors stopped) over Zenoh on a private loopback port. Both
+report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs each (the 2-core box is noisy).
 """
 
 from __future__ import annotations

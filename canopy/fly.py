@@ -166,8 +166,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     except MissionClientError as exc:
         failure = str(exc)
     finally:
-        time.sleep(1.2)  # the recorder's last chunk
-        supervisor.shutdown()
+        supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
     report = build_report(mission, run_dir, controller=controller, status=status,
                           failure=failure, wall_s=wall_s)

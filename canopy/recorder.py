@@ -60,6 +60,12 @@ logger = logging.getLogger(__name__)
 
 TABLES = ("states", "motors", "setpoints", "events")
 
+QUIET_S = 0.2
+"""At stop: the bus counts as drained once nothing arrived for this long, s (wall)."""
+
+DRAIN_LIMIT_S = 2.0
+"""At stop: the longest the recorder keeps draining before its final write, s (wall)."""
+
 
 class FlightRecorder:
     """Subscribes to the stack and writes Parquet chunks. Call :meth:`run`, then :meth:`close`."""
@@ -165,27 +171,41 @@ class FlightRecorder:
         """Record until :meth:`stop`; flush every ``flush_period_s``, and once more at the end."""
         next_flush = time.monotonic() + self.flush_period_s
         while not self._stop.is_set():
-            idle = True
-            for _ in range(5000):
-                sample = self._sub.try_recv()
-                if sample is None:
-                    break
-                idle = False
-                key = str(sample.key_expr)
-                handler = self._handlers.get(key)
-                if handler is None:
-                    continue
-                try:
-                    handler(sample.payload.to_bytes())
-                except (ProtocolError, mavlink2.MAVError) as exc:
-                    self.rejected += 1
-                    logger.debug("recorder skipped a sample on %s: %s", key, exc)
+            idle = self._drain(5000) == 0
             if time.monotonic() >= next_flush:
                 self.flush()
                 next_flush = time.monotonic() + self.flush_period_s
             if idle:
                 time.sleep(0.005)
+        # The supervisor stops the recorder after every publisher: record what is still in
+        # flight until the bus has been quiet for QUIET_S (at most DRAIN_LIMIT_S), then write.
+        quiet_since = time.monotonic()
+        drain_until = quiet_since + DRAIN_LIMIT_S
+        while time.monotonic() < drain_until and time.monotonic() - quiet_since < QUIET_S:
+            if self._drain(5000):
+                quiet_since = time.monotonic()
+            else:
+                time.sleep(0.005)
         self.flush()
+
+    def _drain(self, limit: int) -> int:
+        """Record up to ``limit`` queued samples; return how many there were."""
+        count = 0
+        while count < limit:
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            count += 1
+            key = str(sample.key_expr)
+            handler = self._handlers.get(key)
+            if handler is None:
+                continue
+            try:
+                handler(sample.payload.to_bytes())
+            except (ProtocolError, mavlink2.MAVError) as exc:
+                self.rejected += 1
+                logger.debug("recorder skipped a sample on %s: %s", key, exc)
+        return count
 
     def close(self) -> None:
         """Undeclare the subscriber."""

@@ -40,9 +40,9 @@ logger = logging.getLogger(__name__)
 
 REFERENCE_LEAD_S = {"rl": 0.5, "pid": 0.0}
 """Per controller, how far ahead (s) the ground station samples the setpoint position: the
-lead that cancels the controller's position lag on a moving reference (measured on a 0.5 m,
-0.25 m/s orbit: the RL policy's pointing error 14° -> 1°; the PID flies best without, its
-integrator does the work). See ``ground_station.executor.DEFAULT_LEAD_S``."""
+lead that offsets the controller's position lag on a moving reference (tuned on the circle
+scenario; the PID flies best without, its integrator does the work). See
+``ground_station.executor.DEFAULT_LEAD_S``. To be replaced by feed-forward setpoints."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,24 +271,11 @@ class Supervisor:
         """Stop every child (SIGTERM, then SIGKILL after the grace period) and close the hub."""
         self._stop.set()
         running = [c for c in self.children.values() if c.process is not None]
-        for child in running:
-            if child.process is not None and child.process.poll() is None:
-                child.process.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + self.config.stop_timeout_s
-        for child in running:
-            proc = child.process
-            if proc is None:
-                continue
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                logger.warning("%s did not stop within %.1f s; killing it", child.name,
-                               self.config.stop_timeout_s)
-                proc.kill()
-                proc.wait(timeout=5.0)
-            child.last_exit = proc.returncode
-            child.process = None
-            child.next_start_at = None
+        # The recorder stops last: once every publisher is gone it drains what is still in
+        # flight and writes its final chunk, so nothing sent before the shutdown is lost.
+        stack = [c for c in running if c.name != "canopy.recorder"]
+        self._stop_children(stack)
+        self._stop_children([c for c in running if c.name == "canopy.recorder"])
         for entity in self._entities:
             try:
                 entity.undeclare()  # type: ignore[attr-defined]
@@ -303,7 +290,29 @@ class Supervisor:
                 child.log_file.close()
                 child.log_file = None
 
+    def _stop_children(self, children: list[ChildStatus]) -> None:
+        """SIGTERM each child, then wait; SIGKILL one still alive after the grace period."""
+        for child in children:
+            if child.process is not None and child.process.poll() is None:
+                child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + self.config.stop_timeout_s
+        for child in children:
+            proc = child.process
+            if proc is None:
+                continue
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                logger.warning("%s did not stop within %.1f s; killing it", child.name,
+                               self.config.stop_timeout_s)
+                proc.kill()
+                proc.wait(timeout=5.0)
+            child.last_exit = proc.returncode
+            child.process = None
+            child.next_start_at = None
+
     # ------------------------------------------------------------------ reporting
+
     def summary_lines(self) -> list[str]:
         """One health line per process, then one for the vehicle loop."""
         lines = []

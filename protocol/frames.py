@@ -392,8 +392,8 @@ def quat_wxyz_ned_frd_to_xyzw_enu_flu(q_ned_frd_wxyz: ArrayLike) -> FloatArray:
 
 # --------------------------------------------------------------------------- scalar twins
 # One vehicle, one tick: plain-float versions of the functions above for the hot paths (the
-# PyBullet step, the autopilot tick). numpy's per-call overhead (~1-5 µs per ufunc on a
-# 4-vector) dominates there; the tests assert each twin equals its array version.
+# PyBullet step, the autopilot tick), where numpy's fixed per-call overhead on a 4-vector
+# dominates; the tests assert each twin equals its array version.
 
 Quat = tuple[float, float, float, float]
 

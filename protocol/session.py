@@ -4,7 +4,7 @@ The stack's processes meet at one documented endpoint, :data:`DEFAULT_ENDPOINT`
 (``tcp/127.0.0.1:7447``). The supervisor (``canopy up``) holds a Zenoh *router* session
 listening there; every stack process is a *peer* that connects to it and listens on a
 loopback port of its own, so peers learn of each other by gossip and exchange the
-lockstep traffic directly (measured: no slower than two peers linked by hand). An outside
+lockstep traffic directly (no slower than two peers linked by hand). An outside
 tool opens a ``client`` session on the same endpoint to watch ``canopy/cf1/vehicle/state``.
 
 Multicast scouting is off by default (it would let unrelated runs on one host find each

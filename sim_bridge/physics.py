@@ -40,6 +40,11 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.frames import (
+    quat_multiply_xyzw_scalar,
+    quat_xyzw_from_yaw_rad_scalar,
+    rotation_matrix_from_quat_xyzw_scalar,
+)
 from protocol.messages import VehicleState
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from sim_bridge.urdf import write_urdf
@@ -121,21 +126,6 @@ class LinkStats:
 
     stall_count: int = 0
     rejected_commands: int = 0
-
-
-def quat_xyzw_to_matrix(quat_xyzw: FloatArray | tuple[float, ...]) -> FloatArray:
-    """3×3 rotation matrix (body to world) of a unit quaternion in (x, y, z, w) order."""
-    x, y, z, w = quat_xyzw
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def yaw_to_quat_xyzw(yaw_enu_rad: float) -> tuple[float, float, float, float]:
-    """Level attitude with the given ENU yaw (counter-clockwise from +x), (x, y, z, w)."""
-    return (0.0, 0.0, math.sin(yaw_enu_rad / 2.0), math.cos(yaw_enu_rad / 2.0))
 
 
 class VehicleSim:
@@ -226,8 +216,8 @@ class VehicleSim:
         """
         if pos_world_m is None:
             pos_world_m = (0.0, 0.0, self.rest_height_m)
-        quat = quat_world_xyzw if quat_world_xyzw is not None else yaw_to_quat_xyzw(yaw_enu_rad)
-        rot = quat_xyzw_to_matrix(quat)
+        quat = quat_world_xyzw if quat_world_xyzw is not None else quat_xyzw_from_yaw_rad_scalar(yaw_enu_rad)
+        rot = rotation_matrix_from_quat_xyzw_scalar(quat)
         omega_world = rot @ np.asarray(omega_body_rad_s, dtype=float)
         c = self._client
         c.resetBasePositionAndOrientation(self._body_id, list(pos_world_m), list(quat))
@@ -387,7 +377,7 @@ class VehicleSim:
         omega = np.asarray(truth.omega_body_rad_s) + rng.normal(0.0, noise.omega_std_rad_s, 3)
         half = 0.5 * rng.normal(0.0, noise.att_std_rad, 3)
         dq = (half[0], half[1], half[2], 1.0)
-        q = _quat_mul_xyzw(truth.quat_world_xyzw, dq)
+        q = np.asarray(quat_multiply_xyzw_scalar(truth.quat_world_xyzw, dq))
         q = q / np.linalg.norm(q)
         return VehicleState(
             step_id=truth.step_id, t_sim_s=truth.t_sim_s,
@@ -404,15 +394,3 @@ class VehicleSim:
         """Disconnect the PyBullet client."""
         with contextlib.suppress(pybullet.error):  # already disconnected
             self._client.disconnect()
-
-
-def _quat_mul_xyzw(a: tuple[float, ...], b: tuple[float, ...]) -> FloatArray:
-    """Hamilton product a ⊗ b of (x, y, z, w) quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
