@@ -4,7 +4,8 @@
 command; (b) the real :class:`~sim_bridge.node.SimNode` loop in this process at ``--speed max``
 answered by the real onboard process (``python -m onboard``: autopilot and MAVLink endpoint,
 disarmed, so it answers with motors stopped) over Zenoh on a private loopback port. Both
-report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs each (the 2-core box is noisy).
+report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs
+each (the 2-core box is noisy).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -118,9 +120,36 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+BENCH_SCHEMA_VERSION = 2
+"""Version of ``bench.json``'s layout."""
+
+
+def aggregate(values: list[Any]) -> dict[str, Any] | None:
+    """One bench cell over the seeds: median, min and max of the numbers (lists: their max).
+
+    Booleans aggregate to ``{"all": ..., "count": n_true, "n": n}``; None values are left out
+    (a metric that does not apply), so an all-None column is None.
+    """
+    flat = [max(v) if isinstance(v, list) and v else v for v in values]
+    flat = [v for v in flat if v is not None and not isinstance(v, list)]
+    if not flat:
+        return None
+    if all(isinstance(v, bool) for v in flat):
+        return {"all": all(flat), "count": sum(flat), "n": len(flat)}
+    numbers = sorted(float(v) for v in flat)
+    return {"median": float(np.median(numbers)), "min": numbers[0], "max": numbers[-1],
+            "n": len(numbers)}
+
+
 def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
-                    speed: float | None = None, endpoint: str | None = None) -> int:
-    """Fly every scenario with every controller; write bench.json, bench.md and bench.png."""
+                    speed: float | None = None, endpoint: str | None = None, *,
+                    seeds: int = 3, conditions: list[str] | None = None) -> int:
+    """Fly every scenario × controller × conditions × seed; write bench.json/md/png.
+
+    Each cell of the table is the median with min–max over the seeds; ``bench.json`` keeps
+    every run's full report. A run that did not complete, collided or whose runtime-assurance
+    backup flew (``fallback_engaged``) counts as failed and is marked in the table.
+    """
     import json
 
     import matplotlib
@@ -129,42 +158,88 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
     import matplotlib.pyplot as plt
 
     from canopy.fly import fly
+    from protocol.conditions import DEFAULT_CONDITIONS
     from protocol.session import DEFAULT_ENDPOINT
 
+    conds = conditions or [DEFAULT_CONDITIONS]
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
+    runs: list[dict[str, Any]] = []
     failures = 0
-    runs = [(s, c) for s in scenarios for c in controllers]
-    for scenario, controller in tqdm(runs, desc="bench", unit="flight"):
-        run_dir = out_dir / f"{scenario}-{controller}"
-        code = fly(scenario, controller=controller, speed=speed, out_dir=run_dir,
-                   endpoint=endpoint or DEFAULT_ENDPOINT, show=False)
+    grid = [(c, s, k, seed) for c in conds for s in scenarios for k in controllers
+            for seed in range(seeds)]
+    for cond, scenario, controller, seed in tqdm(grid, desc="bench", unit="flight"):
+        name = Path(cond).stem
+        run_dir = out_dir / name / f"{scenario}-{controller}-s{seed}"
+        code = fly(scenario, controller=controller, speed=speed, out_dir=run_dir, seed=seed,
+                   endpoint=endpoint or DEFAULT_ENDPOINT, show=False, conditions=cond)
         report = json.loads((run_dir / "report.json").read_text())
-        failures += code != 0
-        rows.append(report)
-    (out_dir / "bench.json").write_text(json.dumps(rows, indent=1))
-    header = "| scenario | controller | " + " | ".join(h for _k, h in HEADLINE) + " |"
-    lines = [header, "|" + "---|" * (len(HEADLINE) + 2)]
-    for r in rows:
-        lines.append(f"| {r['scenario']} | {r['controller']} | "
-                     + " | ".join(_cell(r[k]) for k, _h in HEADLINE) + " |")
-    table = "\n".join(lines) + "\n"
-    (out_dir / "bench.md").write_text(table)
-    print(table)
+        report["seed"] = seed
+        ok = code == 0 and not report.get("fallback_engaged")
+        report["bench_failed"] = not ok
+        failures += not ok
+        runs.append(report)
+    cells = []
+    for cond in conds:
+        name = Path(cond).stem
+        for scenario in scenarios:
+            for controller in controllers:
+                group = [r for r in runs if r["conditions"]["name"] == name
+                         and r["scenario"] == scenario and r["controller"] == controller]
+                cell: dict[str, Any] = {"conditions": name, "scenario": scenario,
+                                        "controller": controller, "seeds": len(group),
+                                        "failed_seeds": [r["seed"] for r in group
+                                                         if r["bench_failed"]]}
+                for key, _h in HEADLINE:
+                    cell[key] = aggregate([r.get(key) for r in group])
+                cells.append(cell)
+    (out_dir / "bench.json").write_text(json.dumps(
+        {"schema_version": BENCH_SCHEMA_VERSION, "seeds": seeds, "conditions": conds,
+         "cells": cells, "runs": runs}, indent=1))
+    tables = []
+    for cond in conds:
+        name = Path(cond).stem
+        header = "| scenario | controller | " + " | ".join(h for _k, h in HEADLINE) + " |"
+        lines = [f"Conditions `{name}`, {seeds} seeds (median, min–max):", "", header,
+                 "|" + "---|" * (len(HEADLINE) + 2)]
+        for c in cells:
+            if c["conditions"] != name:
+                continue
+            mark = f" **FAILED seeds {c['failed_seeds']}**" if c["failed_seeds"] else ""
+            lines.append(f"| {c['scenario']} | {c['controller']}{mark} | "
+                         + " | ".join(_agg_cell(c[k]) for k, _h in HEADLINE) + " |")
+        tables.append("\n".join(lines) + "\n")
+    text = "\n".join(tables)
+    (out_dir / "bench.md").write_text(text)
+    print(text)
+    keys = (("tracking_err_rmse_m", "tracking error RMSE (m)"),
+            ("cross_track_rmse_m", "cross-track RMSE (m)"),
+            ("min_clearance_m", "min clearance (m)"))
     fig, axes = plt.subplots(1, 3, figsize=(14, 4), dpi=100)
-    for ax, key, label in zip(axes, ("pos_err_rmse_m", "cross_track_rmse_m", "min_clearance_m"),
-                              ("position error RMSE (m)", "cross-track RMSE (m)",
-                               "min clearance (m)"), strict=True):
-        names = [f"{r['scenario']}\n{r['controller']}" for r in rows]
-        ax.bar(names, [r[key] or 0.0 for r in rows],
-               color=["tab:blue" if r["controller"] == "rl" else "tab:gray" for r in rows])
+    for ax, (key, label) in zip(axes, keys, strict=True):
+        names = [f"{c['scenario']}\n{c['controller']}\n{c['conditions']}" for c in cells]
+        med = [(c[key] or {}).get("median", 0.0) for c in cells]
+        lo = [m - (c[key] or {}).get("min", m) for m, c in zip(med, cells, strict=True)]
+        hi = [(c[key] or {}).get("max", m) - m for m, c in zip(med, cells, strict=True)]
+        ax.bar(names, med, yerr=[lo, hi], capsize=2,
+               color=["tab:blue" if c["controller"] == "rl" else "tab:gray" for c in cells])
         ax.set_title(label)
-        ax.tick_params(axis="x", labelsize=7)
+        ax.tick_params(axis="x", labelsize=6)
     fig.tight_layout()
     fig.savefig(out_dir / "bench.png")
     plt.close(fig)
     print(f"wrote {out_dir / 'bench.json'}, bench.md, bench.png")
     return 0 if failures == 0 else 1
+
+
+def _agg_cell(cell: dict[str, Any] | None) -> str:
+    if cell is None:
+        return "–"
+    if "all" in cell:
+        return "yes" if cell["all"] else f"NO ({cell['count']}/{cell['n']})"
+    med, lo, hi = cell["median"], cell["min"], cell["max"]
+    if lo == hi:
+        return _cell(med)
+    return f"{_cell(med)} ({_cell(lo)}–{_cell(hi)})"
 
 
 def bench_controllers(steps: int = 20000) -> dict[str, float]:

@@ -29,6 +29,31 @@ def _speed(text: str) -> float | None:
     return parse_speed(text)
 
 
+def _conditions(text: str) -> str:
+    """Validate ``--conditions NAME|FILE.toml``; a file is passed on by its absolute path."""
+    from protocol.conditions import PRESETS, ConditionsFileError, load_conditions
+
+    try:
+        load_conditions(text)
+    except ConditionsFileError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text if text in PRESETS else str(Path(text).resolve())
+
+
+def _conditions_list(text: str) -> list[str]:
+    """``--conditions a,b,c`` for the benchmark: each validated like :func:`_conditions`."""
+    return [_conditions(part) for part in text.split(",") if part]
+
+
+def _add_conditions(p: argparse.ArgumentParser) -> None:
+    from protocol.conditions import DEFAULT_CONDITIONS, PRESETS
+
+    p.add_argument("--conditions", type=_conditions, default=DEFAULT_CONDITIONS,
+                   metavar="NAME|FILE.toml",
+                   help=f"flight conditions: {', '.join(PRESETS)} or a TOML file "
+                        f"(default {DEFAULT_CONDITIONS})")
+
+
 def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("up", help="start the three processes and keep them running",
                        description="Start sim_bridge, onboard and ground_station as separate "
@@ -48,6 +73,7 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="run this many seconds of wall time, then shut down cleanly")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, choices=CONTROLLERS,
                    help=f"onboard controller (default {DEFAULT_CONTROLLER})")
+    _add_conditions(p)
     p.add_argument("--no-restart", action="store_true", help="do not restart crashed children")
     p.add_argument("--restart-backoff", type=float, nargs=2, default=(0.5, 8.0),
                    metavar=("FIRST_S", "MAX_S"),
@@ -74,6 +100,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     config = StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
                          vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
                          controller=args.controller, log_level=args.log_level,
+                         conditions=args.conditions,
                          restart=not args.no_restart, log_dir=args.log_dir,
                          backoff_initial_s=args.restart_backoff[0],
                          backoff_max_s=args.restart_backoff[1],
@@ -113,6 +140,11 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help=f"comma-separated controllers (default {','.join(CONTROLLERS)})")
     p.add_argument("--out", type=Path, default=Path("runs/bench"), help="output folder")
     p.add_argument("--speed", type=_speed, default=None, help="speed factor (default max)")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="seeds per scenario x controller x conditions (default 3)")
+    p.add_argument("--conditions", type=_conditions_list, default=None,
+                   metavar="NAME[,NAME|FILE.toml...]",
+                   help="comma-separated flight conditions, a table each (default paper)")
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
 
@@ -138,7 +170,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if bad:
         print(f"canopy bench: unknown scenario/controller: {', '.join(bad)}", file=sys.stderr)
         return 2
-    return bench_scenarios(scenarios, controllers, args.out, speed=args.speed)
+    if args.seeds < 1:
+        print("canopy bench: --seeds must be >= 1", file=sys.stderr)
+        return 2
+    return bench_scenarios(scenarios, controllers, args.out, speed=args.speed, seeds=args.seeds,
+                           conditions=args.conditions)
 
 
 def _add_stack_target(p: argparse.ArgumentParser) -> None:
@@ -272,6 +308,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default runs/<scenario>-<controller>-<time>/)")
     p.add_argument("--seed", type=int, default=0, help="seed of noise, gusts and the planner")
+    _add_conditions(p)
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
@@ -288,7 +325,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
               "a mission file", file=sys.stderr)
         return 2
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
-               seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout)
+               seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
+               conditions=args.conditions)
 
 
 def _cmd_scenarios(_args: argparse.Namespace) -> int:

@@ -25,6 +25,7 @@ from canopy.mission_cli import MissionClientError, print_plan_summary, progress_
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
 from protocol.airframe import CRAZYFLIE_21
+from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
 from protocol.keys import Keys
 from protocol.session import DEFAULT_ENDPOINT
 
@@ -36,7 +37,7 @@ REPORT_KEYS = (
     "pos_err_max_m", "yaw_err_rmse_deg", "yaw_err_max_deg", "cross_track_rmse_m",
     "cross_track_max_m", "min_clearance_m", "view_pose_err_m", "view_pose_err_deg",
     "radial_err_rmse_m", "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg",
-    "planning_s", "policy", "git_rev")
+    "planning_s", "policy", "git_rev", "conditions")
 
 
 def git_rev() -> str | None:
@@ -77,7 +78,8 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
 
 
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
-                 failure: str | None, wall_s: float) -> dict[str, Any]:
+                 failure: str | None, wall_s: float,
+                 conditions: str = DEFAULT_CONDITIONS) -> dict[str, Any]:
     """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
     from canopy.metrics import flight_metrics
     from canopy.recorder import read_flight_log
@@ -86,7 +88,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     report.update(scenario=mission.name, controller=controller, wall_s=round(wall_s, 2),
                   policy=policy_info(controller), git_rev=git_rev(),
                   targets_total=status.get("targets_total"),
-                  targets_inspected=status.get("targets_inspected"))
+                  targets_inspected=status.get("targets_inspected"),
+                  conditions=load_conditions(conditions).to_dict())
     plan_path = run_dir / "flight" / "plan.json"
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
     report["planning_s"] = plan.get("planning_s")
@@ -122,7 +125,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
 
 def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         out_dir: Path | None = None, seed: int = 0, endpoint: str = DEFAULT_ENDPOINT,
-        timeout_s: float | None = None, show: bool = True) -> int:
+        timeout_s: float | None = None, show: bool = True,
+        conditions: str = DEFAULT_CONDITIONS) -> int:
     """Fly one scenario or mission file; return the exit code."""
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -141,6 +145,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     keys = Keys()
     config = StackConfig(
         endpoint=endpoint, speed=speed, forest=str(mission.forest_path), controller=controller,
+        conditions=conditions,
         spawn=(mission.start_xy_m[0], mission.start_xy_m[1],
                math.degrees(mission.start_yaw_enu_rad)),
         log_dir=run_dir / "logs", record_dir=flight_dir, restart=False,
@@ -169,7 +174,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
     report = build_report(mission, run_dir, controller=controller, status=status,
-                          failure=failure, wall_s=wall_s)
+                          failure=failure, wall_s=wall_s, conditions=conditions)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1))
     try:
         from canopy.figures import plot_flight

@@ -3,9 +3,11 @@
 Runs as its own process (``python -m canopy.recorder``, started by the supervisor with
 ``canopy up --record DIR``), a plain Zenoh subscriber of the stack's keys. It writes a
 columnar log: a folder of Parquet files, one per table and chunk (``states-000001.parquet``,
-``motors-…``, ``setpoints-…``, ``events-…``), each written to a temporary name and renamed
-when complete, every ``flush_period_s`` (1 s). So a crash of any process, the recorder's
-own included, loses at most the last second, and every file on disk is whole.
+``truth-…``, ``motors-…``, ``reference-…``, ``setpoints-…``, ``events-…``), each written to a
+temporary name and renamed when complete, every ``flush_period_s`` (1 s); a restarted
+recorder continues the chunk numbering and never overwrites a file. So a crash of any
+process, the recorder's own included, loses at most the last second, and every file on disk
+is whole.
 
 Why Parquet chunks rather than MCAP: the metrics and figures are column-wise numpy work
 (pyarrow reads a column straight into an array), a chunk file per second makes crash
@@ -15,9 +17,14 @@ project needs.)
 
 Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
 
-- ``states``: step_id, t_sim_s, x/y/z_m, vx/vy/vz_m_s, qx/qy/qz/qw, p/q/r_rad_s (body FLU),
+- ``states``: the odometry the autopilot flew on (``vehicle/state``, with the conditions'
+  noise): step_id, t_sim_s, x/y/z_m, vx/vy/vz_m_s, qx/qy/qz/qw, p/q/r_rad_s (body FLU),
   rpm0..3, in_contact, collision, collision_count, stall_count, rejected_commands;
+- ``truth``: the ground truth of each tick (``vehicle/truth``), the same columns; every
+  metric is computed on it;
 - ``motors``: step_id, t_sim_s, cmd_rpm0..3;
+- ``reference``: the ground station's planned reference before any shaping
+  (``gs/reference``): seq, t_sim_s, x/y/z_m, yaw_rad;
 - ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
   x/y/z_m, yaw_rad, type_mask, frame;
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
@@ -28,6 +35,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
 import threading
 import time
@@ -42,10 +50,11 @@ import pyarrow.parquet as pq
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
-from protocol.codec import decode_motor_command, decode_vehicle_state
+from protocol.codec import decode_motor_command, decode_reference_sample, decode_vehicle_state
 from protocol.errors import ProtocolError
 from protocol.frames import yaw_ned_to_enu_rad
 from protocol.keys import Keys
+from protocol.messages import VehicleState
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
@@ -58,13 +67,37 @@ from protocol.session import open_session
 
 logger = logging.getLogger(__name__)
 
-TABLES = ("states", "motors", "setpoints", "events")
+TABLES = ("states", "truth", "motors", "reference", "setpoints", "events")
+
+_CHUNK_NAME = re.compile(r"^[a-z]+-(\d{6})\.parquet$")
 
 QUIET_S = 0.2
 """At stop: the bus counts as drained once nothing arrived for this long, s (wall)."""
 
 DRAIN_LIMIT_S = 2.0
 """At stop: the longest the recorder keeps draining before its final write, s (wall)."""
+
+
+def _state_row(s: VehicleState) -> dict[str, Any]:
+    """One row of the ``states`` / ``truth`` tables."""
+    (x, y, z), (vx, vy, vz) = s.pos_world_m, s.vel_world_m_s
+    qx, qy, qz, qw = s.quat_world_xyzw
+    p, q, r = s.omega_body_rad_s
+    r0, r1, r2, r3 = s.motor_rpm
+    return {
+        "step_id": s.step_id, "t_sim_s": s.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
+        "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "qx": qx, "qy": qy, "qz": qz, "qw": qw,
+        "p_rad_s": p, "q_rad_s": q, "r_rad_s": r, "rpm0": r0, "rpm1": r1, "rpm2": r2,
+        "rpm3": r3, "in_contact": s.in_contact, "collision": s.collision,
+        "collision_count": s.collision_count, "stall_count": s.stall_count,
+        "rejected_commands": s.rejected_commands}
+
+
+def last_chunk_index(folder: Path) -> int:
+    """The highest chunk number already in a flight log folder (0 when there is none)."""
+    numbers = [int(m.group(1)) for p in Path(folder).glob("*-*.parquet")
+               if (m := _CHUNK_NAME.match(p.name))]
+    return max(numbers, default=0)
 
 
 class FlightRecorder:
@@ -80,10 +113,13 @@ class FlightRecorder:
         self._sub = session.declare_subscriber(keys.vehicle_all,
                                                zenoh.handlers.FifoChannel(65536))
         self._handlers = {keys.vehicle_state: self._on_state,
+                          keys.vehicle_truth: self._on_truth,
                           keys.vehicle_motors: self._on_motors,
+                          keys.gs_reference: self._on_reference,
                           keys.mavlink_up: self._on_up, keys.mavlink_down: self._on_down}
         self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        self._chunk = 0
+        # A restarted recorder continues the numbering: it never overwrites a chunk.
+        self._chunk = last_chunk_index(self.out_dir)
         self._stop = threading.Event()
         self._parser_up = mavlink2.MAVLink(None)
         self._parser_up.robust_parsing = True
@@ -103,17 +139,16 @@ class FlightRecorder:
     def _on_state(self, payload: bytes) -> None:
         s = decode_vehicle_state(payload)
         self._t_sim_s = s.t_sim_s
-        (x, y, z), (vx, vy, vz) = s.pos_world_m, s.vel_world_m_s
-        qx, qy, qz, qw = s.quat_world_xyzw
-        p, q, r = s.omega_body_rad_s
-        r0, r1, r2, r3 = s.motor_rpm
-        self._rows["states"].append({
-            "step_id": s.step_id, "t_sim_s": s.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
-            "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "qx": qx, "qy": qy, "qz": qz, "qw": qw,
-            "p_rad_s": p, "q_rad_s": q, "r_rad_s": r, "rpm0": r0, "rpm1": r1, "rpm2": r2,
-            "rpm3": r3, "in_contact": s.in_contact, "collision": s.collision,
-            "collision_count": s.collision_count, "stall_count": s.stall_count,
-            "rejected_commands": s.rejected_commands})
+        self._rows["states"].append(_state_row(s))
+
+    def _on_truth(self, payload: bytes) -> None:
+        self._rows["truth"].append(_state_row(decode_vehicle_state(payload)))
+
+    def _on_reference(self, payload: bytes) -> None:
+        r = decode_reference_sample(payload)
+        x, y, z = r.pos_world_m
+        self._rows["reference"].append({"seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y,
+                                        "z_m": z, "yaw_rad": r.yaw_enu_rad})
 
     def _on_motors(self, payload: bytes) -> None:
         m = decode_motor_command(payload)

@@ -29,6 +29,7 @@ from typing import IO
 import zenoh
 
 from protocol.codec import decode_vehicle_state
+from protocol.conditions import DEFAULT_CONDITIONS
 from protocol.errors import ProtocolError
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
@@ -56,6 +57,7 @@ class StackConfig:
         speed: Speed factor, or None for ``max``.
         forest: Forest TOML file for the vehicle world (None: no trunks).
         controller: Onboard controller name.
+        conditions: Flight conditions of the simulator: a preset name or a TOML file's path.
         log_level: Log level of every process.
         restart: Restart children that exit while the stack runs.
         backoff_initial_s: First restart delay, s (doubles per consecutive restart).
@@ -74,6 +76,7 @@ class StackConfig:
     speed: float | None = 1.0
     forest: str | None = None
     controller: str = "rl"
+    conditions: str = DEFAULT_CONDITIONS
     log_level: str = "info"
     restart: bool = True
     backoff_initial_s: float = 0.5
@@ -96,7 +99,8 @@ class StackConfig:
                 "--namespace", self.namespace, "--vehicle-id", self.vehicle_id,
                 "--log-level", self.log_level]
         if process == "sim_bridge":
-            argv += ["--speed", "max" if self.speed is None else repr(self.speed)]
+            argv += ["--speed", "max" if self.speed is None else repr(self.speed),
+                     "--conditions", self.conditions]
             if self.forest:
                 argv += ["--forest", str(self.forest)]
             if self.spawn is not None:

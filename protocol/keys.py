@@ -6,7 +6,12 @@ test can isolate itself with a unique namespace.
 
 Keys (``<ns>`` namespace, ``<vid>`` vehicle id):
 
-- ``<ns>/<vid>/vehicle/state``: sim_bridge -> onboard, recorder; msgpack VehicleState, 100 Hz.
+- ``<ns>/<vid>/vehicle/state``: sim_bridge -> onboard, recorder; msgpack VehicleState, 100 Hz:
+  the odometry the autopilot flies on (with the flight conditions' noise).
+- ``<ns>/<vid>/vehicle/truth``: sim_bridge -> recorder, metrics; msgpack VehicleState, 100 Hz:
+  the ground truth of the same tick.
+- ``<ns>/<vid>/gs/reference``: ground_station -> recorder; msgpack map, the planned reference
+  before any shaping, each time the ground station samples it.
 - ``<ns>/<vid>/vehicle/motors``: onboard -> sim_bridge; msgpack MotorCommand, one per state.
 - ``<ns>/<vid>/mavlink/up``: ground side -> onboard; one raw MAVLink 2 frame per sample.
 - ``<ns>/<vid>/mavlink/down``: onboard -> ground side; one raw MAVLink 2 frame per sample.
@@ -53,6 +58,16 @@ class Keys:
     def vehicle_state(self) -> str:
         """sim_bridge -> onboard: msgpack VehicleState each tick."""
         return f"{self._vehicle}/vehicle/state"
+
+    @property
+    def vehicle_truth(self) -> str:
+        """sim_bridge -> recorder: msgpack VehicleState, the ground truth of each tick."""
+        return f"{self._vehicle}/vehicle/truth"
+
+    @property
+    def gs_reference(self) -> str:
+        """ground_station -> recorder: the planned reference (msgpack map) as sampled."""
+        return f"{self._vehicle}/gs/reference"
 
     @property
     def vehicle_motors(self) -> str:

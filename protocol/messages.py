@@ -75,3 +75,26 @@ class MotorCommand:
     step_id: int
     t_sim_s: float
     motor_rpm: Rpm4
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceSample:
+    """The ground station's planned reference at one sim time, before any shaping.
+
+    Published on ``canopy/<vid>/gs/reference`` each time the ground station samples its
+    time-indexed reference (before a lead, a clamp or the trust-radius carrot), so every metric
+    can be computed against the reference as planned.
+
+    Attributes:
+        seq: Sample counter of this mission (0, 1, …).
+        t_sim_s: The vehicle's sim time the sample belongs to, s.
+        pos_world_m: Planned position p*(t), world ENU, m.
+        yaw_enu_rad: Planned yaw ψ*(t), ENU (counter-clockwise from east), rad.
+    """
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    seq: int
+    t_sim_s: float
+    pos_world_m: Vec3
+    yaw_enu_rad: float

@@ -7,7 +7,14 @@ import logging
 import math
 import sys
 
+from protocol.airframe import CRAZYFLIE_21
 from protocol.codec import pack_map
+from protocol.conditions import (
+    DEFAULT_CONDITIONS,
+    PRESETS,
+    ConditionsFileError,
+    load_conditions,
+)
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
@@ -18,7 +25,7 @@ from protocol.process import (
 )
 from protocol.session import open_session
 from sim_bridge.node import SimNode, SimNodeConfig
-from sim_bridge.physics import OdometryNoise, SimConfig, VehicleSim, Wind
+from sim_bridge.physics import SimConfig, VehicleSim
 
 logger = logging.getLogger("sim_bridge")
 
@@ -54,13 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wait at step 0 for the first command instead of free-wheeling")
     parser.add_argument("--max-steps", type=int, default=None, help="stop after N ticks")
     parser.add_argument("--seed", type=int, default=0, help="seed of noise and gusts")
-    parser.add_argument("--noise", type=float, nargs=4, default=None,
-                        metavar=("POS_M", "VEL_M_S", "ATT_RAD", "OMEGA_RAD_S"),
-                        help="odometry noise standard deviations (default off)")
-    parser.add_argument("--wind", type=float, nargs=3, default=None,
-                        metavar=("FX_N", "FY_N", "FZ_N"), help="constant wind force, world ENU")
-    parser.add_argument("--gust", type=float, nargs=2, default=None, metavar=("STD_N", "TAU_S"),
-                        help="gust force std and correlation time (default off)")
+    parser.add_argument("--conditions", default=DEFAULT_CONDITIONS, metavar="NAME|FILE.toml",
+                        help=f"flight conditions: {', '.join(PRESETS)} or a TOML file "
+                             f"(default {DEFAULT_CONDITIONS}); see protocol/conditions.py")
     return parser
 
 
@@ -80,13 +83,15 @@ def main(argv: list[str] | None = None) -> int:
             logger.error("cannot load forest: %s", exc)
             return 2
         world_map = pack_map(forest_to_map(forest))
-    wind = Wind()
-    if args.wind or args.gust:
-        gust_std_n, gust_tau_s = args.gust or (0.0, 1.0)
-        wind = Wind(constant_world_n=tuple(args.wind or (0.0, 0.0, 0.0)),
-                    gust_std_n=gust_std_n, gust_tau_s=gust_tau_s)
-    noise = OdometryNoise(*args.noise) if args.noise else OdometryNoise()
-    sim = VehicleSim(forest=forest, config=SimConfig(noise=noise, wind=wind, seed=args.seed))
+    try:
+        conditions = load_conditions(args.conditions)
+    except ConditionsFileError as exc:
+        logger.error("%s", exc)
+        return 2
+    sim = VehicleSim(params=conditions.airframe.apply(CRAZYFLIE_21), forest=forest,
+                     config=SimConfig(noise=conditions.noise, wind=conditions.wind,
+                                      seed=args.seed))
+    logger.info("flight conditions %s: %s", conditions.name, conditions.description)
     x_m, y_m, yaw_deg = args.spawn
     sim.reset((x_m, y_m, sim.rest_height_m), math.radians(yaw_deg))
     config = SimNodeConfig(speed=args.speed, stall_timeout_s=args.stall_timeout,

@@ -104,6 +104,8 @@ class SimNode:
         self._session = session
         self._state_pub = session.declare_publisher(
             keys.vehicle_state, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._truth_pub = session.declare_publisher(
+            keys.vehicle_truth, congestion_control=zenoh.CongestionControl.BLOCK)
         self._motor_sub = session.declare_subscriber(keys.vehicle_motors)
         self._wake_pub = session.declare_publisher(keys.vehicle_motors)
         self._world_map = world_map
@@ -128,9 +130,18 @@ class SimNode:
 
     # --------------------------------------------------------------- publishing
     def _publish(self, state: VehicleState) -> None:
+        """Publish the odometry, then the truth it was made from (the same tick)."""
+        truth = self.sim.last_truth
+        if truth is None or truth.step_id != state.step_id:
+            truth = self.sim.true_state()
+        elif truth.stall_count != state.stall_count or (
+                truth.rejected_commands != state.rejected_commands):
+            truth = dataclasses.replace(truth, stall_count=state.stall_count,
+                                        rejected_commands=state.rejected_commands)
         with self._publish_lock:
             self._current = state
             self._state_pub.put(encode(state))
+            self._truth_pub.put(encode(truth))
 
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe; wakes a blocking receive)."""
@@ -140,7 +151,7 @@ class SimNode:
     def close(self) -> None:
         """Undeclare everything this node declared (the session stays open)."""
         for entity in (self._token, self._world_queryable, self._motor_sub, self._state_pub,
-                       self._wake_pub):
+                       self._truth_pub, self._wake_pub):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
 

@@ -40,8 +40,8 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.conditions import Noise, Wind
 from protocol.frames import (
-    quat_multiply_xyzw_scalar,
     quat_xyzw_from_yaw_rad_scalar,
     rotation_matrix_from_quat_xyzw_scalar,
 )
@@ -58,59 +58,18 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
-class OdometryNoise:
-    """Zero-mean Gaussian noise added to the *published* state (the truth is kept). Off by default.
-
-    Attributes:
-        pos_std_m: Position noise per axis, m.
-        vel_std_m_s: Velocity noise per axis, m/s.
-        att_std_rad: Attitude noise, rad (a small random rotation per axis).
-        omega_std_rad_s: Body-rate noise per axis, rad/s.
-    """
-
-    pos_std_m: float = 0.0
-    vel_std_m_s: float = 0.0
-    att_std_rad: float = 0.0
-    omega_std_rad_s: float = 0.0
-
-    @property
-    def enabled(self) -> bool:
-        """True when any noise level is non-zero."""
-        return any(v > 0 for v in (self.pos_std_m, self.vel_std_m_s, self.att_std_rad,
-                                   self.omega_std_rad_s))
-
-
-@dataclass(frozen=True, slots=True)
-class Wind:
-    """A disturbance force at the centre of mass, world frame. Off by default.
-
-    The force is ``constant_world_n`` plus a gust: an Ornstein–Uhlenbeck process per axis
-    with stationary standard deviation ``gust_std_n`` and correlation time ``gust_tau_s``.
-    """
-
-    constant_world_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_n: float = 0.0
-    gust_tau_s: float = 1.0
-
-    @property
-    def enabled(self) -> bool:
-        """True when there is any wind force."""
-        return self.gust_std_n > 0 or any(v != 0 for v in self.constant_world_n)
-
-
-@dataclass(frozen=True, slots=True)
 class SimConfig:
     """Options of the vehicle simulation.
 
     Attributes:
         ground_collision_speed_m_s: Impact speed above which meeting the ground is a collision.
-        noise: Odometry noise on the published state.
-        wind: Disturbance force.
+        noise: Odometry noise on the published state (the truth is kept apart).
+        wind: Steady wind force and horizontal gusts (see :mod:`protocol.conditions`).
         seed: Seed of the noise and gust generator.
     """
 
     ground_collision_speed_m_s: float = 0.8
-    noise: OdometryNoise = field(default_factory=OdometryNoise)
+    noise: Noise = field(default_factory=Noise)
     wind: Wind = field(default_factory=Wind)
     seed: int = 0
 
@@ -154,6 +113,7 @@ class VehicleSim:
         )
         self._max_rpm = params.max_rpm
         self.link_stats = LinkStats()
+        self.last_truth: VehicleState | None = None
         self._speed_before = 0.0
         self._build_world()
         self.reset()
@@ -216,7 +176,8 @@ class VehicleSim:
         """
         if pos_world_m is None:
             pos_world_m = (0.0, 0.0, self.rest_height_m)
-        quat = quat_world_xyzw if quat_world_xyzw is not None else quat_xyzw_from_yaw_rad_scalar(yaw_enu_rad)
+        quat = (quat_world_xyzw if quat_world_xyzw is not None
+                else quat_xyzw_from_yaw_rad_scalar(yaw_enu_rad))
         rot = rotation_matrix_from_quat_xyzw_scalar(quat)
         omega_world = rot @ np.asarray(omega_body_rad_s, dtype=float)
         c = self._client
@@ -237,13 +198,13 @@ class VehicleSim:
     # ------------------------------------------------------------------ stepping
     def _wind_force(self) -> FloatArray:
         wind = self.config.wind
-        force = np.asarray(wind.constant_world_n, dtype=float)
+        force = np.asarray(wind.force_world_n, dtype=float)
         if wind.gust_std_n > 0:
-            # Exact OU discretisation with stationary std gust_std_n.
+            # Exact OU discretisation with stationary std gust_std_n, horizontal axes only.
             decay = math.exp(-PHYSICS_DT_S / wind.gust_tau_s)
-            self._gust = decay * self._gust + wind.gust_std_n * math.sqrt(1 - decay * decay) * (
-                self._rng.standard_normal(3)
-            )
+            kick = self._rng.standard_normal(2)
+            self._gust[:2] = decay * self._gust[:2] + (
+                wind.gust_std_n * math.sqrt(1 - decay * decay) * kick)
             force = force + self._gust
         return force
 
@@ -366,18 +327,21 @@ class VehicleSim:
         )
 
     def state(self) -> VehicleState:
-        """The published state now: the true state plus odometry noise when configured."""
+        """The published odometry now: the true state plus the conditions' noise.
+
+        The truth it was computed from is kept in :attr:`last_truth` (published apart, on
+        ``vehicle/truth``).
+        """
         truth = self.true_state()
+        self.last_truth = truth
         noise = self.config.noise
         if not noise.enabled:
             return truth
         rng = self._rng
-        pos = np.asarray(truth.pos_world_m) + rng.normal(0.0, noise.pos_std_m, 3)
-        vel = np.asarray(truth.vel_world_m_s) + rng.normal(0.0, noise.vel_std_m_s, 3)
-        omega = np.asarray(truth.omega_body_rad_s) + rng.normal(0.0, noise.omega_std_rad_s, 3)
-        half = 0.5 * rng.normal(0.0, noise.att_std_rad, 3)
-        dq = (half[0], half[1], half[2], 1.0)
-        q = np.asarray(quat_multiply_xyzw_scalar(truth.quat_world_xyzw, dq))
+        pos = np.asarray(truth.pos_world_m) + rng.normal(0.0, noise.pos_m, 3)
+        vel = np.asarray(truth.vel_world_m_s) + rng.normal(0.0, noise.vel_m_s, 3)
+        omega = np.asarray(truth.omega_body_rad_s) + rng.normal(0.0, noise.omega_rad_s, 3)
+        q = np.asarray(truth.quat_world_xyzw) + rng.normal(0.0, noise.quat, 4)
         q = q / np.linalg.norm(q)
         return VehicleState(
             step_id=truth.step_id, t_sim_s=truth.t_sim_s,

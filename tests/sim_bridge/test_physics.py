@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
+from protocol.conditions import AirframeScale, Noise, Wind, load_conditions
 from protocol.forest import Bounds, Forest, Trunk
 from sim_bridge.params import PHYSICS_DT_S
-from sim_bridge.physics import OdometryNoise, SimConfig, VehicleSim, Wind
+from sim_bridge.physics import SimConfig, VehicleSim
 
 HOVER = CRAZYFLIE_21.hover_rpm
 
@@ -113,7 +114,7 @@ def test_that_two_runs_with_the_same_commands_are_bit_identical() -> None:
     commands = [tuple(HOVER * (1 + 0.05 * rng.standard_normal(4))) for _ in range(300)]
     streams = []
     for _ in range(2):
-        sut = VehicleSim(config=SimConfig(noise=OdometryNoise(1e-3, 1e-3, 1e-3, 1e-3),
+        sut = VehicleSim(config=SimConfig(noise=Noise(1e-3, 1e-3, 2e-3, 2e-3),
                                           wind=Wind(gust_std_n=0.01), seed=3))
         sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
         streams.append([sut.step(c) for c in commands])
@@ -155,7 +156,7 @@ def test_that_flying_into_a_trunk_is_a_collision() -> None:
 
 
 def test_that_a_constant_wind_force_accelerates_the_vehicle(sim: VehicleSim) -> None:
-    sut = VehicleSim(config=SimConfig(wind=Wind(constant_world_n=(0.033, 0.0, 0.0))))
+    sut = VehicleSim(config=SimConfig(wind=Wind(force_world_n=(0.033, 0.0, 0.0))))
     try:
         sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
         for _ in range(100):
@@ -167,7 +168,7 @@ def test_that_a_constant_wind_force_accelerates_the_vehicle(sim: VehicleSim) -> 
 
 
 def test_that_odometry_noise_changes_the_published_state_but_not_the_truth() -> None:
-    sut = VehicleSim(config=SimConfig(noise=OdometryNoise(pos_std_m=0.01), seed=1))
+    sut = VehicleSim(config=SimConfig(noise=Noise(pos_m=0.01), seed=1))
     try:
         sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
         published = sut.step((HOVER,) * 4)
@@ -182,3 +183,57 @@ def test_that_odometry_noise_changes_the_published_state_but_not_the_truth() -> 
 def test_that_the_physics_runs_five_substeps_per_control_tick() -> None:
     assert pytest.approx(5 * PHYSICS_DT_S) == CONTROL_DT_S
     assert pytest.approx(500.0) == 1.0 / PHYSICS_DT_S
+
+
+def test_that_the_paper_noise_has_the_paper_sigma_on_each_published_axis() -> None:
+    paper = load_conditions("paper")
+    sut = VehicleSim(config=SimConfig(noise=paper.noise, seed=4))
+    try:
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        diffs: dict[str, list[np.ndarray]] = {"pos": [], "vel": [], "quat": [], "omega": []}
+        for _ in range(2000):
+            odom = sut.step((HOVER,) * 4)
+            truth = sut.last_truth
+            assert truth is not None and truth.step_id == odom.step_id
+            diffs["pos"].append(np.subtract(odom.pos_world_m, truth.pos_world_m))
+            diffs["vel"].append(np.subtract(odom.vel_world_m_s, truth.vel_world_m_s))
+            diffs["quat"].append(np.subtract(odom.quat_world_xyzw, truth.quat_world_xyzw))
+            diffs["omega"].append(np.subtract(odom.omega_body_rad_s, truth.omega_body_rad_s))
+    finally:
+        sut.close()
+    sigma = {"pos": paper.noise.pos_m, "vel": paper.noise.vel_m_s, "quat": paper.noise.quat,
+             "omega": paper.noise.omega_rad_s}
+    for name, rows in diffs.items():
+        std = np.std(np.array(rows), axis=0)
+        axes = std[:3] if name == "quat" else std  # w absorbs the renormalisation
+        np.testing.assert_allclose(axes, sigma[name], rtol=0.1, err_msg=name)
+
+
+def test_that_a_mismatched_airframe_keeps_the_motors_top_speed_and_hovers_lower() -> None:
+    scale = AirframeScale(mass_scale=1.03, kf_scale=0.97, motor_tau_scale=1.1)
+    heavy = scale.apply(CRAZYFLIE_21)
+    assert heavy.max_rpm == pytest.approx(CRAZYFLIE_21.max_rpm, rel=1e-12)
+    assert heavy.mass_kg == pytest.approx(0.03399)
+    assert heavy.motor_tau_s == pytest.approx(CRAZYFLIE_21.motor_tau_s * 1.1)
+    assert heavy.inertia_kg_m2 == CRAZYFLIE_21.inertia_kg_m2
+    sut = VehicleSim(params=heavy)
+    try:
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        for _ in range(50):
+            state = sut.step((HOVER,) * 4)
+        # nominal hover rpm on a 3 % heavier, 3 % weaker vehicle: it sinks (a = -0.06 g).
+        assert state.vel_world_m_s[2] == pytest.approx(-9.81 * (1 - 0.97 / 1.03) * 0.5, rel=0.1)
+    finally:
+        sut.close()
+
+
+def test_that_gusts_push_only_horizontally() -> None:
+    sut = VehicleSim(config=SimConfig(wind=Wind(gust_std_n=0.01, gust_tau_s=0.5), seed=2))
+    try:
+        sut.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
+        for _ in range(200):
+            state = sut.step((HOVER,) * 4)
+        assert math.hypot(*state.vel_world_m_s[:2]) > 1e-3
+        assert abs(state.vel_world_m_s[2]) < 1e-6
+    finally:
+        sut.close()

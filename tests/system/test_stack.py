@@ -157,8 +157,8 @@ def test_that_two_sim_processes_with_the_same_seed_and_commands_stream_identical
         sim = subprocess.Popen(
             [sys.executable, "-m", "sim_bridge", "--zenoh-endpoint", zenoh_endpoint,
              "--listen", "none", "--namespace", keys.namespace, "--speed", "max",
-             "--no-free-wheel", "--seed", "11", "--noise", "0.001", "0.001", "0.001", "0.002",
-             "--gust", "0.005", "0.5", "--log-level", "warning"],
+             "--no-free-wheel", "--seed", "11", "--conditions", "breeze",
+             "--log-level", "warning"],
             stdin=subprocess.DEVNULL)
         try:
             seen: dict[int, VehicleState] = {}
