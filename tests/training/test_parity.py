@@ -10,6 +10,7 @@ import pytest
 from onboard.controllers.base import Reference
 from onboard.controllers.pid import CascadedPidController
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
+from protocol.frames import quat_geodesic_angle_rad
 from sim_bridge.physics import VehicleSim
 from training.env import BatchedQuadrotor
 
@@ -17,8 +18,7 @@ DURATION_S = 5.0
 
 
 def _angle_between_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
-    dot = abs(float(np.dot(q_a, q_b))) / (np.linalg.norm(q_a) * np.linalg.norm(q_b))
-    return math.degrees(2.0 * math.acos(min(1.0, dot)))
+    return math.degrees(float(quat_geodesic_angle_rad(q_a, q_b)))
 
 
 @pytest.mark.parametrize(
@@ -60,7 +60,9 @@ def test_that_batched_model_tracks_pybullet_under_the_same_closed_loop_controlle
     finally:
         sim.close()
 
-    # Assert: the flight went somewhere (the reference is ≥ 0.9 m away) and both agree
+    # Assert: the flight went somewhere (the reference is ≥ 0.9 m away) and both agree to
+    # what they measure (~1e-10 m / ~1e-6°; the bars leave room for float summation order)
+    print(f"worst position difference {worst_pos_m:.2e} m, attitude {worst_att_deg:.2e} deg")
     assert np.linalg.norm(sut.pos_world_m[0] - np.asarray(reference.pos_world_m)) < 0.2
-    assert worst_pos_m < 0.02
-    assert worst_att_deg < 2.0
+    assert worst_pos_m < 1e-6
+    assert worst_att_deg < 1e-4
