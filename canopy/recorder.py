@@ -50,7 +50,7 @@ import pyarrow.parquet as pq
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
-from protocol.codec import decode_motor_command, decode_reference_sample, decode_vehicle_state
+from protocol.codec import decode_motor_command, decode_planned_reference, decode_vehicle_state
 from protocol.errors import ProtocolError
 from protocol.frames import yaw_ned_to_enu_rad
 from protocol.keys import Keys
@@ -145,7 +145,7 @@ class FlightRecorder:
         self._rows["truth"].append(_state_row(decode_vehicle_state(payload)))
 
     def _on_reference(self, payload: bytes) -> None:
-        r = decode_reference_sample(payload)
+        r = decode_planned_reference(payload)
         x, y, z = r.pos_world_m
         self._rows["reference"].append({"seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y,
                                         "z_m": z, "yaw_rad": r.yaw_enu_rad})

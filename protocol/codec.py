@@ -18,15 +18,15 @@ from typing import Any, TypeVar, get_type_hints
 import msgpack
 
 from protocol.errors import ProtocolError
-from protocol.messages import MotorCommand, ReferenceSample, VehicleState
+from protocol.messages import MotorCommand, PlannedReference, VehicleState
 
 _VEC_LEN = {"Vec3": 3, "Quat": 4, "Rpm4": 4}
 _NONNEGATIVE_INTS = {"step_id", "seq", "collision_count", "stall_count", "rejected_commands"}
 _NONNEGATIVE_VECS = {"motor_rpm"}
 _UNIT_QUATS = {"quat_world_xyzw"}
 
-Message = VehicleState | MotorCommand | ReferenceSample
-M = TypeVar("M", VehicleState, MotorCommand, ReferenceSample)
+Message = VehicleState | MotorCommand | PlannedReference
+M = TypeVar("M", VehicleState, MotorCommand, PlannedReference)
 
 # Field name -> kind ("int", "float", "bool", or vector length), computed once per type.
 _SCHEMAS: dict[type, dict[str, str | int]] = {}
@@ -172,9 +172,9 @@ def decode_motor_command(payload: bytes | bytearray | memoryview) -> MotorComman
     return decode(payload, MotorCommand)
 
 
-def decode_reference_sample(payload: bytes | bytearray | memoryview) -> ReferenceSample:
-    """Decode a :class:`ReferenceSample` (see :func:`decode`)."""
-    return decode(payload, ReferenceSample)
+def decode_planned_reference(payload: bytes | bytearray | memoryview) -> PlannedReference:
+    """Decode a :class:`PlannedReference` (see :func:`decode`)."""
+    return decode(payload, PlannedReference)
 
 
 def pack_map(body: dict[str, Any]) -> bytes:

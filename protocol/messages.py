@@ -78,7 +78,7 @@ class MotorCommand:
 
 
 @dataclass(frozen=True, slots=True)
-class ReferenceSample:
+class PlannedReference:
     """The ground station's planned reference at one sim time, before any shaping.
 
     Published on ``canopy/<vid>/gs/reference`` each time the ground station samples its
