@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 from matplotlib.patches import Circle
 
 from ground_station.mission import Mission
-from ground_station.plan import MissionPlan, build_segments
+from ground_station.plan import Hold, MissionPlan, build_segments
 
 
 def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
@@ -33,9 +33,9 @@ def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
         ax.plot(wp[:, 0], wp[:, 1], ".", color="tab:blue", ms=3)
     n = 0
     for leg in plan.legs:
-        if leg.after is not None and leg.after[0] == "hold":
+        if isinstance(leg.after, Hold):
             n += 1
-            (x, y, _z), yaw = leg.after[1], leg.after[2]
+            (x, y, _z), yaw = leg.after.pos_world_m, leg.after.yaw_enu_rad
             ax.plot(x, y, "o", color="tab:green", ms=7)
             ax.arrow(x, y, 0.5 * math.cos(yaw), 0.5 * math.sin(yaw), width=0.03,
                      color="tab:green", length_includes_head=True)

@@ -23,7 +23,14 @@ from typing import Any
 
 from canopy.mission_cli import MissionClientError, print_plan_summary, progress_line, request
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
-from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
+from ground_station.mission import (
+    CircleTask,
+    HelixTask,
+    Mission,
+    MissionFileError,
+    load_mission,
+    orbit_centre,
+)
 from protocol.airframe import CRAZYFLIE_21
 from protocol.keys import Keys
 from protocol.session import DEFAULT_ENDPOINT
@@ -65,15 +72,8 @@ def policy_info(controller: str) -> dict[str, str] | None:
 
 
 def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
-    out = []
-    for task in mission.tasks:
-        if isinstance(task, OrbitTask):
-            if task.trunk is not None:
-                trunk = mission.forest.trunk_by_id(task.trunk)
-                out.append((trunk.x_m, trunk.y_m, task.radius_m))
-            elif task.center_xy_m is not None:
-                out.append((*task.center_xy_m, task.radius_m))
-    return out
+    return [(*orbit_centre(mission.forest, task), task.radius_m) for task in mission.tasks
+            if isinstance(task, CircleTask | HelixTask)]
 
 
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],

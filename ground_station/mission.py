@@ -211,19 +211,37 @@ class ScanTask:
 
 
 @dataclass(frozen=True, slots=True)
-class OrbitTask:
-    """``circle`` (constant altitude, ``laps``) or ``helix`` (z_start → z_end, ``pitch_m``)."""
+class _AroundAxis:
+    """What circles and helices share: the axis (a trunk or a point), radius and speed."""
 
-    kind: str
     trunk: str | int | None
     center_xy_m: tuple[float, float] | None
     radius_m: float
     speed_m_s: float
-    altitude_m: float | None = None
-    laps: float | None = None
-    z_start_m: float | None = None
-    z_end_m: float | None = None
-    pitch_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class CircleTask(_AroundAxis):
+    """Fly ``laps`` times round the axis at ``radius_m``, constant ``altitude_m``."""
+
+    altitude_m: float
+    laps: float
+    kind: Literal["circle"] = "circle"
+
+
+@dataclass(frozen=True, slots=True)
+class HelixTask(_AroundAxis):
+    """Climb (or descend) round the axis from ``z_start_m`` to ``z_end_m``, ``pitch_m`` a turn."""
+
+    z_start_m: float
+    z_end_m: float
+    pitch_m: float
+    kind: Literal["helix"] = "helix"
+
+    @property
+    def turns(self) -> float:
+        """Number of turns from ``z_start_m`` to ``z_end_m`` (at least a thousandth)."""
+        return max(abs(self.z_end_m - self.z_start_m) / self.pitch_m, 1e-3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,7 +253,8 @@ class GotoTask:
     kind: str = "goto"
 
 
-Task = InspectTask | ScanTask | OrbitTask | GotoTask
+OrbitTask = CircleTask | HelixTask
+Task = InspectTask | ScanTask | CircleTask | HelixTask | GotoTask
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,10 +373,9 @@ def _task(t: Any) -> Task:
         return GotoTask(_vec3(t.position_m), math.radians(t.yaw_deg))
     centre = None if t.center_m is None else (float(t.center_m[0]), float(t.center_m[1]))
     if isinstance(t, _CircleTask):
-        return OrbitTask("circle", t.trunk, centre, t.radius_m, t.speed_m_s,
-                         altitude_m=t.altitude_m, laps=t.laps)
-    return OrbitTask("helix", t.trunk, centre, t.radius_m, t.speed_m_s, z_start_m=t.z_start_m,
-                     z_end_m=t.z_end_m, pitch_m=t.pitch_m)
+        return CircleTask(t.trunk, centre, t.radius_m, t.speed_m_s, t.altitude_m, t.laps)
+    return HelixTask(t.trunk, centre, t.radius_m, t.speed_m_s, t.z_start_m, t.z_end_m,
+                     t.pitch_m)
 
 
 def _check_against_forest(mission: Mission) -> list[tuple[str, str]]:
@@ -414,3 +432,13 @@ def resolve_target(forest: Forest, target: Target,
     y = trunk.y_m + target.distance_m * math.sin(bearing)
     yaw = math.atan2(trunk.y_m - y, trunk.x_m - x)
     return PoseTarget((x, y, target.altitude_m), yaw)
+
+
+def orbit_centre(forest: Forest, task: OrbitTask) -> tuple[float, float]:
+    """The axis (x, y) of a circle or helix, world ENU, m: its trunk's, or ``center_xy_m``."""
+    if task.trunk is not None:
+        trunk = forest.trunk_by_id(task.trunk)
+        return (trunk.x_m, trunk.y_m)
+    if task.center_xy_m is None:  # the file format requires one of the two
+        raise ValueError(f"{task.kind} task without a trunk or a centre")
+    return task.center_xy_m

@@ -22,19 +22,21 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
 from ground_station import reference as ref
 from ground_station.mission import (
+    CircleTask,
     GotoTask,
+    HelixTask,
     InspectTask,
     Mission,
-    OrbitTask,
     PoseTarget,
     ScanTask,
+    orbit_centre,
     resolve_target,
 )
 from ground_station.rrt import DEFAULT_PLANNER, PlannedPath, plan_path
@@ -46,6 +48,58 @@ DEFAULT_TAKEOFF_ALT_M = 1.0
 DEFAULT_LEG_BUDGET_S = 1.0
 
 FloatArray = npt.NDArray[np.float64]
+
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    """Hold a view pose for ``dwell_s`` (an inspection target; released by the hold gate)."""
+
+    pos_world_m: Vec3
+    yaw_enu_rad: float
+    dwell_s: float
+    kind: ClassVar[str] = "hold"
+
+
+@dataclass(frozen=True, slots=True)
+class Turn:
+    """Turn in place to ``yaw_enu_rad`` at the end of the leg (a ``goto``)."""
+
+    pos_world_m: Vec3
+    yaw_enu_rad: float
+    kind: ClassVar[str] = "turn"
+
+
+@dataclass(frozen=True, slots=True)
+class Scan:
+    """Yaw through ``turns`` × 360° at ``yaw_rate_rad_s`` from ``yaw_enu_rad``, in place."""
+
+    pos_world_m: Vec3
+    yaw_enu_rad: float
+    yaw_rate_rad_s: float
+    turns: float
+    kind: ClassVar[str] = "scan"
+
+
+@dataclass(frozen=True, slots=True)
+class Orbit:
+    """Fly ``turns`` round the axis ``centre_xy_m`` at ``radius_m``, from ``z_start_m`` to
+    ``z_end_m`` at ``speed_m_s``, starting on ``start_bearing_rad`` (axis → vehicle)."""
+
+    centre_xy_m: tuple[float, float]
+    radius_m: float
+    z_start_m: float
+    z_end_m: float
+    turns: float
+    speed_m_s: float
+    start_bearing_rad: float
+    kind: ClassVar[str] = "orbit"
+
+
+#: What the vehicle does at the end of a leg.
+Behaviour = Hold | Turn | Scan | Orbit
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,9 +114,7 @@ class Leg:
         length_m: Polyline length, m.
         planning_s: Wall time spent planning it, s.
         planner: The planner that produced it (``"direct"`` if the segment was free).
-        after: What the vehicle does at the end: ``("hold", pos(3), yaw, dwell_s)``,
-            ``("scan", pos(3), yaw, rate_rad_s, turns)``, ``("orbit", centre(2), radius,
-            z_start, z_end, turns, speed, bearing)``, ``("turn", pos(3), yaw)`` or ``None``.
+        after: What the vehicle does at the end (:data:`Behaviour`), or ``None``.
     """
 
     task: int
@@ -72,7 +124,7 @@ class Leg:
     length_m: float
     planning_s: float
     planner: str
-    after: tuple[Any, ...] | None = None
+    after: Behaviour | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,9 +145,13 @@ class MissionPlan:
     target_labels: tuple[str, ...] = field(default=())
 
 
+def _vec3(v: FloatArray) -> Vec3:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def _leg(forest_mission: Mission, start: FloatArray, goal: FloatArray, *, label: str,
          task: int, goal_yaw: float, start_yaw: float, budget_s: float, planner: str,
-         seed: int, after: tuple[Any, ...] | None) -> Leg:
+         seed: int, after: Behaviour | None) -> Leg:
     path: PlannedPath = plan_path(
         forest_mission.forest, start, goal, inflation_m=forest_mission.inflation_m,
         time_budget_s=budget_s, planner=planner, seed=seed, goal_yaw_rad=goal_yaw,
@@ -121,7 +177,7 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
     labels: list[str] = []
 
     def go(goal: FloatArray, goal_yaw: float, label: str, task: int,
-           after: tuple[Any, ...] | None) -> None:
+           after: Behaviour | None) -> None:
         nonlocal pos, yaw
         legs.append(_leg(mission, pos, goal, label=label, task=task, goal_yaw=goal_yaw,
                          start_yaw=yaw, after=after, budget_s=leg_budget_s, planner=planner,
@@ -145,35 +201,26 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
                 label = f"task {i} {task.kind}: target {n}/{len(order)}"
                 labels.append(label)
                 go(goal, target.yaw_enu_rad, label, i,
-                   ("hold", tuple(goal), target.yaw_enu_rad, task.dwell_s))
+                   Hold(_vec3(goal), target.yaw_enu_rad, task.dwell_s))
         elif isinstance(task, ScanTask):
             goal = np.array(task.pos_world_m)
             go(goal, yaw, f"task {i} scan", i,
-               ("scan", tuple(goal), yaw, task.yaw_rate_rad_s, task.turns))
+               Scan(_vec3(goal), yaw, task.yaw_rate_rad_s, task.turns))
         elif isinstance(task, GotoTask):
             goal = np.array(task.pos_world_m)
-            go(goal, task.yaw_enu_rad, f"task {i} goto", i, ("turn", tuple(goal),
-                                                           task.yaw_enu_rad))
-        elif isinstance(task, OrbitTask):
-            if task.trunk is not None:
-                trunk = mission.forest.trunk_by_id(task.trunk)
-                centre = (trunk.x_m, trunk.y_m)
-            else:
-                assert task.center_xy_m is not None
-                centre = task.center_xy_m
+            go(goal, task.yaw_enu_rad, f"task {i} goto", i,
+               Turn(_vec3(goal), task.yaw_enu_rad))
+        elif isinstance(task, CircleTask | HelixTask):
+            centre = orbit_centre(mission.forest, task)
             bearing = math.atan2(pos[1] - centre[1], pos[0] - centre[0])
-            if task.kind == "circle":
-                assert task.altitude_m is not None and task.laps is not None
+            if isinstance(task, CircleTask):
                 z0, z1, turns = task.altitude_m, task.altitude_m, task.laps
             else:
-                assert task.z_start_m is not None and task.z_end_m is not None
-                assert task.pitch_m is not None
-                z0, z1 = task.z_start_m, task.z_end_m
-                turns = max(abs(z1 - z0) / task.pitch_m, 1e-3)
+                z0, z1, turns = task.z_start_m, task.z_end_m, task.turns
             entry = np.array([centre[0] + task.radius_m * math.cos(bearing),
                               centre[1] + task.radius_m * math.sin(bearing), z0])
             go(entry, bearing + math.pi, f"task {i} {task.kind}", i,
-               ("orbit", centre, task.radius_m, z0, z1, turns, task.speed_m_s, bearing))
+               Orbit(centre, task.radius_m, z0, z1, turns, task.speed_m_s, bearing))
             # After the orbit the vehicle is where the curve ends.
             theta = bearing + 2 * math.pi * turns
             pos = np.array([centre[0] + task.radius_m * math.cos(theta),
@@ -232,25 +279,23 @@ def build_segments(plan: MissionPlan,
                                     speed_m_s=plan.cruise_speed_m_s,
                                     yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
         after = leg.after
-        if after is None:
-            continue
-        kind = after[0]
-        if kind == "hold":
-            append(ref.hold_segment(np.array(after[1]), after[2], after[3], release="hold",
-                                    label=leg.label))
-        elif kind == "turn":
-            append(ref.hold_segment(np.array(after[1]), after[2], 0.0, release=None,
-                                    label=leg.label))
-        elif kind == "scan":
-            append(_arrival(np.array(after[1]), after[2], leg.label))
-            append(ref.scan_segment(np.array(after[1]), after[2], yaw_rate_rad_s=after[3],
-                                    turns=after[4], max_yaw_rate_rad_s=yaw_rate_rad_s,
-                                    label=leg.label))
-        elif kind == "orbit":
-            centre, radius, z0, z1, turns, orbit_speed, bearing = after[1:]
-            append(_arrival(leg.waypoints_m[-1], bearing + math.pi, leg.label))
-            append(ref.orbit_segment(centre, radius, z_start_m=z0, z_end_m=z1, turns=turns,
-                                     speed_m_s=orbit_speed, start_bearing_rad=bearing,
+        if isinstance(after, Hold):
+            append(ref.hold_segment(np.array(after.pos_world_m), after.yaw_enu_rad, after.dwell_s,
+                                    release="hold", label=leg.label))
+        elif isinstance(after, Turn):
+            append(ref.hold_segment(np.array(after.pos_world_m), after.yaw_enu_rad, 0.0,
+                                    release=None, label=leg.label))
+        elif isinstance(after, Scan):
+            append(_arrival(np.array(after.pos_world_m), after.yaw_enu_rad, leg.label))
+            append(ref.scan_segment(np.array(after.pos_world_m), after.yaw_enu_rad,
+                                    yaw_rate_rad_s=after.yaw_rate_rad_s, turns=after.turns,
+                                    max_yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+        elif isinstance(after, Orbit):
+            append(_arrival(leg.waypoints_m[-1], after.start_bearing_rad + math.pi, leg.label))
+            append(ref.orbit_segment(after.centre_xy_m, after.radius_m, z_start_m=after.z_start_m,
+                                     z_end_m=after.z_end_m, turns=after.turns,
+                                     speed_m_s=after.speed_m_s,
+                                     start_bearing_rad=after.start_bearing_rad,
                                      yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
     return segments
 
@@ -260,11 +305,11 @@ def _leg_json(leg: Leg) -> dict[str, Any]:
         "task": leg.task, "label": leg.label, "waypoints_m": leg.waypoints_m.round(4).tolist(),
         "yaw_deg": np.degrees(leg.yaw_rad).round(3).tolist(),
         "length_m": round(leg.length_m, 4), "planning_s": round(leg.planning_s, 4),
-        "planner": leg.planner, "then": None if leg.after is None else leg.after[0]}
-    if leg.after is not None and leg.after[0] == "hold":
-        out["hold_pose_m"] = [float(v) for v in leg.after[1]]
-        out["hold_yaw_deg"] = math.degrees(leg.after[2])
-        out["dwell_s"] = leg.after[3]
+        "planner": leg.planner, "then": None if leg.after is None else leg.after.kind}
+    if isinstance(leg.after, Hold):
+        out["hold_pose_m"] = list(leg.after.pos_world_m)
+        out["hold_yaw_deg"] = math.degrees(leg.after.yaw_enu_rad)
+        out["dwell_s"] = leg.after.dwell_s
     return out
 
 

@@ -9,13 +9,15 @@ import pytest
 
 from ground_station.mission import (
     DEFAULT_INFLATION_M,
+    CircleTask,
+    HelixTask,
     InspectTask,
     MissionFileError,
-    OrbitTask,
     PoseTarget,
     TrunkTarget,
     load_mission,
     loads_mission,
+    orbit_centre,
     resolve_target,
 )
 from protocol.forest import Bounds, Forest, Trunk, dump_forest
@@ -72,8 +74,10 @@ def test_that_a_valid_mission_loads_with_defaults(folder: Path) -> None:
     assert inspect.targets[0].yaw_enu_rad == pytest.approx(math.pi / 4)
     assert isinstance(inspect.targets[1], TrunkTarget) and inspect.targets[1].trunk == "oak"
     circle, helix = sut.tasks[2], sut.tasks[3]
-    assert isinstance(circle, OrbitTask) and circle.radius_m == 0.5 and circle.laps == 1.0
-    assert isinstance(helix, OrbitTask) and helix.center_xy_m == (5.0, 5.0)
+    assert isinstance(circle, CircleTask) and circle.radius_m == 0.5 and circle.laps == 1.0
+    assert isinstance(helix, HelixTask) and helix.center_xy_m == (5.0, 5.0)
+    assert helix.turns == pytest.approx(4.0)  # 1.2 m at the default 0.3 m a turn
+    assert orbit_centre(sut.forest, circle) == (5.0, 5.0) == orbit_centre(sut.forest, helix)
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,7 @@ import pytest
 from ground_station import reference as ref
 from ground_station.forest_gen import generate_forest
 from ground_station.mission import load_mission
-from ground_station.plan import build_segments, plan_mission, plan_to_json
+from ground_station.plan import Hold, Orbit, build_segments, plan_mission, plan_to_json
 from ground_station.rrt import InflatedTrunks, path_is_free
 from protocol.forest import dump_forest
 
@@ -59,7 +59,7 @@ def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
         assert np.all(steps < 2.5), leg.label
     # Consecutive legs are joined end to start, and the last one returns above the start.
     for a, b in zip(sut.legs, sut.legs[1:], strict=False):
-        if a.after is None or a.after[0] != "orbit":
+        if not isinstance(a.after, Orbit):
             assert np.allclose(a.waypoints_m[-1], b.waypoints_m[0])
     assert np.allclose(sut.legs[-1].waypoints_m[-1], [1.0, 1.0, sut.takeoff_alt_m])
     segments = build_segments(sut)
@@ -79,9 +79,9 @@ def test_that_the_trunk_target_faces_its_trunk(mission_file: Path) -> None:
     mission = load_mission(mission_file)
     sut = plan_mission(mission, leg_budget_s=0.5, seed=2)
     trunk = mission.forest.trunks[0]
-    holds = [leg.after for leg in sut.legs if leg.after and leg.after[0] == "hold"]
-    near = [h for h in holds if math.dist(h[1][:2], (trunk.x_m, trunk.y_m)) < 1.01]
+    holds = [leg.after for leg in sut.legs if isinstance(leg.after, Hold)]
+    near = [h for h in holds if math.dist(h.pos_world_m[:2], (trunk.x_m, trunk.y_m)) < 1.01]
     assert len(near) == 1
-    (_, pos, yaw, _dwell) = near[0]
+    pos, yaw = near[0].pos_world_m, near[0].yaw_enu_rad
     bearing_to_trunk = math.atan2(trunk.y_m - pos[1], trunk.x_m - pos[0])
     assert abs(math.remainder(yaw - bearing_to_trunk, 2 * math.pi)) < 1e-9
