@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from ground_station import rrt, tsp
+from ground_station import geometry, rrt, tsp
 from ground_station.forest_gen import paper_forest
 
 logger = logging.getLogger("bench")
@@ -97,13 +97,13 @@ def _bench_rrt(runs: int, budget_s: float) -> None:
 
 def _bench_rrt_random(queries: int, budget_s: float, planner: str) -> None:
     forest = paper_forest(0)
-    trunks = rrt.InflatedTrunks.from_forest(forest, 0.3)
+    trunks = geometry.InflatedTrunks.from_forest(forest, 0.3)
     rng = np.random.default_rng(1)
 
     def free_point() -> np.ndarray:
         while True:
             p = rng.uniform([0.3, 0.3, 0.5], [19.7, 19.7, 1.8])
-            if not rrt.point_in_cylinders(p, trunks.centers_xy_m, trunks.radii_m,
+            if not geometry.point_in_cylinders(p, trunks.centers_xy_m, trunks.radii_m,
                                           trunks.tops_m).any():  # fmt: skip
                 return p
 

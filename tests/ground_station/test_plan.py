@@ -10,9 +10,9 @@ import pytest
 
 from ground_station import reference as ref
 from ground_station.forest_gen import generate_forest
+from ground_station.geometry import InflatedTrunks, path_is_free
 from ground_station.mission import load_mission
 from ground_station.plan import Hold, Orbit, build_segments, plan_mission, plan_to_json
-from ground_station.rrt import InflatedTrunks, path_is_free
 from protocol.forest import dump_forest
 
 MISSION = """
