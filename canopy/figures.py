@@ -70,9 +70,9 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
 
     from matplotlib.collections import LineCollection
 
-    from canopy.metrics import wrap_deg, yaw_from_quat_xyzw
     from canopy.recorder import read_flight_log
     from protocol.forest import load_forest
+    from protocol.frames import wrap_angle_deg, yaw_rad_from_quat_xyzw
 
     flight_dir, out_dir = Path(flight_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -85,7 +85,8 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
         raise ValueError(f"{flight_dir}: the flight log has no vehicle states")
     t = np.asarray(st["t_sim_s"])
     pos = np.column_stack([st["x_m"], st["y_m"], st["z_m"]]).astype(float)
-    yaw = np.degrees(yaw_from_quat_xyzw(*(np.asarray(st[k]) for k in ("qx", "qy", "qz", "qw"))))
+    yaw = np.degrees(yaw_rad_from_quat_xyzw(
+        np.column_stack([np.asarray(st[k]) for k in ("qx", "qy", "qz", "qw")])))
     have_ref = sp.num_rows > 0
     if have_ref:
         order = np.argsort(np.asarray(sp["t_sim_s"]), kind="stable")
@@ -154,11 +155,11 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
         axes[k].set_ylabel(names[k])
     axes[3].plot(t, yaw, label="flown")
     if have_ref:
-        axes[3].step(ts, wrap_deg(ref_yaw), where="post", label="reference", lw=0.8)
+        axes[3].step(ts, wrap_angle_deg(ref_yaw), where="post", label="reference", lw=0.8)
     axes[3].set_ylabel("yaw (deg)")
     axes[4].plot(t, err, color="tab:red", label="position error (m)")
     if have_ref:
-        yaw_err = np.where(active, np.abs(wrap_deg(yaw - ref_yaw[idx])), np.nan)
+        yaw_err = np.where(active, np.abs(wrap_angle_deg(yaw - ref_yaw[idx])), np.nan)
         twin = axes[4].twinx()
         twin.plot(t, yaw_err, color="tab:purple", lw=0.8)
         twin.set_ylabel("yaw error (deg)", color="tab:purple")

@@ -8,7 +8,8 @@ All positions world ENU (m), yaw in degrees at this edge. Definitions:
   their polylines), over the states flown while the reference was on a leg (a setpoint that
   lies on a leg polyline within 2 cm).
 - ``min_clearance_m``: the vehicle body (its collision radius) to the nearest trunk surface,
-  horizontally, over the airborne states below the trunk tops.
+  horizontally, over the airborne states below the trunk tops
+  (:func:`ground_station.geometry.horizontal_clearance_m`).
 - ``view_pose_err_m`` / ``view_pose_err_deg``: per inspected target, the mean position/yaw
   error over the last ``dwell_s`` of sim time its view pose was the reference (the dwell that
   released the target).
@@ -28,7 +29,9 @@ import numpy as np
 import numpy.typing as npt
 import pyarrow as pa
 
+from ground_station.geometry import InflatedTrunks, distance_to_polyline_m, horizontal_clearance_m
 from protocol.forest import Forest
+from protocol.frames import wrap_angle_deg, yaw_rad_from_quat_xyzw
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -37,30 +40,9 @@ def _col(table: pa.Table, name: str) -> FloatArray:
     return np.asarray(table[name].to_numpy(zero_copy_only=False), dtype=float)
 
 
-def yaw_from_quat_xyzw(qx: FloatArray, qy: FloatArray, qz: FloatArray,
-                       qw: FloatArray) -> FloatArray:
-    """ENU yaw (rad) of body-to-world quaternions."""
-    return np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-
-
-def wrap_deg(angle_deg: FloatArray) -> FloatArray:
-    """Wrap to (-180, 180] degrees."""
-    return (np.asarray(angle_deg) + 180.0) % 360.0 - 180.0
-
-
-def _segment_distances(points: FloatArray, polyline: FloatArray) -> FloatArray:
-    """Distance of each point (N, 3) to a polyline (M, 3)."""
-    if len(polyline) == 1:
-        return np.linalg.norm(points - polyline[0], axis=1)
-    a, b = polyline[:-1], polyline[1:]
-    ab = b - a
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
-    best = np.full(len(points), np.inf)
-    for k in range(len(a)):
-        t = np.clip(((points - a[k]) @ ab[k]) / denom[k], 0.0, 1.0)
-        d = np.linalg.norm(points - (a[k] + t[:, None] * ab[k]), axis=1)
-        best = np.minimum(best, d)
-    return best
+def _wrap_deg(angle_deg: FloatArray) -> FloatArray:
+    """:func:`protocol.frames.wrap_angle_deg` of an array, typed as one."""
+    return np.asarray(wrap_angle_deg(angle_deg), dtype=np.float64)
 
 
 def _rmse(x: FloatArray) -> float | None:
@@ -97,18 +79,13 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
         return out
     t = _col(states, "t_sim_s")
     pos = np.column_stack([_col(states, "x_m"), _col(states, "y_m"), _col(states, "z_m")])
-    yaw = np.degrees(yaw_from_quat_xyzw(_col(states, "qx"), _col(states, "qy"),
-                                        _col(states, "qz"), _col(states, "qw")))
+    quat_xyzw = np.column_stack([_col(states, k) for k in ("qx", "qy", "qz", "qw")])
+    yaw = np.degrees(yaw_rad_from_quat_xyzw(quat_xyzw))
     airborne = pos[:, 2] > 0.15
-    if forest.trunks:
-        centres = np.array([(tr.x_m, tr.y_m) for tr in forest.trunks])
-        radii = np.array([tr.radius_m for tr in forest.trunks])
-        tops = np.array([tr.height_m for tr in forest.trunks])
-        sel = airborne
-        if sel.any():
-            d = np.linalg.norm(pos[sel, None, :2] - centres[None], axis=2) - radii[None]
-            d = np.where(pos[sel, 2:3] <= tops[None], d, np.inf) - body_radius_m
-            out["min_clearance_m"] = float(d.min())
+    if forest.trunks and airborne.any():
+        trunks = InflatedTrunks.from_forest(forest, 0.0)
+        clearance = horizontal_clearance_m(pos[airborne], trunks) - body_radius_m
+        out["min_clearance_m"] = float(clearance.min())
     if setpoints.num_rows == 0:
         return out
     ts = _col(setpoints, "t_sim_s")
@@ -122,17 +99,17 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
     active = (idx >= 0) & airborne & (t <= ts[-1])
     idx = np.clip(idx, 0, None)
     err = np.linalg.norm(pos - ref[idx], axis=1)[active]
-    yaw_err = wrap_deg(yaw - ref_yaw[idx])[active]
+    yaw_err = _wrap_deg(yaw - ref_yaw[idx])[active]
     out.update(pos_err_rmse_m=_rmse(err), pos_err_max_m=_max(err),
                yaw_err_rmse_deg=_rmse(yaw_err), yaw_err_max_deg=_max(yaw_err))
     p_act, r_act, y_act, ry_act = pos[active], ref[idx][active], yaw[active], ref_yaw[idx][active]
     # Navigation legs: states whose reference lies on a planned leg polyline.
     legs = [np.asarray(leg["waypoints_m"], dtype=float) for leg in plan.get("legs", [])]
     if legs:
-        on_leg = np.min(np.stack([_segment_distances(r_act, leg) for leg in legs]), axis=0)
+        on_leg = np.min(np.stack([distance_to_polyline_m(r_act, leg) for leg in legs]), axis=0)
         nav = on_leg < 0.02
         if nav.any():
-            cross = np.min(np.stack([_segment_distances(p_act[nav], leg) for leg in legs]),
+            cross = np.min(np.stack([distance_to_polyline_m(p_act[nav], leg) for leg in legs]),
                            axis=0)
             out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
     # Inspected view poses: the dwell is where the reference sits on the target pose.
@@ -142,13 +119,13 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
     for leg in holds:
         target = np.asarray(leg["hold_pose_m"], dtype=float)
         at = np.linalg.norm(r_act - target, axis=1) < 1e-3
-        at &= np.abs(wrap_deg(ry_act - leg["hold_yaw_deg"])) < 0.01
+        at &= np.abs(_wrap_deg(ry_act - leg["hold_yaw_deg"])) < 0.01
         if at.any():
             # The dwell that released the target: its last dwell_s of sim time at the pose.
             last = t_act[at].max()
             at &= t_act >= last - float(leg.get("dwell_s") or 0.0)
             pose_m.append(float(np.mean(np.linalg.norm(p_act[at] - target, axis=1))))
-            pose_deg.append(float(np.mean(np.abs(wrap_deg(y_act[at] - leg["hold_yaw_deg"])))))
+            pose_deg.append(float(np.mean(np.abs(_wrap_deg(y_act[at] - leg["hold_yaw_deg"])))))
     if pose_m:
         out.update(view_pose_err_m=pose_m, view_pose_err_deg=pose_deg)
     # Orbits: the reference on the ring of a circle/helix task.
@@ -163,7 +140,7 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
             if ring.any():
                 radial.append(np.hypot(p_act[ring, 0] - cx, p_act[ring, 1] - cy) - radius)
                 bearing = np.degrees(np.arctan2(cy - p_act[ring, 1], cx - p_act[ring, 0]))
-                pointing.append(wrap_deg(y_act[ring] - bearing))
+                pointing.append(_wrap_deg(y_act[ring] - bearing))
         if radial:
             out.update(radial_err_rmse_m=_rmse(np.concatenate(radial)),
                        pointing_err_rmse_deg=_rmse(np.concatenate(pointing)))
