@@ -11,7 +11,7 @@ and a point test as the state validity checker.
 Pipeline of :func:`plan_path`: direct segment if it is free (see the AORRTC note below)
 → OMPL planner for ``time_budget_s`` → ``PathSimplifier.simplifyMax`` → every segment
 re-verified with the vectorised exact test and the bounds → each segment split into
-equal parts shorter than ``max_step_m`` (2.5 m: the controller's trust region is 3 m)
+equal parts shorter than ``max_step_m`` (default :data:`MAX_STEP_M`)
 → yaw along the local path direction, blended into ``goal_yaw_rad`` over the last
 ``yaw_blend_m`` of path.
 

@@ -9,14 +9,12 @@ Solver choice (automatic, reported in :attr:`Tour.method`):
   numpy over whole subset layers (``O(2^n n^2)`` work, ``n^2`` Python iterations), in
   float64, so the tour is optimal for the real distances (``exact=True``).
 * larger ``n``: ``fast_tsp.find_tour`` (an Or-opt/2-opt local search with
-  perturbation; planning.md §4.2 measured it at +0.01 % of the best-known tour at
-  n = 200 with a 0.1 s budget) on an integer distance matrix scaled to fit
-  ``uint16``; ``exact=False``. If ``fast_tsp`` is not installed, a numpy 2-opt from
-  a nearest-neighbour tour is used instead (a few per cent worse; a warning is logged).
+  perturbation; planning.md §4.2 found it next to the best-known tour at n = 200) on an
+  integer distance matrix scaled to fit ``uint16``; ``exact=False``. If ``fast_tsp`` is
+  not installed, a numpy 2-opt from a nearest-neighbour tour is used instead (a few per
+  cent worse; a warning is logged).
 
-Measured on this machine (2 shared cores, ``benchmarks/bench_ground_station.py tsp``):
-Held-Karp 1.5 ms (n = 8), 3.4 ms (n = 12), 50 ms (n = 16); ``fast_tsp`` 0.1 s for
-n = 20, 50, 200 (its whole budget).
+Timings (``benchmarks/bench_ground_station.py tsp``) are in the README's Planning table.
 """
 
 from __future__ import annotations
@@ -31,8 +29,8 @@ import numpy.typing as npt
 
 logger = logging.getLogger(__name__)
 
-#: Largest target count solved by exact Held-Karp (measured here: n = 12 in about 4 ms,
-#: n = 16 in about 50 ms and 8 MB; the 2^n table grows 2x per target beyond).
+#: Largest target count solved by exact Held-Karp: its time and its 2^n × n float64 table
+#: (8 MiB at n = 16) more than double with every target beyond.
 HELD_KARP_MAX_N = 16
 #: Time budget of the heuristic for larger instances, s.
 DEFAULT_HEURISTIC_TIME_S = 0.1
