@@ -52,6 +52,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from protocol.airframe import CRAZYFLIE_21
+from protocol.errors import FileFormatError
 from protocol.forest import Forest, ForestFileError, load_forest
 
 #: Tracking margin added to the vehicle's radius for the default inflation, m: about 3× the
@@ -62,15 +63,10 @@ DEFAULT_CRUISE_SPEED_M_S = 0.5
 MAX_YAW_RATE_DEG_S = 45.0
 
 
-class MissionFileError(ValueError):
+class MissionFileError(FileFormatError):
     """A mission file that does not follow the format; names the file, field and the rule."""
 
-    def __init__(self, source: str, problems: list[tuple[str, str]]) -> None:
-        self.source = source
-        self.field = problems[0][0]
-        self.problems = tuple(f"{field}: {text}" for field, text in problems)
-        lines = "\n  ".join(self.problems)
-        super().__init__(f"invalid mission file {source}:\n  {lines}")
+    kind = "mission"
 
 
 _CFG = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)

@@ -54,30 +54,32 @@ Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
-class Hold:
-    """Hold a view pose for ``dwell_s`` (an inspection target; released by the hold gate)."""
+class _InPlace:
+    """A behaviour at the leg's end pose: position (world ENU, m) and heading (ENU, rad)."""
 
     pos_world_m: Vec3
     yaw_enu_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class Hold(_InPlace):
+    """Hold the view pose for ``dwell_s`` (an inspection target; released by the hold gate)."""
+
     dwell_s: float
     kind: ClassVar[str] = "hold"
 
 
 @dataclass(frozen=True, slots=True)
-class Turn:
-    """Turn in place to ``yaw_enu_rad`` at the end of the leg (a ``goto``)."""
+class Turn(_InPlace):
+    """Turn in place to ``yaw_enu_rad`` (a ``goto``'s end)."""
 
-    pos_world_m: Vec3
-    yaw_enu_rad: float
     kind: ClassVar[str] = "turn"
 
 
 @dataclass(frozen=True, slots=True)
-class Scan:
-    """Yaw through ``turns`` × 360° at ``yaw_rate_rad_s`` from ``yaw_enu_rad``, in place."""
+class Scan(_InPlace):
+    """Yaw through ``turns`` × 360° at ``yaw_rate_rad_s``, starting from ``yaw_enu_rad``."""
 
-    pos_world_m: Vec3
-    yaw_enu_rad: float
     yaw_rate_rad_s: float
     turns: float
     kind: ClassVar[str] = "scan"

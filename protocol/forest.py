@@ -38,7 +38,7 @@ from typing import Annotated, Any
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from protocol.errors import ProtocolError
+from protocol.errors import FileFormatError, ProtocolError
 
 #: Version of the map payload sent on the world queryable; bumped on any layout change.
 FOREST_MAP_SCHEMA_VERSION = 1
@@ -122,21 +122,10 @@ class Forest:
         raise KeyError(f"trunk id must be a name (str) or a 0-based index (int), got {id!r}")
 
 
-class ForestFileError(ValueError):
-    """A forest file (or map) that does not follow the format.
+class ForestFileError(FileFormatError):
+    """A forest file (or map) that does not follow the format (see :class:`FileFormatError`)."""
 
-    Attributes:
-        source: The file path (or ``"<string>"`` / the given source label).
-        field: The first offending field, dotted with indices (``trunk[3].radius_m``).
-        problems: One line per problem found, each ``"<field>: <what is allowed> (got ...)"``.
-    """
-
-    def __init__(self, source: str, problems: list[tuple[str, str]]) -> None:
-        self.source = source
-        self.field = problems[0][0]
-        self.problems = tuple(f"{field}: {text}" for field, text in problems)
-        lines = "\n  ".join(self.problems)
-        super().__init__(f"invalid forest file {source}:\n  {lines}")
+    kind = "forest"
 
 
 # ---------------------------------------------------------------------------
