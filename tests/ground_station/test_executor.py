@@ -11,14 +11,14 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ground_station.executor import MissionExecutor
-from ground_station.plan import Leg, MissionPlan
+from ground_station.plan import Hold, Leg, MissionPlan
 
 
 def _plan() -> MissionPlan:
     leg = Leg(task=0, label="task 0 goto", waypoints_m=np.array([[0.0, 0.0, 1.0],
                                                                   [1.0, 0.0, 1.0]]),
               yaw_rad=np.array([0.0, 0.0]), length_m=1.0, planning_s=0.0, planner="direct",
-              after=("hold", (1.0, 0.0, 1.0), 0.0, 0.5))
+              after=Hold((1.0, 0.0, 1.0), 0.0, 0.5))
     return MissionPlan(mission="unit", inflation_m=0.2, cruise_speed_m_s=0.5, takeoff_alt_m=1.0,
                        start_m=(0.0, 0.0, 1.0), start_yaw_rad=0.0, tsp=None, legs=(leg,),
                        land=True, planning_s=0.0, targets_total=1)
