@@ -18,7 +18,7 @@ from pathlib import Path
 from onboard.autopilot import Autopilot
 from onboard.controllers.base import Controller
 from onboard.controllers.pid import CascadedPidController
-from onboard.mavlink_endpoint import EndpointConfig, MavlinkEndpoint, signing_key_from_passphrase
+from onboard.mavlink import EndpointConfig, MavlinkEndpoint, signing_key_from_passphrase
 from onboard.node import OnboardNode
 from protocol.process import (
     add_common_arguments,

@@ -12,19 +12,22 @@ MAVLink. The onboard node feeds it:
   world ENU at the MAVLink boundary);
 - :meth:`Autopilot.on_gcs_heartbeat` for each ground-station heartbeat.
 
-Modes follow the PX4 profile (HEARTBEAT autopilot 12, ``custom_mode = main<<16 | sub<<24``):
+This module is only the state machine: nothing here knows a MAVLink frame or a mode number.
+The wire encoding (PX4 custom modes, HEARTBEAT fields, command decoding) lives in
+:mod:`protocol.px4` and :mod:`onboard.mavlink`. Modes (PX4 equivalents in
+:mod:`onboard.mavlink.modes`):
 
-============ ========================= ===========================================
-mode         PX4 (main, sub)           behaviour
-============ ========================= ===========================================
-STANDBY      AUTO.LOITER (4, 3)        disarmed, motors stopped
-IDLE         AUTO.LOITER (4, 3)        armed on the ground, motors at idle speed
-TAKEOFF      AUTO.TAKEOFF (4, 2)       climbs along a ramp (≤ 0.5 m/s) → LOITER
-LOITER       AUTO.LOITER (4, 3)        holds the position and yaw captured on entry
-OFFBOARD     OFFBOARD (6, 0)           flies the streamed setpoint
-LAND         AUTO.LAND (4, 6)          descends (≤ 0.3 m/s), touchdown → disarm
-RTL          AUTO.RTL (4, 5)           flies home at the current altitude → LAND
-============ ========================= ===========================================
+============ ===========================================
+mode         behaviour
+============ ===========================================
+STANDBY      disarmed, motors stopped
+IDLE         armed on the ground, motors at idle speed
+TAKEOFF      climbs along a ramp (≤ 0.5 m/s) → LOITER
+LOITER       holds the position and yaw captured on entry
+OFFBOARD     flies the streamed setpoint
+LAND         descends (≤ 0.3 m/s), touchdown → disarm
+RTL          flies home at the current altitude → LAND
+============ ===========================================
 
 Failsafes (all in sim time): offboard setpoint loss > ``offboard_loss_timeout_s``
 (``COM_OF_LOSS_T``) → LOITER; GCS heartbeat loss > ``gcs_loss_timeout_s`` → LOITER, then
@@ -32,7 +35,8 @@ LAND after ``gcs_loss_land_delay_s`` (armed only once a GCS heartbeat has been s
 OFFBOARD is refused unless a valid setpoint arrived within the last
 ``offboard_entry_window_s``; setpoints outside the geofence are rejected, those beyond the
 trust radius clamped; a controller fault switches to the classical controller (latched
-until the next arming); a collision disarms and stops the motors.
+until the next arming); a collision disarms and stops the motors (:attr:`Autopilot.crashed`
+until the next arming).
 
 Altitudes in commands (take-off) are relative to home (the position at arming); the
 MAVLink endpoint converts AMSL/NaN conventions before calling in.
@@ -43,7 +47,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import Enum
 
 from onboard.controllers.base import Controller, MotorRpm, Reference
 from onboard.failsafe import (
@@ -63,14 +67,14 @@ from onboard.failsafe import (
     controller_fault,
 )
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.frames import yaw_rad_from_quat_xyzw_scalar as yaw_of
 from protocol.messages import VehicleState
+from protocol.px4 import FORCE_MAGIC, LandedState, MavResult
+from protocol.setpoints import OFFBOARD_TRUST_RADIUS_M
 
 logger = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
-
-FORCE_MAGIC = 21196
-"""``COMPONENT_ARM_DISARM`` param2 that forces arming past checks / disarming in flight."""
 
 
 # ----------------------------------------------------------------------------- modes
@@ -88,176 +92,13 @@ class Mode(Enum):
     RTL = "RTL"
 
 
-class Px4Main(IntEnum):
-    """PX4 custom main modes."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class Px4AutoSub(IntEnum):
-    """PX4 AUTO sub modes."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-class ArduCopterMode(IntEnum):
-    """ArduCopter custom mode numbers (the ones we map)."""
-
-    STABILIZE = 0
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
-    POSHOLD = 16
-
-
-class MavResult(IntEnum):
-    """MAVLink ``MAV_RESULT``."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-
-
-class LandedState(IntEnum):
-    """MAVLink ``MAV_LANDED_STATE`` (for EXTENDED_SYS_STATE)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_AUTO_ENABLED = 4
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_STATE_STANDBY = 3
-MAV_STATE_ACTIVE = 4
-
-_PX4_OF_MODE: dict[Mode, tuple[int, int]] = {
-    Mode.STANDBY: (Px4Main.AUTO, Px4AutoSub.LOITER),
-    Mode.IDLE: (Px4Main.AUTO, Px4AutoSub.LOITER),
-    Mode.TAKEOFF: (Px4Main.AUTO, Px4AutoSub.TAKEOFF),
-    Mode.LOITER: (Px4Main.AUTO, Px4AutoSub.LOITER),
-    Mode.OFFBOARD: (Px4Main.OFFBOARD, 0),
-    Mode.LAND: (Px4Main.AUTO, Px4AutoSub.LAND),
-    Mode.RTL: (Px4Main.AUTO, Px4AutoSub.RTL),
-}
-
-
-def px4_custom_mode(mode: Mode) -> int:
-    """HEARTBEAT ``custom_mode`` of a mode in the PX4 encoding: ``main<<16 | sub<<24``."""
-    main, sub = _PX4_OF_MODE[mode]
-    return (int(main) << 16) | (int(sub) << 24)
-
-
-def heartbeat_base_mode(armed: bool) -> int:
-    """HEARTBEAT ``base_mode``: custom-mode, auto, guided, stabilize (29), + armed (128)."""
-    flags = (
-        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        | MAV_MODE_FLAG_AUTO_ENABLED
-        | MAV_MODE_FLAG_GUIDED_ENABLED
-        | MAV_MODE_FLAG_STABILIZE_ENABLED
-    )
-    return flags | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-
-
-def decode_px4_custom_mode(custom_mode: int) -> Mode | None:
-    """The mode of a PX4 32-bit ``custom_mode`` (``SET_MODE`` / HEARTBEAT), None if unsupported."""
-    main = (int(custom_mode) >> 16) & 0xFF
-    sub = (int(custom_mode) >> 24) & 0xFF
-    return _decode_px4(main, sub)
-
-
-def _decode_px4(main: int, sub: int) -> Mode | None:
-    if main == Px4Main.OFFBOARD:
-        return Mode.OFFBOARD
-    if main in (Px4Main.POSCTL, Px4Main.ALTCTL):
-        return Mode.LOITER  # the closest we offer: hold position
-    if main == Px4Main.AUTO:
-        return {
-            Px4AutoSub.TAKEOFF: Mode.TAKEOFF,
-            Px4AutoSub.LOITER: Mode.LOITER,
-            Px4AutoSub.RTL: Mode.RTL,
-            Px4AutoSub.LAND: Mode.LAND,
-        }.get(sub)  # type: ignore[call-overload]
-    return None
-
-
-_ARDUCOPTER: dict[int, Mode] = {
-    ArduCopterMode.ALT_HOLD: Mode.LOITER,
-    ArduCopterMode.GUIDED: Mode.OFFBOARD,
-    ArduCopterMode.LOITER: Mode.LOITER,
-    ArduCopterMode.RTL: Mode.RTL,
-    ArduCopterMode.LAND: Mode.LAND,
-    ArduCopterMode.POSHOLD: Mode.LOITER,
-}
-
-
-def decode_do_set_mode(
-    base_mode: float, custom_main: float, custom_sub: float, *, profile: str = "px4"
-) -> Mode | None:
-    """Decode ``MAV_CMD_DO_SET_MODE`` (176) params 1–3 in the PX4 or the ArduCopter encoding.
-
-    The two encodings share numbers (4 is PX4 AUTO and ArduCopter GUIDED, 6 is PX4 OFFBOARD
-    and ArduCopter RTL), so the claimed ``profile`` decides first: with ``"px4"`` a valid PX4
-    (main, sub) pair wins and ArduCopter-only numbers (5 LOITER, 9 LAND, 16 POSHOLD, 2
-    ALT_HOLD) are still understood; with ``"ardupilot"`` the ArduCopter table is used.
-    MAVSDK sends offboard as (129, 6, 0) and hold as (129, 4, 3) under PX4, GUIDED (1, 4, 0)
-    under ArduPilot.
-
-    Args:
-        base_mode: param1, ``MAV_MODE_FLAG`` bits; must include CUSTOM_MODE_ENABLED (1).
-        custom_main: param2, the custom (main) mode number.
-        custom_sub: param3, the PX4 sub mode (ignored by ArduCopter).
-        profile: ``"px4"`` or ``"ardupilot"``: which stack the vehicle claims to be.
-
-    Returns:
-        The requested mode, or None if it is not one this autopilot offers (or malformed).
-    """
-    values = (base_mode, custom_main, custom_sub)
-    if not all(math.isfinite(v) for v in values):
-        return None
-    if any(v != int(v) or v < 0 for v in values):
-        return None
-    base, main, sub = (int(v) for v in values)
-    if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return None
-    if profile == "ardupilot":
-        return _ARDUCOPTER.get(main)
-    if profile != "px4":
-        raise ValueError(f"profile must be 'px4' or 'ardupilot', got {profile!r}")
-    if main in (Px4Main.AUTO, Px4Main.OFFBOARD, Px4Main.POSCTL):
-        return _decode_px4(main, sub)
-    return _ARDUCOPTER.get(main)
-
 
 # ----------------------------------------------------------------------------- commands
 
 
 @dataclass(frozen=True, slots=True)
 class Arm:
-    """``COMPONENT_ARM_DISARM`` with param1 = 1 (``force``: param2 = 21196)."""
+    """``COMPONENT_ARM_DISARM`` with param1 = 1 (``force``: param2 = ``FORCE_MAGIC``)."""
 
     force: bool = False
 
@@ -289,7 +130,7 @@ class ReturnToLaunch:
 
 @dataclass(frozen=True, slots=True)
 class SetMode:
-    """``DO_SET_MODE`` / ``SET_MODE``, already decoded (see :func:`decode_do_set_mode`)."""
+    """``DO_SET_MODE`` / ``SET_MODE``, already decoded (:mod:`onboard.mavlink.modes`)."""
 
     mode: Mode
 
@@ -366,7 +207,7 @@ class AutopilotConfig:
     offboard_entry_min_stream_s: float = 0.0
     gcs_loss_timeout_s: float = 5.0
     gcs_loss_land_delay_s: float = 5.0
-    trust_radius_m: float = 2.5
+    trust_radius_m: float = OFFBOARD_TRUST_RADIUS_M
     geofence: Geofence = field(default_factory=Geofence)
     prearm_max_tilt_rad: float = math.radians(10.0)
     prearm_max_state_age_s: float = 0.1
@@ -476,6 +317,7 @@ class Autopilot:
         self._gcs_last_s: float | None = None
         self._gcs_failsafe_since_s: float | None = None
         self._use_fallback = False
+        self._crashed = False
 
     # ------------------------------------------------------------------ read-outs
     @property
@@ -504,10 +346,10 @@ class Autopilot:
             return LandedState.LANDING
         return LandedState.IN_AIR
 
-    def heartbeat(self) -> tuple[int, int, int]:
-        """(base_mode, custom_mode, system_status) for the HEARTBEAT, PX4 encoding."""
-        status = MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
-        return heartbeat_base_mode(self.armed), px4_custom_mode(self.mode), status
+    @property
+    def crashed(self) -> bool:
+        """True from a collision in flight until the next arming."""
+        return self._crashed
 
     def prearm_failure(self, t_sim_s: float) -> str | None:
         """Why arming would be refused now (None: the pre-arm checks pass).
@@ -618,8 +460,9 @@ class Autopilot:
                 return Ack(MavResult.DENIED, f"pre-arm: {reason}")
         s = self._state
         self._home = s.pos_world_m if s is not None else (0.0, 0.0, self._rest_z_m())
-        self._home_yaw_rad = _yaw_of(s) if s is not None else 0.0
+        self._home_yaw_rad = yaw_of(s.quat_world_xyzw) if s is not None else 0.0
         self._use_fallback = False
+        self._crashed = False
         self.primary.reset()
         if self.fallback is not None:
             self.fallback.reset()
@@ -632,7 +475,7 @@ class Autopilot:
         if not self.armed:
             return Ack(MavResult.ACCEPTED)
         if self.mode != Mode.IDLE and not force and not self._on_ground():
-            return Ack(MavResult.DENIED, "in flight (force with 21196)")
+            return Ack(MavResult.DENIED, f"in flight (force with {FORCE_MAGIC})")
         self._disarm(t, "commanded" + (" (forced)" if force else ""))
         return Ack(MavResult.ACCEPTED)
 
@@ -658,7 +501,7 @@ class Autopilot:
         if yaw_enu_rad is not None and math.isfinite(yaw_enu_rad):
             self._hold_yaw_rad = yaw_enu_rad
         elif self.mode == Mode.IDLE:
-            self._hold_yaw_rad = _yaw_of(s) if s is not None else self._home_yaw_rad
+            self._hold_yaw_rad = yaw_of(s.quat_world_xyzw) if s is not None else self._home_yaw_rad
         self._ramp_z_m = pos[2]
         self._ramp_v_m_s = s.vel_world_m_s[2] if s is not None and self.mode != Mode.IDLE else 0.0
         self._ramp_target_z_m = target_z
@@ -722,7 +565,7 @@ class Autopilot:
         self._clamping = False
         self._gcs_failsafe_since_s = None
         if self.mode == Mode.IDLE and self._state is not None:
-            self._hold_yaw_rad = _yaw_of(self._state)
+            self._hold_yaw_rad = yaw_of(self._state.quat_world_xyzw)
         elif self.mode in _AIRBORNE:
             self._hold_yaw_rad = self._current_reference_yaw()
         self._set(Mode.OFFBOARD, t, "commanded")
@@ -750,6 +593,7 @@ class Autopilot:
             self._emit(
                 CrashDetected(t_sim_s, "crash: collision, motors stopped", Severity.CRITICAL)
             )
+            self._crashed = True
             self._disarm(t_sim_s, "crash")
             return self._tick(_ZERO_RPM, None, "")
 
@@ -954,7 +798,3 @@ class Autopilot:
     def _rest_z_m(self) -> float:
         return self.params.collision_height_m / 2.0
 
-
-def _yaw_of(state: VehicleState) -> float:
-    qx, qy, qz, qw = state.quat_world_xyzw
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from protocol.messages import VehicleState
+from protocol.setpoints import ASSURANCE_MAX_POS_ERR_M
 
 Vec3 = tuple[float, float, float]
 
@@ -149,12 +150,14 @@ class AssuranceLimits:
     Attributes:
         max_tilt_rad: Largest tilt of body z from world z, rad.
         max_rate_rad_s: Largest body-rate norm, rad/s.
-        max_pos_err_m: Largest distance to the (trust-radius-clamped) reference, m.
+        max_pos_err_m: Largest distance to the (trust-radius-clamped) reference, m
+            (:data:`protocol.setpoints.ASSURANCE_MAX_POS_ERR_M`, the training termination
+            radius).
     """
 
     max_tilt_rad: float = math.radians(60.0)
     max_rate_rad_s: float = 15.0
-    max_pos_err_m: float = 3.0
+    max_pos_err_m: float = ASSURANCE_MAX_POS_ERR_M
 
 
 def controller_fault(

@@ -7,7 +7,7 @@ endpoint, which encodes telemetry only when a stream is due (wall-clock rates), 
 loop costs one autopilot step plus a few attribute stores.
 
 MAVLink half: each sample on ``mavlink/up`` is one raw frame, given verbatim to
-:class:`~onboard.mavlink_endpoint.MavlinkEndpoint`; every frame it returns is published on
+:class:`~onboard.mavlink.MavlinkEndpoint`; every frame it returns is published on
 ``mavlink/down``, one frame per sample, bytes unchanged. While no state arrives (sim not
 started or stalled) the endpoint is polled every ``poll_period_s`` so the HEARTBEAT keeps
 flowing.
@@ -35,11 +35,11 @@ import zenoh
 
 from onboard.autopilot import Autopilot
 from onboard.failsafe import Geofence
-from onboard.mavlink_endpoint import MavlinkEndpoint
+from onboard.mavlink import MavlinkEndpoint
 from protocol.codec import decode_vehicle_state, encode, unpack_map
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
-from protocol.messages import MotorCommand
+from protocol.messages import MotorCommand, VehicleState
 
 logger = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ class OnboardNode:
         self.answered = 0
         self.rejected_states = 0
         self.frames_sent = 0
-        self.last_state = None
+        self.last_state: VehicleState | None = None
         self._last_reject_log_s = 0.0
 
     def stop(self) -> None:

@@ -237,7 +237,7 @@ def observation_from_state(
     state: VehicleState,
     target_pos_world_m: Sequence[float],
     target_yaw_enu_rad: float,
-    last_action: Sequence[float],
+    last_action: Sequence[float] | FloatArray,
     *,
     noise: ObservationNoise | None = None,
     rng: np.random.Generator | None = None,

@@ -18,16 +18,10 @@ from onboard.autopilot import (
     AutopilotConfig,
     Disarm,
     Land,
-    LandedState,
-    MavResult,
     Mode,
     ReturnToLaunch,
     SetMode,
     Takeoff,
-    decode_do_set_mode,
-    decode_px4_custom_mode,
-    heartbeat_base_mode,
-    px4_custom_mode,
 )
 from onboard.controllers import Reference
 from onboard.controllers.pid import CascadedPidController
@@ -42,8 +36,15 @@ from onboard.failsafe import (
     SetpointRejected,
     clamp_to_trust_radius,
 )
+from onboard.mavlink.modes import (
+    decode_do_set_mode,
+    decode_px4_custom_mode,
+    heartbeat_fields,
+    px4_custom_mode,
+)
 from protocol.airframe import CRAZYFLIE_21
 from protocol.messages import VehicleState
+from protocol.px4 import LandedState, MavResult, heartbeat_base_mode
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 HOVER = CRAZYFLIE_21.hover_rpm
@@ -240,11 +241,11 @@ def test_that_arming_on_the_ground_idles_the_motors_and_disarm_stops_them() -> N
     assert tick.armed and tick.mode == Mode.IDLE
     np.testing.assert_allclose(tick.motor_rpm, 0.3 * HOVER)
     assert events_of([tick], ArmingChanged)
-    assert sut.heartbeat() == (29 | 128, 0x03040000, 4)
+    assert heartbeat_fields(sut.mode, sut.armed, sut.crashed) == (29 | 128, 0x03040000, 4)
     assert sut.landed_state == LandedState.ON_GROUND
     assert sut.handle_command(Disarm(), 0.02).accepted
     assert sut.update(make_state(0.03), 0.03).motors_off
-    assert sut.heartbeat() == (29, 0x03040000, 3)
+    assert heartbeat_fields(sut.mode, sut.armed, sut.crashed) == (29, 0x03040000, 3)
 
 
 def test_that_disarm_in_flight_needs_force() -> None:
@@ -305,7 +306,7 @@ def test_that_offboard_is_accepted_with_a_stream_and_flies_the_setpoint() -> Non
     assert sut.mode == Mode.OFFBOARD
     assert ticks[-1].reference == Reference((1.0, 0.5, 1.2), 1.0)
     assert primary.calls[-1][1] == Reference((1.0, 0.5, 1.2), 1.0)
-    assert sut.heartbeat()[1] == 0x00060000
+    assert heartbeat_fields(sut.mode, sut.armed, sut.crashed)[1] == 0x00060000
 
 
 def test_that_a_minimum_stream_duration_can_be_required() -> None:

@@ -13,19 +13,19 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.autopilot import Arm, Autopilot, AutopilotConfig, Mode, px4_custom_mode
+from onboard.autopilot import Arm, Autopilot, AutopilotConfig, Mode
 from onboard.controllers.pid import CascadedPidController
-from onboard.mavlink_endpoint import (
+from onboard.mavlink import (
     CAPABILITIES,
-    TYPE_MASK_POSITION,
-    TYPE_MASK_POSITION_YAW,
     EndpointConfig,
     MavlinkEndpoint,
     signing_key_from_passphrase,
 )
+from onboard.mavlink.modes import px4_custom_mode
 from protocol import frames
 from protocol.airframe import CRAZYFLIE_21
 from protocol.messages import VehicleState
+from protocol.px4 import TYPE_MASK_POSITION, TYPE_MASK_POSITION_YAW
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 WALL0 = 1.75e9  # a Unix time

@@ -28,7 +28,7 @@ os.environ["MAVLINK20"] = "1"  # before mavutil picks its dialect
 from pymavlink import mavutil
 
 from canopy.supervisor import StackConfig, Supervisor
-from onboard.mavlink_endpoint import signing_key_from_passphrase
+from onboard.mavlink import signing_key_from_passphrase
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 

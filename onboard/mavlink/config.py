@@ -1,0 +1,94 @@
+"""Settings and counters of the onboard MAVLink endpoint."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from onboard.mavlink.telemetry import DEFAULT_STREAM_INTERVALS_S
+
+Frames = list[bytes]
+
+
+@dataclass(frozen=True, slots=True)
+class EndpointConfig:
+    """Settings of the MAVLink endpoint.
+
+    Attributes:
+        system_id: Our MAVLink system id.
+        component_id: Our component id (1: the autopilot, the only one GCSs accept).
+        origin_lat_deg: Geodetic latitude of the world origin, deg.
+        origin_lon_deg: Geodetic longitude of the world origin, deg.
+        origin_alt_m: Altitude AMSL of the world origin (ENU z = 0, the ground), m.
+        signing_key: 32-byte MAVLink 2 signing key (None: no signing).
+        unsigned_allowed_ids: Message ids accepted unsigned while signing is on.
+        stream_intervals_s: Default wall-clock interval per streamed message id, s.
+        statustext_min_interval_s: Least wall time between two of the endpoint's own
+            rejection STATUSTEXTs (autopilot events are never dropped), s.
+    """
+
+    system_id: int = 1
+    component_id: int = 1
+    origin_lat_deg: float = 47.397742
+    origin_lon_deg: float = 8.545594
+    origin_alt_m: float = 488.0
+    signing_key: bytes | None = None
+    unsigned_allowed_ids: frozenset[int] = frozenset()
+    stream_intervals_s: Mapping[int, float] = field(
+        default_factory=lambda: dict(DEFAULT_STREAM_INTERVALS_S)
+    )
+    statustext_min_interval_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        """Validate ids, origin and key."""
+        if not (1 <= self.system_id <= 255 and 1 <= self.component_id <= 255):
+            raise ValueError("EndpointConfig: system_id and component_id must be in 1..255")
+        if not (-90.0 <= self.origin_lat_deg <= 90.0 and -180.0 <= self.origin_lon_deg <= 180.0):
+            raise ValueError("EndpointConfig: origin latitude/longitude out of range")
+        if not math.isfinite(self.origin_alt_m):
+            raise ValueError("EndpointConfig.origin_alt_m must be finite")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("EndpointConfig.signing_key must be 32 bytes")
+        unknown = set(self.stream_intervals_s) - set(DEFAULT_STREAM_INTERVALS_S)
+        if unknown:
+            raise ValueError(f"EndpointConfig.stream_intervals_s: not streamable: {unknown}")
+
+
+@dataclass(slots=True)
+class EndpointStats:
+    """Counters of the endpoint (the SYS_STATUS drop counters come from these).
+
+    Attributes:
+        received: Frames fed to ``MavlinkEndpoint.on_frame``.
+        handled: Frames decoded and acted on (or deliberately ignored).
+        undecodable: Not a frame, wrong length, bad CRC (SYS_STATUS ``errors_count1``).
+        unknown: Valid frame of a message id outside the dialect (``errors_count2``).
+        bad_signature: Unsigned or wrongly signed while signing is required (``errors_count3``).
+        invalid: Decoded but a required number is non-finite or out of range
+            (``errors_count4``).
+        not_for_us: Addressed to another system/component (not a drop).
+        rejected_setpoints: Setpoints with an unsupported mask/frame or refused by the autopilot.
+        sent: Frames returned for sending.
+    """
+
+    received: int = 0
+    handled: int = 0
+    undecodable: int = 0
+    unknown: int = 0
+    bad_signature: int = 0
+    invalid: int = 0
+    not_for_us: int = 0
+    rejected_setpoints: int = 0
+    sent: int = 0
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped as bad input (undecodable + unknown + bad signature + invalid)."""
+        return self.undecodable + self.unknown + self.bad_signature + self.invalid
+
+
+def signing_key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte signing key MAVProxy derives from a passphrase: SHA-256 of it."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()

@@ -1,0 +1,195 @@
+"""The vehicle's MAVLink parameters: ONE declared table, read and written through it.
+
+Each :class:`ParamSpec` names a PARAM_VALUE id, where its value lives (an autopilot config
+field, a geofence bound, a controller gain), its unit and frame conversion, its range and
+its PX4 type. :class:`ParamTable` serves PARAM_REQUEST_LIST / _READ (:meth:`ParamTable.values`)
+and PARAM_SET (:meth:`ParamTable.set`) from the same specs, so a value read is the value
+written.
+
+============== ============================== ======= =========================================
+id             source                         unit    range / conversion
+============== ============================== ======= =========================================
+``CP_*``       classical controller gains     (gain)  validated by ``PidGains``
+MIS_TAKEOFF_ALT ``takeoff_alt_m``             m       > 0
+COM_OF_LOSS_T  ``offboard_loss_timeout_s``    s       > 0
+COM_DL_LOSS_T  ``gcs_loss_timeout_s``         s       ≥ 0 (0 = off)
+COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       ≥ 0
+OFB_TRUST_RAD  ``trust_radius_m``             m       > 0
+GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
+============== ============================== ======= =========================================
+
+(Lower bounds of 0 are checked here; "> 0" is then enforced by ``AutopilotConfig``.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, cast
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from onboard.autopilot import Autopilot
+from onboard.controllers.pid import PidGains, param_name
+from onboard.failsafe import Geofence
+from protocol import frames
+from protocol.setpoints import TRUST_RADIUS_PARAM
+
+Reader = Callable[["ParamTable"], float]
+Writer = Callable[["ParamTable", float], None]
+
+_AXES_NED = ("NORTH", "EAST", "DOWN")
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """One parameter: id, how to read and write it, unit, range, MAVLink type.
+
+    Attributes:
+        name: PARAM_VALUE ``param_id`` (≤ 16 characters).
+        read: Current value, in the parameter's unit and frame.
+        write: Apply a value (already range-checked); raises ValueError if refused.
+        unit: Unit of the value (documentation, tests).
+        minimum: Smallest value accepted.
+        maximum: Largest value accepted.
+        param_type: ``MAV_PARAM_TYPE`` on the wire.
+    """
+
+    name: str
+    read: Reader
+    write: Writer
+    unit: str
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    param_type: int = mavlink.MAV_PARAM_TYPE_REAL32
+
+
+def _config_param(name: str, field: str, unit: str, minimum: float = 0.0) -> ParamSpec:
+    """A parameter that is a float field of ``AutopilotConfig``."""
+
+    def read(t: ParamTable) -> float:
+        return float(getattr(t.autopilot.config, field))
+
+    def write(t: ParamTable, value: float) -> None:
+        changes: dict[str, Any] = {field: value}
+        t.autopilot.config = dataclasses.replace(t.autopilot.config, **changes)
+
+    return ParamSpec(name, read, write, unit, minimum=minimum)
+
+
+def _fence_ned(fence: Geofence) -> tuple[list[float], list[float]]:
+    """The geofence box as (lower, upper) corners in local NED."""
+    a = frames.enu_to_ned(fence.min_world_m)
+    b = frames.enu_to_ned(fence.max_world_m)
+    return [float(min(u, v)) for u, v in zip(a, b, strict=True)], \
+        [float(max(u, v)) for u, v in zip(a, b, strict=True)]
+
+
+def _fence_param(axis: int, upper: bool) -> ParamSpec:
+    """``GF_<AXIS>_MIN`` / ``_MAX``: one bound of the geofence box, local NED."""
+    name = f"GF_{_AXES_NED[axis]}_{'MAX' if upper else 'MIN'}"
+
+    def read(t: ParamTable) -> float:
+        return _fence_ned(t.autopilot.config.geofence)[int(upper)][axis]
+
+    def write(t: ParamTable, value: float) -> None:
+        corners = _fence_ned(t.autopilot.config.geofence)
+        corners[int(upper)][axis] = value
+        lo_ned, hi_ned = corners
+        for i, axis_name in enumerate(_AXES_NED):
+            if not lo_ned[i] < hi_ned[i]:
+                raise ValueError(f"GF_{axis_name}_MIN must be < GF_{axis_name}_MAX")
+        a, b = frames.ned_to_enu(lo_ned), frames.ned_to_enu(hi_ned)
+        lo = (float(min(a[0], b[0])), float(min(a[1], b[1])), float(min(a[2], b[2])))
+        hi = (float(max(a[0], b[0])), float(max(a[1], b[1])), float(max(a[2], b[2])))
+        t.autopilot.config = dataclasses.replace(t.autopilot.config, geofence=Geofence(lo, hi))
+
+    return ParamSpec(name, read, write, "m")
+
+
+def _gain_param(field: str) -> ParamSpec:
+    """``CP_*``: one gain of the classical controller(s), the same on all of them."""
+
+    def read(t: ParamTable) -> float:
+        return float(getattr(t.gains, field))
+
+    def write(t: ParamTable, value: float) -> None:
+        changes: dict[str, Any] = {field: value}
+        t.gains = dataclasses.replace(t.gains, **changes)
+
+    return ParamSpec(param_name(field), read, write, "gain")
+
+
+AUTOPILOT_PARAMS: tuple[ParamSpec, ...] = (
+    _config_param("MIS_TAKEOFF_ALT", "takeoff_alt_m", "m"),
+    _config_param("COM_OF_LOSS_T", "offboard_loss_timeout_s", "s"),
+    _config_param("COM_DL_LOSS_T", "gcs_loss_timeout_s", "s"),
+    _config_param("COM_FAIL_ACT_T", "gcs_loss_land_delay_s", "s"),
+    _config_param(TRUST_RADIUS_PARAM, "trust_radius_m", "m"),
+    *(_fence_param(axis, upper) for axis in range(3) for upper in (False, True)),
+)
+"""The autopilot's parameters, in PARAM_VALUE order (after the gains)."""
+
+GAIN_PARAMS: tuple[ParamSpec, ...] = tuple(
+    _gain_param(f.name) for f in dataclasses.fields(PidGains)
+)
+"""The classical controller's gains (present when a controller with ``gains`` is given)."""
+
+
+class _HasGains(Protocol):
+    gains: PidGains
+
+
+class ParamTable:
+    """The parameters of one vehicle, by id, in PARAM_VALUE order.
+
+    Args:
+        autopilot: Whose config the autopilot parameters read and write.
+        pid_controllers: Controllers whose ``gains`` are the ``CP_*`` parameters (a write
+            applies to all of them); none: no ``CP_*`` parameters.
+    """
+
+    def __init__(self, autopilot: Autopilot, pid_controllers: Sequence[object] = ()) -> None:
+        self.autopilot = autopilot
+        self._pids = cast(list[_HasGains], [p for p in pid_controllers if hasattr(p, "gains")])
+        specs = (GAIN_PARAMS if self._pids else ()) + AUTOPILOT_PARAMS
+        self.specs: dict[str, ParamSpec] = {s.name: s for s in specs}
+        self.names: list[str] = list(self.specs)
+
+    @property
+    def gains(self) -> PidGains:
+        """The gains of the (first) classical controller."""
+        return self._pids[0].gains
+
+    @gains.setter
+    def gains(self, new: PidGains) -> None:
+        for pid in self._pids:
+            pid.gains = new
+
+    def values(self) -> dict[str, float]:
+        """Every parameter, id → current value, in PARAM_VALUE order."""
+        return {name: spec.read(self) for name, spec in self.specs.items()}
+
+    def get(self, name: str) -> float:
+        """One parameter's value (KeyError if unknown)."""
+        return self.specs[name].read(self)
+
+    def index(self, name: str) -> int:
+        """``param_index`` of a parameter."""
+        return self.names.index(name)
+
+    def set(self, name: str, value: float) -> None:
+        """Set a parameter as PARAM_SET does.
+
+        Raises:
+            KeyError: Unknown parameter.
+            ValueError: Value refused (non-finite, out of range, inconsistent).
+        """
+        spec = self.specs[name]
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: value must be finite, got {value}")
+        if not spec.minimum <= value <= spec.maximum:
+            raise ValueError(f"{name}: {value} outside [{spec.minimum}, {spec.maximum}]")
+        spec.write(self, float(value))

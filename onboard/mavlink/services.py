@@ -1,0 +1,178 @@
+"""The endpoint's request/response services: parameters, TIMESYNC, FTP NAK, mission stubs.
+
+A mixin of :class:`~onboard.mavlink.endpoint.MavlinkEndpoint`; each handler takes the decoded
+pymavlink message (typed by its class), the wall time and the list of frames to send.
+
+- PARAM_REQUEST_LIST / _READ / _SET → PARAM_VALUE from the one table of
+  :mod:`onboard.mavlink.params`; a refused value gets the unchanged PARAM_VALUE and a
+  STATUSTEXT; a non-finite one is dropped as invalid.
+- TIMESYNC requests are answered with ``tc1`` = sim time in ns.
+- Every MAVLink-FTP request gets a NAK (file not found / unknown command).
+- A mission download gets MISSION_COUNT 0, an upload MISSION_ACK UNSUPPORTED (an empty one
+  and a clear are ACCEPTED): no mission protocol yet.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from onboard.failsafe import Severity
+from onboard.mavlink.commands import MavMessage
+from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
+from onboard.mavlink.params import ParamTable
+from onboard.mavlink.setpoints import InvalidFieldError
+
+logger = logging.getLogger(__name__)
+
+_FTP_NAK = 129
+_FTP_ERR_UNKNOWN_COMMAND = 7
+_FTP_ERR_FILE_NOT_FOUND = 10
+_FTP_OPEN_LIKE = (3, 4, 5, 6, 10, 11, 12, 13, 14, 15)  # list, open, read, create, ...
+_FTP_PAYLOAD_LEN = 251
+
+
+def param_id(raw: object) -> str:
+    """A PARAM_* ``param_id`` (char[16], NUL-padded) as a str."""
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+def ftp_nak_payload(request_payload: bytes) -> list[int]:
+    """The FTP payload NAKing a request: file not found for open-like ops, else unknown."""
+    payload = bytes(request_payload).ljust(12, b"\x00")
+    seq = int.from_bytes(payload[0:2], "little")
+    opcode = payload[3]
+    reply = bytearray(_FTP_PAYLOAD_LEN)
+    reply[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+    reply[2] = payload[2]  # session
+    reply[3] = _FTP_NAK
+    reply[4] = 1  # size
+    reply[5] = opcode  # req_opcode
+    reply[12] = _FTP_ERR_FILE_NOT_FOUND if opcode in _FTP_OPEN_LIKE else _FTP_ERR_UNKNOWN_COMMAND
+    return list(reply)
+
+
+class ServicesMixin:
+    """Parameter, TIMESYNC, FTP and mission handlers of the endpoint."""
+
+    config: EndpointConfig
+    stats: EndpointStats
+    params: ParamTable
+    _mav: MavMessage
+    _t_sim_s: float
+
+    def emit(self, msg: MavMessage | None, out: Frames) -> None:  # pragma: no cover
+        """Encode ``msg`` onto ``out`` (implemented by the endpoint)."""
+        raise NotImplementedError
+
+    def own_text(
+        self, severity: Severity, text: str, t_wall_s: float, out: Frames
+    ) -> None:  # pragma: no cover
+        """A rate-limited STATUSTEXT (implemented by the endpoint)."""
+        raise NotImplementedError
+
+    def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
+        c = self.config
+        ok = target_system in (0, c.system_id) and (
+            target_component is None or target_component in (0, c.component_id)
+        )
+        if not ok:
+            self.stats.not_for_us += 1
+        return ok
+
+    # ---------------------------------------------------------------- parameters
+    def _param_value_msg(self, name: str) -> MavMessage:
+        spec = self.params.specs[name]
+        return self._mav.param_value_encode(
+            name.encode("ascii"), spec.read(self.params), spec.param_type,
+            len(self.params.names), self.params.index(name),
+        )
+
+    def _on_param_request_list(
+        self, m: mavlink.MAVLink_param_request_list_message, _t: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            for name in self.params.names:
+                self.emit(self._param_value_msg(name), out)
+
+    def _on_param_request_read(
+        self, m: mavlink.MAVLink_param_request_read_message, _t: float, out: Frames
+    ) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        index = int(m.param_index)
+        names = self.params.names
+        if index >= len(names):
+            return
+        name = names[index] if index >= 0 else param_id(m.param_id)
+        if name not in self.params.specs:
+            logger.debug("PARAM_REQUEST_READ of unknown %r", name)
+            return
+        self.emit(self._param_value_msg(name), out)
+
+    def _on_param_set(
+        self, m: mavlink.MAVLink_param_set_message, t_wall_s: float, out: Frames
+    ) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        name = param_id(m.param_id)
+        if name not in self.params.specs:
+            self.own_text(Severity.WARNING, f"unknown param {name}", t_wall_s, out)
+            return
+        value = float(m.param_value)
+        if not math.isfinite(value):
+            raise InvalidFieldError(f"{name} = {value}")
+        try:
+            self.params.set(name, value)
+        except (ValueError, KeyError) as exc:
+            logger.warning("PARAM_SET %s = %s refused: %s", name, value, exc)
+            self.own_text(Severity.WARNING, f"param {name} refused", t_wall_s, out)
+        else:
+            logger.info("param %s set to %s", name, value)
+        self.emit(self._param_value_msg(name), out)
+
+    # ---------------------------------------------------------------- TIMESYNC, FTP
+    def _on_timesync(self, m: mavlink.MAVLink_timesync_message, _t: float, out: Frames) -> None:
+        if m.tc1 != 0:
+            return  # a reply to someone else's request
+        self.emit(self._mav.timesync_encode(round(self._t_sim_s * 1e9), m.ts1), out)
+
+    def _on_ftp(
+        self, m: mavlink.MAVLink_file_transfer_protocol_message, _t: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.emit(self._mav.file_transfer_protocol_encode(
+                0, m.get_srcSystem(), m.get_srcComponent(), ftp_nak_payload(bytes(m.payload))
+            ), out)
+
+    # ---------------------------------------------------------------- missions (none)
+    def _on_mission_request_list(
+        self, m: mavlink.MAVLink_mission_request_list_message, _t: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.emit(self._mav.mission_count_encode(
+                m.get_srcSystem(), m.get_srcComponent(), 0, m.mission_type
+            ), out)
+
+    def _on_mission_count(
+        self, m: mavlink.MAVLink_mission_count_message, _t: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            accepted = m.count == 0
+            self._mission_ack(m, mavlink.MAV_MISSION_ACCEPTED if accepted
+                              else mavlink.MAV_MISSION_UNSUPPORTED, out)
+
+    def _on_mission_clear_all(
+        self, m: mavlink.MAVLink_mission_clear_all_message, _t: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self._mission_ack(m, mavlink.MAV_MISSION_ACCEPTED, out)
+
+    def _mission_ack(self, m: MavMessage, result: int, out: Frames) -> None:
+        self.emit(self._mav.mission_ack_encode(
+            m.get_srcSystem(), m.get_srcComponent(), result, m.mission_type
+        ), out)

@@ -1,0 +1,276 @@
+"""The MAVLink profile canopy speaks: PX4 modes, the ArduCopter table, masks, commands, crash.
+
+One home for every number of the ground↔vehicle link that is not a plain pymavlink field
+(``reference/mavlink.md`` §0: HEARTBEAT autopilot 12, PX4 custom modes). The vehicle's
+endpoint (:mod:`onboard.mavlink`), the ground station's client and gateway and the flight
+recorder import the names from here; none of them writes a mode, mask or command number.
+
+- **Custom mode** (HEARTBEAT, SET_MODE): ``custom_mode = main << 16 | sub << 24``
+  (:func:`encode_px4_custom_mode` / :func:`decode_px4_custom_mode`, a :class:`Px4Mode` pair).
+- **DO_SET_MODE** (176) params 1–3 in the PX4 or the ArduCopter encoding
+  (:func:`decode_do_set_mode`, :data:`ARDUCOPTER_AS_PX4`), normalised to the PX4 modes the
+  vehicle offers (:data:`SUPPORTED_PX4_MODES`).
+- **Offboard setpoints**: the ``type_mask`` values and frames accepted.
+- **Commands**: :class:`MavCmd` (the ``MAV_CMD`` ids the project uses, pymavlink's numbers),
+  :class:`MavResult`, :class:`LandedState`, :data:`FORCE_MAGIC`.
+- **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header.
+- **Crash signal**: a crash is reported in HEARTBEAT ``system_status`` as
+  ``MAV_STATE_EMERGENCY`` (:data:`MAV_STATE_CRASHED`), latched from the collision until the
+  next arming (:func:`heartbeat_system_status`); the ground station tests it with
+  :func:`is_crash_status`. The STATUSTEXT the vehicle also sends ("crash: ...") is for people:
+  no program reads meaning into STATUSTEXT wording. HEARTBEAT is the message every client
+  already parses, is sent at once on the disarm the crash causes and then at 1 Hz, so a lost
+  frame does not lose the crash.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from enum import IntEnum
+from typing import NamedTuple
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink
+
+# ----------------------------------------------------------------------------- identities
+
+MAV_TYPE_QUADROTOR: int = mavlink.MAV_TYPE_QUADROTOR
+MAV_TYPE_GCS: int = mavlink.MAV_TYPE_GCS
+MAV_AUTOPILOT_PX4: int = mavlink.MAV_AUTOPILOT_PX4
+
+MAVLINK2_MAGIC: int = mavlink.PROTOCOL_MARKER_V2
+MAVLINK1_MAGIC: int = mavlink.PROTOCOL_MARKER_V1
+
+
+def frame_msg_id(frame: bytes) -> int | None:
+    """The message id in a MAVLink 2 (or 1) frame header, None if it is not one (too short)."""
+    if len(frame) >= 10 and frame[0] == MAVLINK2_MAGIC:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if len(frame) >= 6 and frame[0] == MAVLINK1_MAGIC:
+        return frame[5]
+    return None
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+class MavCmd(IntEnum):
+    """The ``MAV_CMD`` ids canopy sends or answers (values are pymavlink's)."""
+
+    NAV_RETURN_TO_LAUNCH = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+    NAV_LAND = mavlink.MAV_CMD_NAV_LAND
+    NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
+    DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+    MISSION_START = mavlink.MAV_CMD_MISSION_START
+    COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    GET_HOME_POSITION = mavlink.MAV_CMD_GET_HOME_POSITION
+    GET_MESSAGE_INTERVAL = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+    SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
+    REQUEST_AUTOPILOT_CAPABILITIES = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+
+
+class MavResult(IntEnum):
+    """MAVLink ``MAV_RESULT`` (the COMMAND_ACK result)."""
+
+    ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+    TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    DENIED = mavlink.MAV_RESULT_DENIED
+    UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+    FAILED = mavlink.MAV_RESULT_FAILED
+    IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+    CANCELLED = 6  # MAV_RESULT_CANCELLED (newer than this pymavlink)
+
+
+class LandedState(IntEnum):
+    """MAVLink ``MAV_LANDED_STATE`` (EXTENDED_SYS_STATE)."""
+
+    UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED
+    ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+    IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+    TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
+    LANDING = mavlink.MAV_LANDED_STATE_LANDING
+
+
+FORCE_MAGIC = 21196
+"""``COMPONENT_ARM_DISARM`` param2 that forces arming past checks / disarming in flight."""
+
+# ----------------------------------------------------------------------------- setpoints
+
+TYPE_MASK_POSITION_YAW = 2552
+"""Ignore velocity, acceleration and yaw rate: position + yaw (MAVSDK ``set_position_ned``)."""
+TYPE_MASK_POSITION = 3576
+"""Ignore velocity, acceleration, yaw and yaw rate: position only (MAVProxy ``position``)."""
+SETPOINT_TYPE_MASKS = (TYPE_MASK_POSITION_YAW, TYPE_MASK_POSITION)
+
+MAV_FRAME_LOCAL_NED: int = mavlink.MAV_FRAME_LOCAL_NED
+MAV_FRAME_BODY_NED: int = mavlink.MAV_FRAME_BODY_NED
+SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED)
+GLOBAL_AMSL_FRAMES: tuple[int, ...] = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+GLOBAL_RELATIVE_FRAMES: tuple[int, ...] = (
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
+
+# ----------------------------------------------------------------------------- modes
+
+
+class Px4Main(IntEnum):
+    """PX4 custom main modes."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class Px4AutoSub(IntEnum):
+    """PX4 AUTO sub modes."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+class ArduCopterMode(IntEnum):
+    """ArduCopter custom mode numbers (the ones canopy maps)."""
+
+    STABILIZE = 0
+    ALT_HOLD = 2
+    AUTO = 3
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    POSHOLD = 16
+
+
+class Px4Mode(NamedTuple):
+    """A PX4 (main, sub) custom mode."""
+
+    main: int
+    sub: int = 0
+
+
+PX4_AUTO_TAKEOFF = Px4Mode(Px4Main.AUTO, Px4AutoSub.TAKEOFF)
+PX4_AUTO_LOITER = Px4Mode(Px4Main.AUTO, Px4AutoSub.LOITER)
+PX4_AUTO_RTL = Px4Mode(Px4Main.AUTO, Px4AutoSub.RTL)
+PX4_AUTO_LAND = Px4Mode(Px4Main.AUTO, Px4AutoSub.LAND)
+PX4_OFFBOARD = Px4Mode(Px4Main.OFFBOARD, 0)
+SUPPORTED_PX4_MODES = (PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND, PX4_OFFBOARD)
+"""The PX4 modes the vehicle offers (HOLD is AUTO.LOITER)."""
+
+ARDUCOPTER_AS_PX4: dict[int, Px4Mode] = {
+    ArduCopterMode.ALT_HOLD: PX4_AUTO_LOITER,
+    ArduCopterMode.GUIDED: PX4_OFFBOARD,
+    ArduCopterMode.LOITER: PX4_AUTO_LOITER,
+    ArduCopterMode.RTL: PX4_AUTO_RTL,
+    ArduCopterMode.LAND: PX4_AUTO_LAND,
+    ArduCopterMode.POSHOLD: PX4_AUTO_LOITER,
+}
+"""ArduCopter custom modes understood, as the PX4 mode the vehicle flies for each."""
+
+
+def encode_px4_custom_mode(mode: Px4Mode) -> int:
+    """HEARTBEAT / SET_MODE ``custom_mode`` of a PX4 mode: ``main<<16 | sub<<24``."""
+    return (int(mode.main) << 16) | (int(mode.sub) << 24)
+
+
+def decode_px4_custom_mode(custom_mode: int) -> Px4Mode:
+    """The PX4 (main, sub) pair of a 32-bit ``custom_mode`` (no check of what it means)."""
+    return Px4Mode((int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF)
+
+
+def supported_px4_mode(mode: Px4Mode) -> Px4Mode | None:
+    """The offered mode a requested PX4 mode asks for, None if the vehicle does not offer one.
+
+    OFFBOARD ignores the sub mode; POSCTL and ALTCTL become AUTO.LOITER (the closest the
+    vehicle offers: hold position).
+    """
+    if mode.main == Px4Main.OFFBOARD:
+        return PX4_OFFBOARD
+    if mode.main in (Px4Main.POSCTL, Px4Main.ALTCTL):
+        return PX4_AUTO_LOITER
+    normal = Px4Mode(int(mode.main), int(mode.sub))
+    return normal if normal in SUPPORTED_PX4_MODES else None
+
+
+def decode_do_set_mode(
+    base_mode: float, custom_main: float, custom_sub: float, *, profile: str = "px4"
+) -> Px4Mode | None:
+    """Decode ``MAV_CMD_DO_SET_MODE`` params 1–3 in the PX4 or the ArduCopter encoding.
+
+    The two encodings share numbers (4 is PX4 AUTO and ArduCopter GUIDED, 6 is PX4 OFFBOARD
+    and ArduCopter RTL), so the claimed ``profile`` decides first: with ``"px4"`` a valid PX4
+    (main, sub) pair wins and ArduCopter-only numbers (5 LOITER, 9 LAND, 16 POSHOLD, 2
+    ALT_HOLD) are still understood; with ``"ardupilot"`` the ArduCopter table is used.
+    MAVSDK sends offboard as (129, 6, 0) and hold as (129, 4, 3) under PX4, GUIDED (1, 4, 0)
+    under ArduPilot.
+
+    Args:
+        base_mode: param1, ``MAV_MODE_FLAG`` bits; must include CUSTOM_MODE_ENABLED (1).
+        custom_main: param2, the custom (main) mode number.
+        custom_sub: param3, the PX4 sub mode (ignored by ArduCopter).
+        profile: ``"px4"`` or ``"ardupilot"``: which stack the vehicle claims to be.
+
+    Returns:
+        The offered PX4 mode requested, or None if the vehicle offers none (or malformed).
+    """
+    values = (base_mode, custom_main, custom_sub)
+    if not all(math.isfinite(v) for v in values):
+        return None
+    if any(v != int(v) or v < 0 for v in values):
+        return None
+    base, main, sub = (int(v) for v in values)
+    if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    if profile == "ardupilot":
+        return ARDUCOPTER_AS_PX4.get(main)
+    if profile != "px4":
+        raise ValueError(f"profile must be 'px4' or 'ardupilot', got {profile!r}")
+    if main in (Px4Main.AUTO, Px4Main.OFFBOARD, Px4Main.POSCTL):
+        return supported_px4_mode(Px4Mode(main, sub))
+    return ARDUCOPTER_AS_PX4.get(main)
+
+
+# ----------------------------------------------------------------------------- heartbeat
+
+HEARTBEAT_BASE_MODE: int = (
+    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+"""HEARTBEAT ``base_mode`` while disarmed: custom-mode, auto, guided, stabilize (29)."""
+
+MAV_STATE_CRASHED: int = mavlink.MAV_STATE_EMERGENCY
+"""HEARTBEAT ``system_status`` from a crash until the next arming (the typed crash signal)."""
+
+
+def heartbeat_base_mode(armed: bool) -> int:
+    """HEARTBEAT ``base_mode``: :data:`HEARTBEAT_BASE_MODE`, + SAFETY_ARMED (128) when armed."""
+    return HEARTBEAT_BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+
+
+def heartbeat_system_status(armed: bool, crashed: bool) -> int:
+    """HEARTBEAT ``system_status``: EMERGENCY after a crash, else ACTIVE armed, STANDBY not."""
+    if crashed:
+        return MAV_STATE_CRASHED
+    return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+
+
+def is_crash_status(system_status: int) -> bool:
+    """True if a HEARTBEAT ``system_status`` reports a crash (:data:`MAV_STATE_CRASHED`)."""
+    return int(system_status) == MAV_STATE_CRASHED
+
+
+def is_armed(base_mode: int) -> bool:
+    """True if a HEARTBEAT ``base_mode`` has the SAFETY_ARMED flag."""
+    return bool(int(base_mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
