@@ -44,7 +44,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from protocol.codec import decode_motor_command, decode_vehicle_state
 from protocol.errors import ProtocolError
-from protocol.frames import yaw_ned_to_enu_rad
+from protocol.frames import ned_to_enu, yaw_ned_to_enu_rad
 from protocol.keys import Keys
 from protocol.process import (
     add_common_arguments,
@@ -54,6 +54,7 @@ from protocol.process import (
     setup_logging,
     zenoh_config_from_args,
 )
+from protocol.px4 import decode_px4_custom_mode, is_armed
 from protocol.session import open_session
 
 logger = logging.getLogger(__name__)
@@ -119,9 +120,10 @@ class FlightRecorder:
     def _on_up(self, payload: bytes) -> None:
         for msg in self._parser_up.parse_buffer(payload) or []:
             if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                x, y, z = (float(v) for v in ned_to_enu((msg.x, msg.y, msg.z)))
                 self._rows["setpoints"].append({
-                    "t_sim_s": msg.time_boot_ms / 1000.0, "x_m": msg.y, "y_m": msg.x,
-                    "z_m": -msg.z, "yaw_rad": float(yaw_ned_to_enu_rad(msg.yaw)),
+                    "t_sim_s": msg.time_boot_ms / 1000.0, "x_m": x, "y_m": y,
+                    "z_m": z, "yaw_rad": float(yaw_ned_to_enu_rad(msg.yaw)),
                     "type_mask": msg.type_mask, "frame": msg.coordinate_frame})
 
     def _on_down(self, payload: bytes) -> None:
@@ -132,10 +134,10 @@ class FlightRecorder:
                 text = raw if isinstance(raw, str) else raw.decode("utf-8", "replace")
                 self._event("statustext", text.rstrip("\0"))
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                armed = is_armed(msg.base_mode)
                 if msg.custom_mode != self._mode:
                     self._mode = msg.custom_mode
-                    main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+                    main, sub = decode_px4_custom_mode(msg.custom_mode)
                     self._event("mode", f"px4 main {main} sub {sub}")
                 if armed != self._armed:
                     self._armed = armed

@@ -11,7 +11,13 @@ then asks for OFFBOARD) → ``following`` (the reference of :mod:`ground_station
 indexed by the sim time read from telemetry; a setpoint for every new telemetry sample and
 at least every 50 ms of wall time) → ``landing`` → ``completed``. ``abort`` → hold, then land
 → ``aborted``. Failures (``failed``) say why: arming refused, the vehicle disarmed or
-crashed in the air, the link never came.
+crashed in the air (the typed crash signal of :mod:`protocol.px4` in its HEARTBEAT, never the
+wording of a STATUSTEXT), the link never came.
+
+Trust radius: when the vehicle links, the executor reads its ``OFB_TRUST_RAD``
+(PARAM_REQUEST_READ, asked again when offboard starts if unanswered) and keeps the follower's
+carrot :data:`protocol.setpoints.GROUND_TRUST_MARGIN_M` inside it; if no answer has come when
+the reference starts, the follower keeps the protocol default (2.0 m against 2.5 m).
 
 Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
 reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
@@ -29,6 +35,8 @@ from typing import Any
 from ground_station.plan import ARRIVAL_SUFFIX, MissionPlan, build_segments
 from ground_station.reference import ReferenceFollower, ReferenceSample
 from ground_station.vehicle_client import VehicleClient
+from protocol.px4 import MavCmd, MavResult
+from protocol.setpoints import TRUST_RADIUS_PARAM, ground_trust_radius_m
 
 logger = logging.getLogger(__name__)
 
@@ -108,6 +116,7 @@ class MissionExecutor:
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
         self._settled_since: float | None = None
+        self._trust_radius_settled = False
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: bytes, wall_s: float) -> None:
@@ -173,8 +182,7 @@ class MissionExecutor:
             self._event("telemetry lost: pausing (vehicle holds)" if prog.paused
                         else "telemetry back: resuming")
         prog.t_sim_s = tel.t_sim_s
-        crashed = any("crash" in t.lower() for t in tel.status_texts)
-        if crashed and prog.phase not in ("waiting", "arming"):
+        if tel.crashed and prog.phase not in ("waiting", "arming"):
             self._fail("the vehicle reported a crash")
             return out
         if prog.paused:
@@ -201,7 +209,22 @@ class MissionExecutor:
         self._event("vehicle linked; arming")
         self.progress.phase = "arming"
         self._last_command_wall = None
-        return [self.client.param_set("MIS_TAKEOFF_ALT", self.plan.takeoff_alt_m)]
+        return [self.client.param_set("MIS_TAKEOFF_ALT", self.plan.takeoff_alt_m),
+                self.client.param_request_read(TRUST_RADIUS_PARAM)]
+
+    def _settle_trust_radius(self) -> None:
+        """Fix the follower's trust radius once, from the vehicle's answer or the default."""
+        if self._trust_radius_settled:
+            return
+        self._trust_radius_settled = True
+        vehicle_m = self.client.telemetry.params.get(TRUST_RADIUS_PARAM)
+        if vehicle_m is None or not vehicle_m > 0.0:
+            self._event(f"no {TRUST_RADIUS_PARAM} from the vehicle; trust radius "
+                        f"{self.follower.trust_radius_m:.2f} m (default)")
+            return
+        self.follower.trust_radius_m = ground_trust_radius_m(vehicle_m)
+        self._event(f"vehicle {TRUST_RADIUS_PARAM} {vehicle_m:.2f} m; trust radius "
+                    f"{self.follower.trust_radius_m:.2f} m")
 
     def _phase_arming(self, wall_s: float) -> list[bytes]:
         tel = self.client.telemetry
@@ -210,8 +233,8 @@ class MissionExecutor:
             self.progress.phase = "taking_off"
             self._last_command_wall = wall_s
             return [self.client.takeoff()]
-        ack = self.client.acks.get(400)
-        if ack is not None and ack != 0:
+        ack = self.client.acks.get(MavCmd.COMPONENT_ARM_DISARM)
+        if ack is not None and ack != MavResult.ACCEPTED:
             texts = "; ".join(tel.status_texts[-2:])
             self._fail(f"arming refused (MAV_RESULT {ack}){': ' + texts if texts else ''}")
             return []
@@ -238,9 +261,12 @@ class MissionExecutor:
             self.progress.phase = "starting_offboard"
             self._offboard_stream_from = tel.t_sim_s
             self._last_command_wall = None
-            return [self._setpoint(self._first_sample(), wall_s)]
-        ack = self.client.acks.get(22)
-        if ack is not None and ack != 0:
+            out = [self._setpoint(self._first_sample(), wall_s)]
+            if TRUST_RADIUS_PARAM not in tel.params:
+                out.append(self.client.param_request_read(TRUST_RADIUS_PARAM))
+            return out
+        ack = self.client.acks.get(MavCmd.NAV_TAKEOFF)
+        if ack is not None and ack != MavResult.ACCEPTED:
             self._fail(f"take-off refused (MAV_RESULT {ack})")
             return []
         if ack is None and self._retry_due(wall_s):
@@ -259,6 +285,7 @@ class MissionExecutor:
         out = self._stream(self._first_sample(), wall_s)
         if tel.in_offboard:
             self._event("offboard: following the reference")
+            self._settle_trust_radius()
             self.progress.phase = "following"
             return out
         if not tel.armed:
@@ -329,7 +356,7 @@ class MissionExecutor:
             self.progress.phase = "aborted" if aborted else "completed"
             self._event("landed and disarmed")
             return []
-        if self.client.acks.get(21) is None and self._retry_due(wall_s):
+        if self.client.acks.get(MavCmd.NAV_LAND) is None and self._retry_due(wall_s):
             return [self.client.land()]
         return []
 

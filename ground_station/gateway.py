@@ -24,41 +24,34 @@ import time
 from dataclasses import dataclass
 
 import zenoh
+from pymavlink.dialects.v20 import common as mavlink
 
 from protocol.keys import Keys
+from protocol.px4 import MAVLINK1_MAGIC, MAVLINK2_MAGIC, frame_msg_id
 
 logger = logging.getLogger(__name__)
 
-MAVLINK2_MAGIC = 0xFD
-MAVLINK1_MAGIC = 0xFE
-_SIGNED_FLAG = 0x01
+_SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
 _SIGNATURE_LEN = 13
 
 # Messages a GCS must see every copy of (never rate-limited on the GCS link).
-EVENT_MESSAGE_IDS = frozenset({
-    0,    # HEARTBEAT (1 Hz anyway)
-    1,    # SYS_STATUS (1 Hz)
-    22,   # PARAM_VALUE
-    39, 40, 44, 47, 51, 73,  # MISSION_ITEM, MISSION_REQUEST, MISSION_COUNT, MISSION_ACK, ...
-    77,   # COMMAND_ACK
-    110,  # FILE_TRANSFER_PROTOCOL
-    111,  # TIMESYNC
-    148,  # AUTOPILOT_VERSION
-    242,  # HOME_POSITION
-    244,  # MESSAGE_INTERVAL
-    245,  # EXTENDED_SYS_STATE
-    253,  # STATUSTEXT
-    300,  # PROTOCOL_VERSION
-})
-
-
-def frame_message_id(frame: bytes) -> int | None:
-    """The message id in a MAVLink 1 or 2 frame header, or None if it is not one."""
-    if len(frame) >= 10 and frame[0] == MAVLINK2_MAGIC:
-        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
-    if len(frame) >= 6 and frame[0] == MAVLINK1_MAGIC:
-        return frame[5]
-    return None
+EVENT_MESSAGE_IDS = frozenset(
+    getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+        "HEARTBEAT",  # 1 Hz anyway
+        "SYS_STATUS",  # 1 Hz
+        "PARAM_VALUE",
+        "MISSION_ITEM", "MISSION_REQUEST", "MISSION_COUNT", "MISSION_ACK",
+        "MISSION_REQUEST_INT", "MISSION_ITEM_INT",
+        "COMMAND_ACK",
+        "FILE_TRANSFER_PROTOCOL",
+        "TIMESYNC",
+        "AUTOPILOT_VERSION",
+        "HOME_POSITION",
+        "MESSAGE_INTERVAL",
+        "EXTENDED_SYS_STATE",
+        "STATUSTEXT",
+    )
+) | {300}  # PROTOCOL_VERSION (not in this pymavlink's common dialect)
 
 
 def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
@@ -169,7 +162,7 @@ class MavlinkUdpGateway:
 
     def _on_down(self, sample: zenoh.Sample) -> None:
         frame = sample.payload.to_bytes()
-        msgid = frame_message_id(frame)
+        msgid = frame_msg_id(frame)
         now = time.monotonic()
         with self._lock:
             for link in self._links:

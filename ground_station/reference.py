@@ -35,14 +35,17 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from protocol.setpoints import ground_trust_radius_m
+
 logger = logging.getLogger(__name__)
 
 #: Default cruise speed along planned legs, m/s (issue 5).
 DEFAULT_CRUISE_M_S = 0.5
 #: Default yaw-rate limit, rad/s (45°/s, issue 5).
 DEFAULT_YAW_RATE_RAD_S = math.radians(45.0)
-#: Default carrot lead bound, m (the policy was trained within 2 m; the hard limit is 3 m).
-DEFAULT_TRUST_RADIUS_M = 2.0
+#: Default carrot lead bound, m: the margin inside the vehicle's default trust radius
+#: (``protocol.setpoints``; the executor uses the vehicle's own ``OFB_TRUST_RAD`` when it answers).
+DEFAULT_TRUST_RADIUS_M = ground_trust_radius_m()
 #: The default "hold" release rule's tolerances.
 HOLD_POS_TOL_M = 0.1
 HOLD_YAW_TOL_RAD = math.radians(5.0)

@@ -1,9 +1,10 @@
 """The ground side's MAVLink client core: what MAVSDK does for an offboard app, as pure code.
 
 It turns telemetry frames from the vehicle into a :class:`Telemetry` snapshot (ENU, sim time)
-and builds the command and setpoint frames a mission needs: GCS heartbeat, parameter set,
-arm/disarm, take-off, land, PX4-encoded mode changes (OFFBOARD, HOLD) and
-SET_POSITION_TARGET_LOCAL_NED with type_mask 2552 (position + yaw) in LOCAL_NED. No sockets,
+and builds the command and setpoint frames a mission needs: GCS heartbeat, parameter set and
+read, arm/disarm, take-off, land, PX4-encoded mode changes (OFFBOARD, HOLD) and
+SET_POSITION_TARGET_LOCAL_NED, position + yaw, in LOCAL_NED. Every number of the profile
+(modes, masks, commands, the crash signal) comes from :mod:`protocol.px4`. No sockets,
 no Zenoh, no clocks: the caller passes wall time in where a timeout needs it and sends the
 frames it gets back.
 
@@ -24,19 +25,27 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2
 
 from protocol.frames import (
+    enu_to_ned,
     ned_to_enu,
     yaw_enu_to_ned_rad,
     yaw_ned_to_enu_rad,
 )
+from protocol.px4 import (
+    MAV_FRAME_LOCAL_NED,
+    PX4_AUTO_LOITER,
+    PX4_OFFBOARD,
+    TYPE_MASK_POSITION_YAW,
+    MavCmd,
+    Px4Main,
+    Px4Mode,
+    decode_px4_custom_mode,
+    is_armed,
+    is_crash_status,
+    param_id_str,
+)
 
 logger = logging.getLogger(__name__)
 
-TYPE_MASK_POSITION_YAW = 2552
-PX4_MAIN_MODE_AUTO = 4
-PX4_MAIN_MODE_OFFBOARD = 6
-PX4_SUB_MODE_AUTO_TAKEOFF = 2
-PX4_SUB_MODE_AUTO_LOITER = 3
-PX4_SUB_MODE_AUTO_LAND = 6
 _BASE_MODE_CUSTOM = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
@@ -51,10 +60,13 @@ class Telemetry:
         yaw_enu_rad: Yaw, rad (from ATTITUDE / ATTITUDE_QUATERNION).
         armed: From HEARTBEAT base_mode.
         px4_main_mode / px4_sub_mode: From HEARTBEAT custom_mode (PX4 encoding).
+        crashed: The vehicle reports a crash (HEARTBEAT ``system_status``, the typed signal of
+            :func:`protocol.px4.is_crash_status`; cleared when it is armed again).
         landed_state: EXTENDED_SYS_STATE landed_state (MAV_LANDED_STATE).
         last_heartbeat_wall_s: Wall time of the last vehicle heartbeat, s.
         last_rx_wall_s: Wall time of the last frame from the vehicle, s.
-        status_texts: STATUSTEXT strings received (newest last).
+        status_texts: STATUSTEXT strings received (newest last), for people.
+        params: PARAM_VALUEs received, id → value.
     """
 
     t_sim_s: float = 0.0
@@ -64,15 +76,17 @@ class Telemetry:
     armed: bool = False
     px4_main_mode: int = 0
     px4_sub_mode: int = 0
+    crashed: bool = False
     landed_state: int = mavlink2.MAV_LANDED_STATE_UNDEFINED
     last_heartbeat_wall_s: float | None = None
     last_rx_wall_s: float | None = None
     status_texts: list[str] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)
 
     @property
     def in_offboard(self) -> bool:
         """True while the vehicle reports OFFBOARD."""
-        return self.px4_main_mode == PX4_MAIN_MODE_OFFBOARD
+        return self.px4_main_mode == Px4Main.OFFBOARD
 
 
 class VehicleClient:
@@ -114,9 +128,9 @@ class VehicleClient:
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target_component:
             tel.last_heartbeat_wall_s = wall_s
-            tel.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-            tel.px4_main_mode = (msg.custom_mode >> 16) & 0xFF
-            tel.px4_sub_mode = (msg.custom_mode >> 24) & 0xFF
+            tel.armed = is_armed(msg.base_mode)
+            tel.px4_main_mode, tel.px4_sub_mode = decode_px4_custom_mode(msg.custom_mode)
+            tel.crashed = is_crash_status(msg.system_status)
         elif kind == "LOCAL_POSITION_NED":
             tel.t_sim_s = msg.time_boot_ms / 1000.0
             pos = ned_to_enu((msg.x, msg.y, msg.z))
@@ -130,6 +144,8 @@ class VehicleClient:
             tel.landed_state = msg.landed_state
         elif kind == "COMMAND_ACK":
             self.acks[msg.command] = msg.result
+        elif kind == "PARAM_VALUE":
+            tel.params[param_id_str(msg.param_id)] = float(msg.param_value)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\0"))
@@ -154,34 +170,34 @@ class VehicleClient:
 
     def arm(self) -> bytes:
         """MAV_CMD_COMPONENT_ARM_DISARM(1)."""
-        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        return self.command_long(MavCmd.COMPONENT_ARM_DISARM, 1.0)
 
     def disarm(self) -> bytes:
         """MAV_CMD_COMPONENT_ARM_DISARM(0)."""
-        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        return self.command_long(MavCmd.COMPONENT_ARM_DISARM, 0.0)
 
     def takeoff(self) -> bytes:
         """MAV_CMD_NAV_TAKEOFF with NaN altitude: climb to MIS_TAKEOFF_ALT (as MAVSDK does)."""
         nan = math.nan
-        return self.command_long(mavlink2.MAV_CMD_NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
+        return self.command_long(MavCmd.NAV_TAKEOFF, nan, nan, nan, nan, nan, nan, nan)
 
     def land(self) -> bytes:
         """MAV_CMD_NAV_LAND here."""
         nan = math.nan
-        return self.command_long(mavlink2.MAV_CMD_NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
+        return self.command_long(MavCmd.NAV_LAND, nan, nan, nan, nan, nan, nan, nan)
 
-    def set_mode(self, main_mode: int, sub_mode: int = 0) -> bytes:
+    def set_mode(self, mode: Px4Mode) -> bytes:
         """MAV_CMD_DO_SET_MODE in the PX4 encoding (base_mode with CUSTOM_MODE_ENABLED)."""
-        return self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, float(_BASE_MODE_CUSTOM),
-                                 float(main_mode), float(sub_mode))
+        return self.command_long(MavCmd.DO_SET_MODE, float(_BASE_MODE_CUSTOM),
+                                 float(mode.main), float(mode.sub))
 
     def set_mode_offboard(self) -> bytes:
         """Switch to OFFBOARD (needs a setpoint stream first)."""
-        return self.set_mode(PX4_MAIN_MODE_OFFBOARD)
+        return self.set_mode(PX4_OFFBOARD)
 
     def set_mode_hold(self) -> bytes:
         """Switch to AUTO.LOITER (hold position)."""
-        return self.set_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
+        return self.set_mode(PX4_AUTO_LOITER)
 
     def param_set(self, name: str, value: float) -> bytes:
         """PARAM_SET of a REAL32 parameter."""
@@ -189,11 +205,17 @@ class VehicleClient:
             self.target_system, self.target_component, name.encode(), float(value),
             mavlink2.MAV_PARAM_TYPE_REAL32))
 
+    def param_request_read(self, name: str) -> bytes:
+        """PARAM_REQUEST_READ of one parameter by id (the answer lands in ``telemetry.params``)."""
+        return self._pack(self._mav.param_request_read_encode(
+            self.target_system, self.target_component, name.encode(), -1))
+
     def setpoint(self, pos_world_m: tuple[float, float, float], yaw_enu_rad: float,
                  t_sim_s: float) -> bytes:
-        """SET_POSITION_TARGET_LOCAL_NED, position + yaw (type_mask 2552), frame LOCAL_NED."""
-        x, y, z = pos_world_m
+        """SET_POSITION_TARGET_LOCAL_NED, position + yaw, frame LOCAL_NED."""
+        n, e, d = (float(v) for v in enu_to_ned(pos_world_m))
         return self._pack(self._mav.set_position_target_local_ned_encode(
             int(t_sim_s * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
-            mavlink2.MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
-            y, x, -z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_enu_to_ned_rad(yaw_enu_rad)), 0.0))
+            MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
+            n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(yaw_enu_to_ned_rad(yaw_enu_rad)), 0.0))
+

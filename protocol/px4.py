@@ -13,7 +13,8 @@ recorder import the names from here; none of them writes a mode, mask or command
 - **Offboard setpoints**: the ``type_mask`` values and frames accepted.
 - **Commands**: :class:`MavCmd` (the ``MAV_CMD`` ids the project uses, pymavlink's numbers),
   :class:`MavResult`, :class:`LandedState`, :data:`FORCE_MAGIC`.
-- **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header.
+- **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header;
+  :func:`param_id_str` decodes a PARAM_* ``param_id``.
 - **Crash signal**: a crash is reported in HEARTBEAT ``system_status`` as
   ``MAV_STATE_EMERGENCY`` (:data:`MAV_STATE_CRASHED`), latched from the collision until the
   next arming (:func:`heartbeat_system_status`); the ground station tests it with
@@ -51,6 +52,12 @@ def frame_msg_id(frame: bytes) -> int | None:
     if len(frame) >= 6 and frame[0] == MAVLINK1_MAGIC:
         return frame[5]
     return None
+
+
+def param_id_str(raw: object) -> str:
+    """A PARAM_* ``param_id`` (char[16], NUL-padded, bytes or str) as a str."""
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
+    return text.split("\x00", 1)[0]
 
 
 # ----------------------------------------------------------------------------- commands

@@ -24,6 +24,7 @@ from onboard.mavlink.commands import MavMessage
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError
+from protocol.px4 import param_id_str
 
 logger = logging.getLogger(__name__)
 
@@ -32,13 +33,6 @@ _FTP_ERR_UNKNOWN_COMMAND = 7
 _FTP_ERR_FILE_NOT_FOUND = 10
 _FTP_OPEN_LIKE = (3, 4, 5, 6, 10, 11, 12, 13, 14, 15)  # list, open, read, create, ...
 _FTP_PAYLOAD_LEN = 251
-
-
-def param_id(raw: object) -> str:
-    """A PARAM_* ``param_id`` (char[16], NUL-padded) as a str."""
-    if isinstance(raw, bytes | bytearray):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0]
 
 
 def ftp_nak_payload(request_payload: bytes) -> list[int]:
@@ -108,7 +102,7 @@ class ServicesMixin:
         names = self.params.names
         if index >= len(names):
             return
-        name = names[index] if index >= 0 else param_id(m.param_id)
+        name = names[index] if index >= 0 else param_id_str(m.param_id)
         if name not in self.params.specs:
             logger.debug("PARAM_REQUEST_READ of unknown %r", name)
             return
@@ -119,7 +113,7 @@ class ServicesMixin:
     ) -> None:
         if not self._for_us(m.target_system, m.target_component):
             return
-        name = param_id(m.param_id)
+        name = param_id_str(m.param_id)
         if name not in self.params.specs:
             self.own_text(Severity.WARNING, f"unknown param {name}", t_wall_s, out)
             return

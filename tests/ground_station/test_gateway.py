@@ -14,10 +14,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ground_station.gateway import (
     GatewayConfig,
     MavlinkUdpGateway,
-    frame_message_id,
     split_frames,
 )
 from protocol.keys import Keys
+from protocol.px4 import frame_msg_id
 from protocol.session import ZenohConfig, open_session
 
 
@@ -42,8 +42,8 @@ def test_that_frames_are_split_and_their_ids_read() -> None:
     frames, dropped = split_frames(b"\x01\x02" + hb + att + att[:5])
     assert frames == [hb, att]
     assert dropped == 2 + 5
-    assert [frame_message_id(f) for f in frames] == [0, 30]
-    assert frame_message_id(b"junk") is None
+    assert [frame_msg_id(f) for f in frames] == [0, 30]
+    assert frame_msg_id(b"junk") is None
 
 
 def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
@@ -82,7 +82,7 @@ def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
                                   1, 0, 0, 0, 0, 0, 0)
         sample = up.recv()
         frame = sample.payload.to_bytes()
-        assert frame_message_id(frame) == 76  # COMMAND_LONG
+        assert frame_msg_id(frame) == 76  # COMMAND_LONG
         decoded = _encoder().parse_char(frame)
         assert decoded.get_type() == "COMMAND_LONG" and decoded.param1 == 1
         assert gateway.stats()["frames_up"] == 1
