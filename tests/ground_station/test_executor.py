@@ -38,6 +38,9 @@ class FakeVehicle:
         self.t = 0.0
         self.setpoints = 0
         self.commands: list[int] = []
+        self.status = mavlink2.MAV_STATE_ACTIVE
+        self.trust_radius_m: float | None = None  # OFB_TRUST_RAD answer (None: silent)
+        self.texts: list[str] = []
 
     def handle(self, frames: list[bytes]) -> list[bytes]:
         out = []
@@ -55,6 +58,10 @@ class FakeVehicle:
                     elif msg.command == mavlink2.MAV_CMD_NAV_LAND:
                         self.pos[2], self.armed = 0.0, False
                     out.append(self.mav.command_ack_encode(msg.command, 0).pack(self.mav))
+                elif kind == "PARAM_REQUEST_READ" and self.trust_radius_m is not None:
+                    out.append(self.mav.param_value_encode(
+                        b"OFB_TRUST_RAD", self.trust_radius_m,
+                        mavlink2.MAV_PARAM_TYPE_REAL32, 1, 0).pack(self.mav))
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self.setpoints += 1
                     if self.main == 6:
@@ -68,7 +75,9 @@ class FakeVehicle:
         base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
             mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         ms = int(self.t * 1000)
-        return [m.heartbeat_encode(2, 12, base, custom, 4).pack(m),
+        texts = [m.statustext_encode(4, t.encode()).pack(m) for t in self.texts]
+        self.texts.clear()
+        return texts + [m.heartbeat_encode(2, 12, base, custom, self.status).pack(m),
                 m.local_position_ned_encode(ms, self.pos[1], self.pos[0], -self.pos[2],
                                             0, 0, 0).pack(m),
                 m.attitude_encode(ms, 0, 0, math.pi / 2 - self.yaw, 0, 0, 0).pack(m)]
@@ -134,3 +143,38 @@ def test_that_a_vehicle_away_from_the_start_is_refused() -> None:
     assert sut.progress.phase == "failed"
     assert "not at the mission start" in (sut.progress.failure or "")
     assert vehicle.commands == []
+
+
+def test_that_a_crash_signal_in_the_heartbeat_fails_the_mission() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = _run(sut, vehicle, 60)
+    assert sut.progress.phase == "following"
+    vehicle.status = mavlink2.MAV_STATE_EMERGENCY
+    _run(sut, vehicle, 2, wall0=wall)
+    assert sut.progress.phase == "failed"
+    assert sut.progress.failure == "the vehicle reported a crash"
+
+
+def test_that_a_statustext_mentioning_a_crash_does_not_fail_the_mission() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = _run(sut, vehicle, 60)
+    vehicle.texts.append("crash: collision, motors stopped")
+    _run(sut, vehicle, 400, wall0=wall)
+    assert sut.progress.phase == "completed", sut.progress.events
+
+
+def test_that_the_follower_stays_a_margin_inside_the_vehicles_trust_radius() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    vehicle.trust_radius_m = 3.0
+    _run(sut, vehicle, 60)
+    assert sut.progress.phase == "following"
+    assert sut.follower.trust_radius_m == 2.5
+    assert any("OFB_TRUST_RAD 3.00 m" in e for e in sut.progress.events)
+
+
+def test_that_a_silent_vehicle_leaves_the_default_trust_radius() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    _run(sut, vehicle, 60)
+    assert sut.progress.phase == "following"
+    assert sut.follower.trust_radius_m == 2.0
+    assert any("no OFB_TRUST_RAD" in e for e in sut.progress.events)

@@ -7,6 +7,7 @@ by hand.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -202,6 +203,23 @@ def test_that_arm_is_acked_and_the_heartbeat_shows_it() -> None:
     assert rig.autopilot.armed
     hb = of_type(rig.run(1.1), "HEARTBEAT")[-1]
     assert hb.base_mode == 29 | 128 and hb.system_status == 4
+
+
+def test_that_a_crash_is_reported_in_the_heartbeat_until_the_next_arming() -> None:
+    rig = Rig()
+    rig.tick()
+    rig.send(rig.gcs.cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+    rig.tick()
+    crash = dataclasses.replace(state(rig.step), collision=True)
+    msgs = rig.tick(crash)
+    assert not rig.autopilot.armed and rig.autopilot.crashed
+    hb = of_type(msgs, "HEARTBEAT")[-1]  # announced at once, with the disarm
+    assert hb.system_status == mavlink.MAV_STATE_EMERGENCY and not hb.base_mode & 128
+    assert any("crash" in t.text for t in of_type(msgs, "STATUSTEXT"))
+    assert of_type(rig.run(1.1), "HEARTBEAT")[-1].system_status == mavlink.MAV_STATE_EMERGENCY
+    rig.send(rig.gcs.cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+    hb = of_type(rig.tick(), "HEARTBEAT")[-1]
+    assert hb.system_status == mavlink.MAV_STATE_ACTIVE and not rig.autopilot.crashed
 
 
 def test_that_arm_refused_when_tilted_is_denied_with_a_statustext() -> None:
