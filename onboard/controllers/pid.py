@@ -37,6 +37,7 @@ from dataclasses import dataclass, fields, replace
 
 from onboard.controllers.base import MotorRpm, Reference
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.frames import quat_multiply_xyzw_scalar, quat_xyzw_from_yaw_rad_scalar
 from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
@@ -300,20 +301,11 @@ class CascadedPidController:
         ty = -sy * ux + cy * uy
         tz = uz
         tn = math.sqrt(ty * ty + tx * tx + (1.0 + tz) ** 2)
-        t_x, t_y, t_w = -ty / tn, tx / tn, (1.0 + tz) / tn
-        h_s, h_c = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-        # q_des = q_yaw ⊗ q_tilt, with q_yaw = (0, 0, h_s, h_c), q_tilt = (t_x, t_y, 0, t_w)
-        dx = h_c * t_x - h_s * t_y
-        dy = h_c * t_y + h_s * t_x
-        dz = h_s * t_w
-        dw = h_c * t_w
+        q_tilt = (-ty / tn, tx / tn, 0.0, (1.0 + tz) / tn)
+        dx, dy, dz, dw = quat_multiply_xyzw_scalar(quat_xyzw_from_yaw_rad_scalar(yaw), q_tilt)
 
         # ---- 3. attitude P: q_err = q_des⁻¹ ⊗ q, short way round
-        cx, cyq, cz, cw = -dx, -dy, -dz, dw
-        e_x = cw * qx + cx * qw + cyq * qz - cz * qy
-        e_y = cw * qy - cx * qz + cyq * qw + cz * qx
-        e_z = cw * qz + cx * qy - cyq * qx + cz * qw
-        e_w = cw * qw - cx * qx - cyq * qy - cz * qz
+        e_x, e_y, e_z, e_w = quat_multiply_xyzw_scalar((-dx, -dy, -dz, dw), state.quat_world_xyzw)
         if e_w < 0.0:
             e_x, e_y, e_z = -e_x, -e_y, -e_z
         rmax, ymax = g.rate_max_rp_rad_s, g.rate_max_yaw_rad_s

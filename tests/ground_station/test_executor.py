@@ -77,7 +77,7 @@ class FakeVehicle:
         ms = int(self.t * 1000)
         texts = [m.statustext_encode(4, t.encode()).pack(m) for t in self.texts]
         self.texts.clear()
-        return texts + [m.heartbeat_encode(2, 12, base, custom, self.status).pack(m),
+        return [*texts, m.heartbeat_encode(2, 12, base, custom, self.status).pack(m),
                 m.local_position_ned_encode(ms, self.pos[1], self.pos[0], -self.pos[2],
                                             0, 0, 0).pack(m),
                 m.attitude_encode(ms, 0, 0, math.pi / 2 - self.yaw, 0, 0, 0).pack(m)]
