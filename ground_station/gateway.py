@@ -27,7 +27,7 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from protocol.keys import Keys
-from protocol.px4 import MAVLINK1_MAGIC, MAVLINK2_MAGIC, frame_msg_id
+from protocol.px4 import MAVLINK1_MAGIC, MAVLINK2_MAGIC, MSG_ID_PROTOCOL_VERSION, frame_msg_id
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +51,7 @@ EVENT_MESSAGE_IDS = frozenset(
         "EXTENDED_SYS_STATE",
         "STATUSTEXT",
     )
-) | {300}  # PROTOCOL_VERSION (not in this pymavlink's common dialect)
+) | {MSG_ID_PROTOCOL_VERSION}
 
 
 def split_frames(datagram: bytes) -> tuple[list[bytes], int]:

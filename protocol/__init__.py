@@ -3,8 +3,10 @@
 Everything that crosses a process boundary is defined here and only here: message
 dataclasses (:mod:`protocol.messages`), their msgpack codec (:mod:`protocol.codec`),
 the Zenoh key-expression table (:mod:`protocol.keys`), session configuration
-(:mod:`protocol.session`), the forest map format (:mod:`protocol.forest`) and the
-ENU/NED frame conversions used at the MAVLink boundary (:mod:`protocol.frames`).
+(:mod:`protocol.session`), the forest map format (:mod:`protocol.forest`), the
+ENU/NED frame conversions used at the MAVLink boundary (:mod:`protocol.frames`), the
+MAVLink/PX4 profile (:mod:`protocol.px4`) and the offboard setpoint radii
+(:mod:`protocol.setpoints`).
 
 Dependency rule: this package imports nothing else of the project.
 """

@@ -41,6 +41,9 @@ MAV_TYPE_QUADROTOR: int = mavlink.MAV_TYPE_QUADROTOR
 MAV_TYPE_GCS: int = mavlink.MAV_TYPE_GCS
 MAV_AUTOPILOT_PX4: int = mavlink.MAV_AUTOPILOT_PX4
 
+MSG_ID_PROTOCOL_VERSION = 300
+"""PROTOCOL_VERSION's message id (missing from this pymavlink's common dialect)."""
+
 MAVLINK2_MAGIC: int = mavlink.PROTOCOL_MARKER_V2
 MAVLINK1_MAGIC: int = mavlink.PROTOCOL_MARKER_V1
 

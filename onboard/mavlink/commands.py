@@ -5,17 +5,17 @@ the list of frames to send after the COMMAND_ACK, and returns the ``MAV_RESULT``
 A command id outside :data:`COMMAND_HANDLERS` is answered UNSUPPORTED (:func:`execute`).
 
 ============================== ====================================================
-command                        handler
+``MavCmd``                     handler
 ============================== ====================================================
-COMPONENT_ARM_DISARM (400)     arm (param1 1) / disarm (0); param2 ``FORCE_MAGIC`` forces
-NAV_TAKEOFF (22)               climb to param7 (AMSL or relative, see :func:`takeoff_altitude_m`)
-NAV_LAND (21), NAV_RTL (20)    land here / return to launch
-DO_SET_MODE (176)              PX4 or ArduCopter encoding (:mod:`onboard.mavlink.modes`)
-MISSION_START (300)            DENIED (no mission support)
-SET/GET_MESSAGE_INTERVAL       stream rates (511 / 510)
-REQUEST_MESSAGE (512)          any streamable message once
-REQUEST_AUTOPILOT_CAPABILITIES AUTOPILOT_VERSION (520)
-GET_HOME_POSITION (410)        HOME_POSITION
+COMPONENT_ARM_DISARM           arm (param1 1) / disarm (0); param2 ``FORCE_MAGIC`` forces
+NAV_TAKEOFF                    climb to param7 (AMSL or relative, see :func:`takeoff_altitude_m`)
+NAV_LAND, NAV_RETURN_TO_LAUNCH land here / return to launch
+DO_SET_MODE                    PX4 or ArduCopter encoding (:mod:`onboard.mavlink.modes`)
+MISSION_START                  DENIED (no mission support)
+SET/GET_MESSAGE_INTERVAL       stream rates
+REQUEST_MESSAGE                any streamable message once
+REQUEST_AUTOPILOT_CAPABILITIES AUTOPILOT_VERSION
+GET_HOME_POSITION              HOME_POSITION
 ============================== ====================================================
 """
 
