@@ -97,14 +97,18 @@ def bench_sim(steps: int = 5000, repeats: int = 3) -> dict[str, float]:
     return {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}
 
 
-HEADLINE = (("completed", "done"), ("collisions", "coll."), ("targets_inspected", "targets"),
+HEADLINE = (("completed", "done"), ("collisions", "coll."), ("fallback_engaged", "fallback"),
+            ("targets_inspected", "targets"),
+            ("tracking_err_rmse_m", "tracking RMSE m"), ("tracking_err_p95_m", "tracking p95 m"),
+            ("yaw_tracking_err_rmse_deg", "yaw RMSE °"),
             ("cross_track_rmse_m", "cross-track RMSE m"), ("min_clearance_m", "clearance m"),
-            ("view_pose_err_m", "view-pose err m (max)"),
-            ("view_pose_err_deg", "view-pose err ° (max)"),
+            ("view_pose_err_m", "view-pose p95 m (worst)"),
+            ("view_pose_err_deg", "view-pose p95 ° (worst)"),
+            ("view_pose_settle_s", "settle s (worst)"),
             ("radial_err_rmse_m", "radial RMSE m"), ("pointing_err_rmse_deg", "pointing RMSE °"),
             ("altitude_err_max_m", "alt. err max m"), ("yaw_coverage_deg", "yaw coverage °"),
-            ("pos_err_rmse_m", "pos err RMSE m"), ("duration_sim_s", "sim s"),
-            ("realtime_factor", "× real time"))
+            ("duration_sim_s", "sim s"), ("realtime_factor", "× real time"))
+"""The columns of the benchmark table: (report key, header)."""
 
 
 def _cell(value: object) -> str:
@@ -130,15 +134,30 @@ def aggregate(values: list[Any]) -> dict[str, Any] | None:
     Booleans aggregate to ``{"all": ..., "count": n_true, "n": n}``; None values are left out
     (a metric that does not apply), so an all-None column is None.
     """
-    flat = [max(v) if isinstance(v, list) and v else v for v in values]
-    flat = [v for v in flat if v is not None and not isinstance(v, list)]
+    flat = [_worst(v) if isinstance(v, list) else v for v in values]
+    flat = [v for v in flat if v is not None]
     if not flat:
         return None
     if all(isinstance(v, bool) for v in flat):
         return {"all": all(flat), "count": sum(flat), "n": len(flat)}
-    numbers = sorted(float(v) for v in flat)
-    return {"median": float(np.median(numbers)), "min": numbers[0], "max": numbers[-1],
-            "n": len(numbers)}
+    never = sum(1 for v in flat if v == float("inf"))
+    numbers = sorted(float(v) for v in flat if v != float("inf"))
+    if not numbers:
+        return {"never": never, "n": len(flat)}
+    cell: dict[str, Any] = {"median": float(np.median(numbers)), "min": numbers[0],
+                            "max": numbers[-1], "n": len(flat)}
+    if never:
+        cell["never"] = never  # runs where some target never reached/settled
+    return cell
+
+
+def _worst(values: list[Any]) -> Any:
+    """The largest of a per-target list; None when any target has none (never reached)."""
+    if not values:
+        return None
+    if any(v is None for v in values):
+        return float("inf")
+    return max(values)
 
 
 def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
@@ -236,10 +255,13 @@ def _agg_cell(cell: dict[str, Any] | None) -> str:
         return "–"
     if "all" in cell:
         return "yes" if cell["all"] else f"NO ({cell['count']}/{cell['n']})"
+    never = f" ({cell['never']} never)" if cell.get("never") else ""
+    if "median" not in cell:
+        return f"never{never}"
     med, lo, hi = cell["median"], cell["min"], cell["max"]
     if lo == hi:
-        return _cell(med)
-    return f"{_cell(med)} ({_cell(lo)}–{_cell(hi)})"
+        return _cell(med) + never
+    return f"{_cell(med)} ({_cell(lo)}–{_cell(hi)}){never}"
 
 
 def bench_controllers(steps: int = 20000) -> dict[str, float]:

@@ -80,7 +80,10 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     plan: dict[str, Any] = json.loads((flight_dir / "plan.json").read_text()) \
         if (flight_dir / "plan.json").is_file() else {"legs": [], "inflation_m": 0.0}
     forest = load_forest(flight_dir / "forest.toml")
-    st, sp = log["states"], log["setpoints"]
+    # Flown = the truth, against the reference as planned (older logs: odometry, setpoints).
+    st = log["truth"] if log["truth"].num_rows else log["states"]
+    streamed = log["setpoints"]
+    sp = log["reference"] if log["reference"].num_rows else streamed
     if st.num_rows == 0:
         raise ValueError(f"{flight_dir}: the flight log has no vehicle states")
     t = np.asarray(st["t_sim_s"])
@@ -88,7 +91,18 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     yaw = np.degrees(yaw_rad_from_quat_xyzw(
         np.column_stack([np.asarray(st[k]) for k in ("qx", "qy", "qz", "qw")])))
     have_ref = sp.num_rows > 0
-    if have_ref:
+    if have_ref and sp is log["reference"]:
+        # The same interpolation as the metrics: the error plotted is the error measured.
+        from canopy.metrics import ReferenceOnTruth
+
+        on = ReferenceOnTruth(sp, t)
+        ts, ref, ref_yaw = t[on.mask], on.pos, on.yaw_deg
+        active = on.mask
+        idx = np.cumsum(active) - 1
+        err = np.full(len(t), np.nan)
+        err[active] = np.linalg.norm(pos[active] - ref, axis=1)
+        idx = np.clip(idx, 0, None)
+    elif have_ref:
         order = np.argsort(np.asarray(sp["t_sim_s"]), kind="stable")
         ts = np.asarray(sp["t_sim_s"])[order]
         ref = np.column_stack([sp["x_m"], sp["y_m"], sp["z_m"]]).astype(float)[order]
@@ -149,13 +163,16 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     fig, axes = plt.subplots(5, 1, figsize=(10, 11), dpi=100, sharex=True)
     names = ("x (m)", "y (m)", "z (m)")
     for k in range(3):
-        axes[k].plot(t, pos[:, k], label="flown")
+        axes[k].plot(t, pos[:, k], label="flown (truth)")
         if have_ref:
-            axes[k].step(ts, ref[:, k], where="post", label="reference", lw=0.8)
+            axes[k].plot(ts, ref[:, k], label="reference (planned)", lw=0.8)
+        if streamed.num_rows and streamed is not sp:
+            axes[k].step(np.asarray(streamed["t_sim_s"]), np.asarray(streamed[names[k][0] + "_m"]),
+                         where="post", label="setpoint (streamed)", lw=0.6, ls="--")
         axes[k].set_ylabel(names[k])
-    axes[3].plot(t, yaw, label="flown")
+    axes[3].plot(t, yaw, label="flown (truth)")
     if have_ref:
-        axes[3].step(ts, wrap_angle_deg(ref_yaw), where="post", label="reference", lw=0.8)
+        axes[3].plot(ts, wrap_angle_deg(ref_yaw), label="reference (planned)", lw=0.8)
     axes[3].set_ylabel("yaw (deg)")
     axes[4].plot(t, err, color="tab:red", label="position error (m)")
     if have_ref:

@@ -21,6 +21,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from canopy.metrics import METRIC_KEYS
 from canopy.mission_cli import MissionClientError, print_plan_summary, progress_line, request
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import (
@@ -38,13 +39,13 @@ from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
 
+REPORT_SCHEMA_VERSION = 2
+"""Version of ``report.json``'s layout (2: metrics on the truth against the planned reference)."""
+
 REPORT_KEYS = (
-    "scenario", "controller", "completed", "failure", "collisions", "targets_total",
-    "targets_inspected", "duration_sim_s", "wall_s", "realtime_factor", "pos_err_rmse_m",
-    "pos_err_max_m", "yaw_err_rmse_deg", "yaw_err_max_deg", "cross_track_rmse_m",
-    "cross_track_max_m", "min_clearance_m", "view_pose_err_m", "view_pose_err_deg",
-    "radial_err_rmse_m", "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg",
-    "planning_s", "policy", "git_rev", "conditions")
+    "schema_version", "scenario", "controller", "conditions", "completed", "failure",
+    "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
+    "realtime_factor", *METRIC_KEYS, "planning_s", "policy", "git_rev")
 
 
 def git_rev() -> str | None:
@@ -85,7 +86,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     from canopy.recorder import read_flight_log
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
-    report.update(scenario=mission.name, controller=controller, wall_s=round(wall_s, 2),
+    report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
+                  controller=controller, wall_s=round(wall_s, 2),
                   policy=policy_info(controller), git_rev=git_rev(),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
@@ -98,8 +100,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     except FileNotFoundError:
         log = None
     collisions = 0
-    if log is not None and log["states"].num_rows:
-        states = log["states"]
+    if log is not None and log["truth"].num_rows:
+        states = log["truth"]
         collisions = int(max(states["collision_count"].to_pylist()))
         z = states["z_m"].to_pylist()
         t = states["t_sim_s"].to_pylist()
@@ -108,8 +110,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
         report["realtime_factor"] = round(t[-1] / wall_s, 2) if wall_s > 0 else None
         report.update(flight_metrics(log, plan, mission.forest,
                                      body_radius_m=CRAZYFLIE_21.collision_radius_m,
-                                     task_kinds=[task.kind for task in mission.tasks],
-                                     orbit_centres=_orbit_centres(mission)))
+                                     orbit_centres=_orbit_centres(mission),
+                                     targets_total=int(status.get("targets_total") or 0)))
     report["collisions"] = collisions
     if failure is None and collisions:
         failure = f"collision ({collisions})"
@@ -118,8 +120,8 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     for key, value in report.items():
         if isinstance(value, float):
             report[key] = round(value, 5)
-        elif isinstance(value, list) and value and isinstance(value[0], float):
-            report[key] = [round(v, 5) for v in value]
+        elif isinstance(value, list):
+            report[key] = [round(v, 5) if isinstance(v, float) else v for v in value]
     return report
 
 

@@ -1,24 +1,36 @@
-"""Flight metrics for ``report.json``, computed from a flight log, its plan and its forest.
+"""Flight metrics for ``report.json``: the truth against the reference as planned.
 
-All positions world ENU (m), yaw in degrees at this edge. Definitions:
+Inputs: the flight log (:func:`canopy.recorder.read_flight_log`) — ``truth`` (the simulator's
+ground truth of every tick, never the noisy odometry the controller flew on), ``reference``
+(the ground station's time-indexed reference p*(t), ψ*(t) *before* any shaping — lead,
+trust-radius clamp — with the segment it belongs to) and ``motors`` (which controller
+answered each tick) — plus the mission's ``plan.json`` and forest. World ENU, m; yaw in
+degrees at this edge. The *offboard part* is the span of the reference samples (the ground
+station publishes them only while it streams setpoints); between two samples the reference
+is interpolated linearly to each truth tick (yaw unwrapped), never held.
 
-- ``pos_err_*`` / ``yaw_err_*``: vehicle vs the *current reference* — the newest setpoint the
-  ground station had sent at each state's sim time — over the offboard part of the flight.
-- ``cross_track_*``: distance from the vehicle to the planned navigation legs (the union of
-  their polylines), over the states flown while the reference was on a leg (a setpoint that
-  lies on a leg polyline within 2 cm).
+Definitions (the README's table headers use these names):
+
+- ``tracking_err_rmse_m`` / ``tracking_err_p95_m`` / ``tracking_err_max_m``: ‖p_truth − p*‖
+  over the offboard part; ``yaw_tracking_err_rmse_deg``: the wrapped ψ_truth − ψ*.
+- ``cross_track_rmse_m`` / ``cross_track_max_m``: distance from the truth to the planned leg
+  polylines, only while the reference moves along a navigation leg (its segment is a
+  ``path``; not holds, turns in place, scans or orbits).
 - ``min_clearance_m``: the vehicle body (its collision radius) to the nearest trunk surface,
-  horizontally, over the airborne states below the trunk tops
-  (:func:`ground_station.geometry.horizontal_clearance_m`).
-- ``view_pose_err_m`` / ``view_pose_err_deg``: per inspected target, the mean position/yaw
-  error over the last ``dwell_s`` of sim time its view pose was the reference (the dwell that
-  released the target).
+  horizontally, over the airborne truth below the trunk tops.
+- ``view_pose_err_m`` / ``view_pose_err_deg``: per inspection target, the 95th percentile
+  of the position / yaw error to the view pose over its dwell (every tick the reference
+  holds that view pose, until the release); ``view_pose_settle_s``: per target, the time
+  from the first arrival within 0.10 m (from the start of its approach) to staying within
+  5 cm and 3° until the release (None when it never settles).
 - ``radial_err_rmse_m`` / ``pointing_err_rmse_deg`` (circle, helix): over the orbit (the
-  reference on the ring and moving along it), the horizontal distance to the trunk axis
-  minus the radius, and the angle between body +x and the bearing to the axis.
-- ``altitude_err_max_m`` / ``yaw_coverage_deg`` (scan): over the scan, the largest altitude
-  error, and how much of the circle of headings body +x swept (the number of 1° bins visited
+  reference on an ``orbit`` segment), the horizontal distance to the trunk axis minus the
+  radius, and the angle between body +x and the bearing to the axis.
+- ``altitude_err_max_m`` / ``yaw_coverage_deg`` (scan): over the scan segment, the largest
+  altitude error, and how much of the circle of headings body +x swept (1° bins visited
   while the reference turned and in the 3 s after).
+- ``fallback_engaged``: whether the runtime-assurance backup answered any tick of the
+  flight; ``time_on_primary_s``: sim time the primary controller flew while airborne.
 """
 
 from __future__ import annotations
@@ -30,10 +42,29 @@ import numpy.typing as npt
 import pyarrow as pa
 
 from ground_station.geometry import InflatedTrunks, distance_to_polyline_m, horizontal_clearance_m
+from protocol.airframe import CONTROL_DT_S
 from protocol.forest import Forest
 from protocol.frames import wrap_angle_deg, yaw_rad_from_quat_xyzw
 
 FloatArray = npt.NDArray[np.float64]
+
+METRIC_KEYS = (
+    "tracking_err_rmse_m", "tracking_err_p95_m", "tracking_err_max_m",
+    "yaw_tracking_err_rmse_deg", "cross_track_rmse_m", "cross_track_max_m", "min_clearance_m",
+    "view_pose_err_m", "view_pose_err_deg", "view_pose_settle_s", "radial_err_rmse_m",
+    "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg", "fallback_engaged",
+    "time_on_primary_s")
+"""Every key :func:`flight_metrics` returns."""
+
+ARRIVAL_M = 0.10
+"""A view pose is reached when the truth is first this close to it, m."""
+SETTLED_M = 0.05
+SETTLED_DEG = 3.0
+"""A view pose is held once the truth stays this close (m, degrees) until the release."""
+MAX_GAP_S = 0.25
+"""Reference samples further apart than this are not interpolated across (a pause), s."""
+AIRBORNE_M = 0.15
+"""Truth above this height counts as airborne, m."""
 
 
 def _col(table: pa.Table, name: str) -> FloatArray:
@@ -53,109 +84,157 @@ def _max(x: FloatArray) -> float | None:
     return float(np.max(np.abs(x))) if len(x) else None
 
 
+def _p95(x: FloatArray) -> float | None:
+    return float(np.percentile(np.abs(x), 95.0)) if len(x) else None
+
+
+class ReferenceOnTruth:
+    """The planned reference interpolated onto the truth ticks of the offboard part."""
+
+    def __init__(self, table: pa.Table, t_truth: FloatArray) -> None:
+        t_ref = _col(table, "t_sim_s")
+        order = np.argsort(t_ref, kind="stable")
+        t_ref = t_ref[order]
+        pos = np.column_stack([_col(table, k)[order] for k in ("x_m", "y_m", "z_m")])
+        yaw = np.unwrap(_col(table, "yaw_rad")[order])
+        segment = _col(table, "segment_index")[order].astype(int)
+        kind = np.asarray(table["segment_kind"].to_pylist(), dtype=object)[order]
+        target = _col(table, "target_index")[order].astype(int)
+        # Ticks inside the span, with a sample before and after no more than MAX_GAP_S apart.
+        hi = np.searchsorted(t_ref, t_truth, side="left")
+        lo = np.clip(hi - 1, 0, None)
+        hi = np.clip(hi, 0, len(t_ref) - 1)
+        exact = t_ref[hi] == t_truth
+        lo = np.where(exact, hi, lo)
+        inside = (t_truth >= t_ref[0]) & (t_truth <= t_ref[-1])
+        inside &= exact | (t_ref[hi] - t_ref[lo] <= MAX_GAP_S)
+        self.mask = inside
+        span = t_ref[hi] - t_ref[lo]
+        w = np.where(span > 0, (t_truth - t_ref[lo]) / np.where(span > 0, span, 1.0), 0.0)
+        w = np.clip(w, 0.0, 1.0)[inside]
+        lo_i, hi_i = lo[inside], hi[inside]
+        self.pos = pos[lo_i] + (pos[hi_i] - pos[lo_i]) * w[:, None]
+        self.yaw_deg = np.degrees(yaw[lo_i] + (yaw[hi_i] - yaw[lo_i]) * w)
+        # The segment of the sample at or before the tick (segments change at a sample).
+        self.segment = segment[lo_i]
+        self.target = target[lo_i]
+        self.kind = kind[lo_i]
+
+
 def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Forest, *,
-                   body_radius_m: float, task_kinds: list[str],
-                   orbit_centres: list[tuple[float, float, float]]) -> dict[str, Any]:
-    """Compute the error, clearance and behaviour metrics of one flight.
+                   body_radius_m: float, orbit_centres: list[tuple[float, float, float]],
+                   targets_total: int = 0) -> dict[str, Any]:
+    """Compute the metrics of the module docstring for one flight.
 
     Args:
-        log: The flight log tables (:func:`canopy.recorder.read_flight_log`).
+        log: The flight log tables (``truth``, ``reference`` and ``motors`` are used).
         plan: ``plan.json`` as written by the ground station.
         forest: The forest flown in.
         body_radius_m: The vehicle's collision radius, m.
-        task_kinds: The mission's task kinds, in order.
         orbit_centres: (x, y, radius) of each circle/helix task, world ENU, m.
+        targets_total: The mission's number of inspection targets.
 
     Returns:
-        A dict with the keys of the module docstring (None where not applicable).
+        Every key of :data:`METRIC_KEYS` (None where it does not apply).
     """
-    out: dict[str, Any] = dict.fromkeys(
-        ("pos_err_rmse_m", "pos_err_max_m", "yaw_err_rmse_deg", "yaw_err_max_deg",
-         "cross_track_rmse_m", "cross_track_max_m", "min_clearance_m", "view_pose_err_m",
-         "view_pose_err_deg", "radial_err_rmse_m", "pointing_err_rmse_deg",
-         "altitude_err_max_m", "yaw_coverage_deg"))
-    states, setpoints = log["states"], log["setpoints"]
-    if states.num_rows == 0:
+    out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
+    truth = log.get("truth")
+    if truth is None or truth.num_rows == 0:
         return out
-    t = _col(states, "t_sim_s")
-    pos = np.column_stack([_col(states, "x_m"), _col(states, "y_m"), _col(states, "z_m")])
-    quat_xyzw = np.column_stack([_col(states, k) for k in ("qx", "qy", "qz", "qw")])
-    yaw = np.degrees(yaw_rad_from_quat_xyzw(quat_xyzw))
-    airborne = pos[:, 2] > 0.15
+    t = _col(truth, "t_sim_s")
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    pos = np.column_stack([_col(truth, k)[order] for k in ("x_m", "y_m", "z_m")])
+    quat_xyzw = np.column_stack([_col(truth, k)[order] for k in ("qx", "qy", "qz", "qw")])
+    yaw = np.degrees(np.asarray(yaw_rad_from_quat_xyzw(quat_xyzw), dtype=np.float64))
+    airborne = pos[:, 2] > AIRBORNE_M
     if forest.trunks and airborne.any():
         trunks = InflatedTrunks.from_forest(forest, 0.0)
         clearance = horizontal_clearance_m(pos[airborne], trunks) - body_radius_m
         out["min_clearance_m"] = float(clearance.min())
-    if setpoints.num_rows == 0:
+    out.update(_fallback(log.get("motors"), t, airborne))
+    table = log.get("reference")
+    if table is None or table.num_rows == 0:
         return out
-    ts = _col(setpoints, "t_sim_s")
-    order = np.argsort(ts, kind="stable")
-    ts = ts[order]
-    ref = np.column_stack([_col(setpoints, "x_m"), _col(setpoints, "y_m"),
-                           _col(setpoints, "z_m")])[order]
-    ref_yaw = np.degrees(_col(setpoints, "yaw_rad"))[order]
-    idx = np.searchsorted(ts, t, side="right") - 1
-    # While the ground station streams (landing and take-off are the autopilot's own).
-    active = (idx >= 0) & airborne & (t <= ts[-1])
-    idx = np.clip(idx, 0, None)
-    err = np.linalg.norm(pos - ref[idx], axis=1)[active]
-    yaw_err = _wrap_deg(yaw - ref_yaw[idx])[active]
-    out.update(pos_err_rmse_m=_rmse(err), pos_err_max_m=_max(err),
-               yaw_err_rmse_deg=_rmse(yaw_err), yaw_err_max_deg=_max(yaw_err))
-    p_act, r_act, y_act, ry_act = pos[active], ref[idx][active], yaw[active], ref_yaw[idx][active]
-    # Navigation legs: states whose reference lies on a planned leg polyline.
+    ref = ReferenceOnTruth(table, t)
+    if not ref.mask.any():
+        return out
+    p, y, t_on = pos[ref.mask], yaw[ref.mask], t[ref.mask]
+    err = np.linalg.norm(p - ref.pos, axis=1)
+    yaw_err = _wrap_deg(y - ref.yaw_deg)
+    out.update(tracking_err_rmse_m=_rmse(err), tracking_err_p95_m=_p95(err),
+               tracking_err_max_m=_max(err), yaw_tracking_err_rmse_deg=_rmse(yaw_err))
     legs = [np.asarray(leg["waypoints_m"], dtype=float) for leg in plan.get("legs", [])]
-    if legs:
-        on_leg = np.min(np.stack([distance_to_polyline_m(r_act, leg) for leg in legs]), axis=0)
-        nav = on_leg < 0.02
-        if nav.any():
-            cross = np.min(np.stack([distance_to_polyline_m(p_act[nav], leg) for leg in legs]),
-                           axis=0)
-            out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
-    # Inspected view poses: the dwell is where the reference sits on the target pose.
-    holds = [leg for leg in plan.get("legs", []) if leg.get("hold_pose_m") is not None]
-    t_act = t[active]
-    pose_m, pose_deg = [], []
-    for leg in holds:
-        target = np.asarray(leg["hold_pose_m"], dtype=float)
-        at = np.linalg.norm(r_act - target, axis=1) < 1e-3
-        at &= np.abs(_wrap_deg(ry_act - leg["hold_yaw_deg"])) < 0.01
-        if at.any():
-            # The dwell that released the target: its last dwell_s of sim time at the pose.
-            last = t_act[at].max()
-            at &= t_act >= last - float(leg.get("dwell_s") or 0.0)
-            pose_m.append(float(np.mean(np.linalg.norm(p_act[at] - target, axis=1))))
-            pose_deg.append(float(np.mean(np.abs(_wrap_deg(y_act[at] - leg["hold_yaw_deg"])))))
-    if pose_m:
-        out.update(view_pose_err_m=pose_m, view_pose_err_deg=pose_deg)
-    # Orbits: the reference on the ring of a circle/helix task.
-    if orbit_centres:
+    nav = ref.kind == "path"
+    if legs and nav.any():
+        cross = np.min(np.stack([distance_to_polyline_m(p[nav], leg) for leg in legs]), axis=0)
+        out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
+    if targets_total:
+        out.update(_view_poses(ref, p, y, t_on, targets_total))
+    orbit = ref.kind == "orbit"
+    if orbit_centres and orbit.any():
         radial, pointing = [], []
         for cx, cy, radius in orbit_centres:
-            ring = np.abs(np.hypot(r_act[:, 0] - cx, r_act[:, 1] - cy) - radius) < 1e-3
-            # ... and moving along it: the orbit itself, not the turn in place before it.
-            moving = np.zeros(len(r_act), dtype=bool)
-            moving[1:] = np.linalg.norm(np.diff(r_act, axis=0), axis=1) > 1e-6
-            ring &= moving
+            ring = orbit & (np.abs(np.hypot(ref.pos[:, 0] - cx, ref.pos[:, 1] - cy) - radius)
+                            < 1e-3)
             if ring.any():
-                radial.append(np.hypot(p_act[ring, 0] - cx, p_act[ring, 1] - cy) - radius)
-                bearing = np.degrees(np.arctan2(cy - p_act[ring, 1], cx - p_act[ring, 0]))
-                pointing.append(_wrap_deg(y_act[ring] - bearing))
+                radial.append(np.hypot(p[ring, 0] - cx, p[ring, 1] - cy) - radius)
+                bearing = np.degrees(np.arctan2(cy - p[ring, 1], cx - p[ring, 0]))
+                pointing.append(_wrap_deg(y[ring] - bearing))
         if radial:
             out.update(radial_err_rmse_m=_rmse(np.concatenate(radial)),
                        pointing_err_rmse_deg=_rmse(np.concatenate(pointing)))
-    # Scan: the reference holds a position while its yaw turns.
-    if "scan" in task_kinds:
-        moving_yaw = np.abs(np.gradient(np.unwrap(np.radians(ry_act)))) > 1e-5
-        still = np.zeros(len(r_act), dtype=bool)
-        still[1:] = np.linalg.norm(np.diff(r_act, axis=0), axis=1) < 1e-6
-        scan = moving_yaw & still
-        if scan.any():
-            out["altitude_err_max_m"] = _max(p_act[scan, 2] - r_act[scan, 2])
-            # The heading swept while the reference turned, and while the vehicle caught up
-            # in the 3 s after it stopped turning.
-            window = (t_act >= t_act[scan].min()) & (t_act <= t_act[scan].max() + 3.0)
-            bins = np.unique(np.floor(y_act[window] % 360.0).astype(int))
-            out["yaw_coverage_deg"] = float(len(bins))
+    scan = ref.kind == "scan"
+    if scan.any():
+        out["altitude_err_max_m"] = _max(p[scan, 2] - ref.pos[scan, 2])
+        window = (t_on >= t_on[scan].min()) & (t_on <= t_on[scan].max() + 3.0)
+        bins = np.unique(np.floor(np.mod(y[window], 360.0)).astype(int) % 360)
+        out["yaw_coverage_deg"] = float(len(bins))
     return out
 
+
+def _fallback(motors: pa.Table | None, t_truth: FloatArray,
+              airborne: npt.NDArray[np.bool_]) -> dict[str, Any]:
+    """``fallback_engaged`` and ``time_on_primary_s`` from the motor commands."""
+    if motors is None or motors.num_rows == 0 or "fallback" not in motors.column_names:
+        return {}
+    t_cmd = _col(motors, "t_sim_s")
+    fallback = np.asarray(motors["fallback"].to_pylist(), dtype=bool)
+    flying = np.isin(np.round(t_cmd / CONTROL_DT_S), np.round(t_truth[airborne] / CONTROL_DT_S))
+    return {"fallback_engaged": bool(fallback.any()),
+            "time_on_primary_s": float(np.count_nonzero(flying & ~fallback) * CONTROL_DT_S)}
+
+
+def _view_poses(ref: ReferenceOnTruth, p: FloatArray, y: FloatArray, t: FloatArray,
+                targets_total: int) -> dict[str, Any]:
+    """Per target: p95 position/yaw error over its dwell and the settle time."""
+    err_m: list[float | None] = []
+    err_deg: list[float | None] = []
+    settle: list[float | None] = []
+    for k in range(targets_total):
+        dwell = ref.target == k
+        if not dwell.any():
+            err_m.append(None)
+            err_deg.append(None)
+            settle.append(None)
+            continue
+        pose, pose_yaw = ref.pos[dwell][-1], ref.yaw_deg[dwell][-1]
+        e_m = np.linalg.norm(p[dwell] - pose, axis=1)
+        e_deg = np.abs(_wrap_deg(y[dwell] - pose_yaw))
+        err_m.append(_p95(e_m))
+        err_deg.append(_p95(e_deg))
+        # From the start of the approach (the segment before the hold) to the release.
+        first = int(ref.segment[dwell][0])
+        window = (ref.segment >= first - 1) & (t <= t[dwell].max())
+        d_m = np.linalg.norm(p[window] - pose, axis=1)
+        d_deg = np.abs(_wrap_deg(y[window] - pose_yaw))
+        tw = t[window]
+        arrived = np.flatnonzero(d_m < ARRIVAL_M)
+        bad = np.flatnonzero((d_m >= SETTLED_M) | (d_deg >= SETTLED_DEG))
+        if len(arrived) == 0 or (len(bad) and bad[-1] == len(tw) - 1):
+            settle.append(None)
+            continue
+        settled_at = tw[bad[-1] + 1] if len(bad) else tw[0]
+        settle.append(max(0.0, float(settled_at - tw[arrived[0]])))
+    return {"view_pose_err_m": err_m, "view_pose_err_deg": err_deg,
+            "view_pose_settle_s": settle}

@@ -22,9 +22,12 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   rpm0..3, in_contact, collision, collision_count, stall_count, rejected_commands;
 - ``truth``: the ground truth of each tick (``vehicle/truth``), the same columns; every
   metric is computed on it;
-- ``motors``: step_id, t_sim_s, cmd_rpm0..3;
+- ``motors``: step_id, t_sim_s, cmd_rpm0..3, and what the autopilot flew that tick:
+  ref_x/y/z_m, ref_yaw_rad (the reference after the onboard clamp; has_reference false on the
+  ground) and fallback (the runtime-assurance backup answered);
 - ``reference``: the ground station's planned reference before any shaping
-  (``gs/reference``): seq, t_sim_s, x/y/z_m, yaw_rad;
+  (``gs/reference``): seq, t_sim_s, x/y/z_m, yaw_rad, segment_index, segment_kind (``path``,
+  ``hold``, ``turn``, ``scan``, ``orbit``), target_index (−1 unless a view-pose hold);
 - ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
   x/y/z_m, yaw_rad, type_mask, frame;
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
@@ -54,7 +57,7 @@ from protocol.codec import decode_motor_command, decode_planned_reference, decod
 from protocol.errors import ProtocolError
 from protocol.frames import ned_to_enu, yaw_ned_to_enu_rad
 from protocol.keys import Keys
-from protocol.messages import VehicleState
+from protocol.messages import SEGMENT_KINDS, VehicleState
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
@@ -148,15 +151,24 @@ class FlightRecorder:
     def _on_reference(self, payload: bytes) -> None:
         r = decode_planned_reference(payload)
         x, y, z = r.pos_world_m
-        self._rows["reference"].append({"seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y,
-                                        "z_m": z, "yaw_rad": r.yaw_enu_rad})
+        if not 0 <= r.segment_kind < len(SEGMENT_KINDS):
+            raise ProtocolError(f"PlannedReference.segment_kind: {r.segment_kind} is not one of "
+                                f"0..{len(SEGMENT_KINDS) - 1}")
+        self._rows["reference"].append({
+            "seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
+            "yaw_rad": r.yaw_enu_rad, "segment_index": r.segment_index,
+            "segment_kind": SEGMENT_KINDS[r.segment_kind], "target_index": r.target_index})
 
     def _on_motors(self, payload: bytes) -> None:
         m = decode_motor_command(payload)
         r0, r1, r2, r3 = m.motor_rpm
+        x, y, z = m.ref_pos_world_m
         self._rows["motors"].append({"step_id": m.step_id, "t_sim_s": m.t_sim_s,
                                      "cmd_rpm0": r0, "cmd_rpm1": r1, "cmd_rpm2": r2,
-                                     "cmd_rpm3": r3})
+                                     "cmd_rpm3": r3, "ref_x_m": x, "ref_y_m": y, "ref_z_m": z,
+                                     "ref_yaw_rad": m.ref_yaw_enu_rad,
+                                     "has_reference": m.has_reference,
+                                     "fallback": m.fallback})
 
     def _on_up(self, payload: bytes) -> None:
         for msg in self._parser_up.parse_buffer(payload) or []:

@@ -24,6 +24,7 @@ import zenoh
 from ground_station.executor import FINAL_PHASES, MissionExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
 from ground_station.plan import MissionPlan, plan_mission, plan_to_json
+from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_request, encode_reply
@@ -64,6 +65,7 @@ class MissionDaemon:
         self._queries = session.declare_queryable(keys.mission)
         self._down = session.declare_subscriber(keys.mavlink_down)
         self._up = session.declare_publisher(keys.mavlink_up)
+        self._reference = session.declare_publisher(keys.gs_reference)
         self._stop = threading.Event()
         self._pool: ProcessPoolExecutor | None = None
         self._planning: Future[tuple[str, Any]] | None = None
@@ -186,6 +188,8 @@ class MissionDaemon:
             if executor is not None:
                 for frame in executor.tick(now):
                     self._up.put(frame)
+                for reference in executor.take_references():
+                    self._reference.put(encode(reference))
             if not busy:
                 time.sleep(LOOP_PERIOD_S)
 
@@ -194,7 +198,7 @@ class MissionDaemon:
         self._stop.set()
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
-        for entity in (self._queries, self._down, self._up):
+        for entity in (self._queries, self._down, self._up, self._reference):
             try:
                 entity.undeclare()
             except zenoh.ZError:

@@ -35,6 +35,7 @@ from typing import Any
 from ground_station.plan import ARRIVAL_SUFFIX, MissionPlan, build_segments
 from ground_station.reference import ReferenceFollower, ReferenceSample
 from ground_station.vehicle_client import VehicleClient
+from protocol.messages import SEGMENT_KINDS, PlannedReference
 from protocol.px4 import MavCmd, MavResult
 from protocol.setpoints import TRUST_RADIUS_PARAM, ground_trust_radius_m
 
@@ -117,6 +118,14 @@ class MissionExecutor:
         self._offboard_stream_from: float | None = None
         self._settled_since: float | None = None
         self._trust_radius_settled = False
+        # The planned reference, published on gs/reference for the log (see take_references).
+        labels = list(plan.target_labels)
+        self._target_of_segment = [
+            labels.index(s.label) if i in self._gated and s.label in labels else -1
+            for i, s in enumerate(self.segments)]
+        self._references: list[PlannedReference] = []
+        self._reference_seq = 0
+        self._reference_t = -1.0
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: bytes, wall_s: float) -> None:
@@ -153,6 +162,22 @@ class MissionExecutor:
         self._telemetry_t_at_send = self.client.telemetry.t_sim_s
         return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
                                     self.client.telemetry.t_sim_s)
+
+    def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
+        """Queue the planned reference of a new sim time (before the lead and the clamp)."""
+        if t_sim_s <= self._reference_t or sample.done:
+            return
+        self._reference_t = t_sim_s
+        index = sample.segment_index
+        self._references.append(PlannedReference(
+            self._reference_seq, t_sim_s, sample.planned, sample.yaw_enu_rad, index,
+            SEGMENT_KINDS.index(self.segments[index].kind), self._target_of_segment[index]))
+        self._reference_seq += 1
+
+    def take_references(self) -> list[PlannedReference]:
+        """The planned-reference samples since the last call, oldest first."""
+        out, self._references = self._references, []
+        return out
 
     def _first_sample(self) -> ReferenceSample:
         pos, yaw = self.segments[0].start
@@ -305,6 +330,7 @@ class MissionExecutor:
             return []
         assert tel.pos_world_m is not None
         sample = self.follower.update(tel.t_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
+        self._record_reference(tel.t_sim_s, sample)
         prog.segment = sample.segment_index
         prog.label = sample.label
         prog.targets_inspected = sum(1 for i in self.follower.released if i in self._gated)

@@ -41,6 +41,7 @@ from ground_station.mission import (
 )
 from ground_station.rrt import DEFAULT_PLANNER, PlannedPath, plan_path
 from ground_station.tsp import solve
+from protocol.frames import wrap_angle_rad_scalar
 
 logger = logging.getLogger(__name__)
 
@@ -265,7 +266,7 @@ def build_segments(plan: MissionPlan,
         if segments:
             end_pos, end_yaw = segments[-1].end
             start_yaw = segment.start[1]
-            delta = math.remainder(start_yaw - end_yaw, 2 * math.pi)
+            delta = wrap_angle_rad_scalar(start_yaw - end_yaw)
             if abs(delta) > 1e-9:
                 segments.append(ref.turn_segment(end_pos, end_yaw, end_yaw + delta,
                                                  yaw_rate_rad_s=yaw_rate_rad_s,

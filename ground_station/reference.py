@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from protocol.frames import wrap_angle_rad_scalar
 from protocol.setpoints import ground_trust_radius_m
 
 logger = logging.getLogger(__name__)
@@ -177,7 +178,8 @@ def turn_segment(
     """Turn in place the short way from ``yaw_from_rad`` to ``yaw_to_rad`` at the limit."""
     _check_limits(1.0, yaw_rate_rad_s)
     p = np.asarray(pos_world_m, dtype=np.float64).reshape(3).copy()
-    delta = (yaw_to_rad - yaw_from_rad + math.pi) % (2 * math.pi) - math.pi
+    # [−π, π): an exact half-turn goes clockwise (−π), as it always has.
+    delta = -wrap_angle_rad_scalar(yaw_from_rad - yaw_to_rad)
     duration = abs(delta) / yaw_rate_rad_s
 
     def sample(tau: float) -> tuple[npt.NDArray[np.float64], float]:
@@ -287,6 +289,8 @@ class ReferenceSample:
         label: The active segment's label.
         done: True once every segment is complete (the last pose is then held).
         clamped: True when the carrot was pulled back to the trust radius.
+        planned_pos_world_m: The reference as planned at the follower's clock, before the
+            trust-radius clamp, world ENU, m (equals ``pos_world_m`` unless ``clamped``).
     """
 
     pos_world_m: tuple[float, float, float]
@@ -295,6 +299,13 @@ class ReferenceSample:
     label: str
     done: bool
     clamped: bool
+    planned_pos_world_m: tuple[float, float, float] | None = None
+
+    @property
+    def planned(self) -> tuple[float, float, float]:
+        """The planned position (before the clamp), world ENU, m."""
+        return self.planned_pos_world_m if self.planned_pos_world_m is not None \
+            else self.pos_world_m
 
 
 class ReferenceFollower:
@@ -373,6 +384,7 @@ class ReferenceFollower:
             seg = self.segments[self.index]
             target, yaw = seg.at(self.tau_s)
             index, label = self.index, seg.label
+        planned = (float(target[0]), float(target[1]), float(target[2]))
         offset = target - p
         dist = float(np.linalg.norm(offset))
         clamped = dist > self.trust_radius_m
@@ -385,6 +397,7 @@ class ReferenceFollower:
             label=label,
             done=self.done,
             clamped=clamped,
+            planned_pos_world_m=planned,
         )
 
     def _next(self) -> None:
@@ -423,7 +436,7 @@ class ReferenceFollower:
         if seg.release == "paper":
             released = dist <= self.paper_release_m
         else:
-            yaw_err = abs((yaw - target_yaw + math.pi) % (2 * math.pi) - math.pi)
+            yaw_err = abs(wrap_angle_rad_scalar(yaw - target_yaw))
             if dist <= self.pos_tol_m and yaw_err <= self.yaw_tol_rad:
                 self._dwell_s += dt
             else:
@@ -451,7 +464,7 @@ def concatenate_check(segments: list[Segment], tol_m: float = 1e-6) -> list[str]
     for i in range(1, len(segments)):
         (p_end, y_end), (p_start, y_start) = segments[i - 1].end, segments[i].start
         gap = float(np.linalg.norm(p_end - p_start))
-        dyaw = abs((y_start - y_end + math.pi) % (2 * math.pi) - math.pi)
+        dyaw = abs(wrap_angle_rad_scalar(y_start - y_end))
         if gap > tol_m or dyaw > 1e-6:
             problems.append(f"segment {i - 1} -> {i}: position gap {gap:.3g} m, yaw {dyaw:.3g} rad")
     return problems

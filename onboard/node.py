@@ -33,7 +33,7 @@ import time
 
 import zenoh
 
-from onboard.autopilot import Autopilot
+from onboard.autopilot import Autopilot, Tick
 from onboard.failsafe import Geofence
 from onboard.mavlink import MavlinkEndpoint
 from protocol.codec import decode_vehicle_state, encode, unpack_map
@@ -208,7 +208,7 @@ class OnboardNode:
                 tick = autopilot.update(state, state.t_sim_s)
                 if self.answer_delay_s > 0:
                     time.sleep(self.answer_delay_s)
-                motor_put(encode(MotorCommand(state.step_id, state.t_sim_s, tick.motor_rpm)))
+                motor_put(encode(_motor_command(state, tick, autopilot.using_fallback)))
                 self.answered += 1
                 out = endpoint.on_tick(state, tick, wall())
                 if out:
@@ -223,3 +223,15 @@ class OnboardNode:
                 self._apply_world(payload)
             else:
                 break
+
+
+def _motor_command(state: VehicleState, tick: Tick, fallback: bool) -> MotorCommand:
+    """The answer to ``state``, with the reference flown and who flew it (for the log)."""
+    ref = tick.reference
+    if ref is None:
+        return MotorCommand(state.step_id, state.t_sim_s, tick.motor_rpm,
+                            fallback=fallback and bool(tick.controller))
+    return MotorCommand(state.step_id, state.t_sim_s, tick.motor_rpm,
+                        (float(ref.pos_world_m[0]), float(ref.pos_world_m[1]),
+                         float(ref.pos_world_m[2])),
+                        float(ref.yaw_enu_rad), True, fallback and bool(tick.controller))

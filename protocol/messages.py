@@ -63,18 +63,30 @@ class MotorCommand:
     The sim applies it (through the motor lag) from tick ``step_id`` to ``step_id + 1``.
     All-zero rpm means motors stopped.
 
+    It also carries what the autopilot flew this tick, for the flight log: the reference its
+    controller tracked (after the trust-radius clamp and any onboard shaping) and whether the
+    runtime-assurance backup, not the primary controller, produced the command.
+
     Attributes:
         step_id: The ``VehicleState.step_id`` this command answers.
         t_sim_s: Sim time of that state, s.
         motor_rpm: Commanded speed of motors 0..3, rpm, each finite and >= 0; the sim clamps
             to the motor's range.
+        ref_pos_world_m: The reference position flown, world ENU, m (zeros when none).
+        ref_yaw_enu_rad: The reference yaw flown, ENU rad (0 when none).
+        has_reference: False while the autopilot flies no reference (on the ground).
+        fallback: True when the runtime-assurance backup produced ``motor_rpm``.
     """
 
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     step_id: int
     t_sim_s: float
     motor_rpm: Rpm4
+    ref_pos_world_m: Vec3 = (0.0, 0.0, 0.0)
+    ref_yaw_enu_rad: float = 0.0
+    has_reference: bool = False
+    fallback: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +102,10 @@ class PlannedReference:
         t_sim_s: The vehicle's sim time the sample belongs to, s.
         pos_world_m: Planned position p*(t), world ENU, m.
         yaw_enu_rad: Planned yaw ψ*(t), ENU (counter-clockwise from east), rad.
+        segment_index: Index of the reference segment the sample lies on.
+        segment_kind: What that segment is, an index into :data:`SEGMENT_KINDS`.
+        target_index: The inspection target whose view pose this segment holds, 0-based
+            (``-1`` for every other segment).
     """
 
     SCHEMA_VERSION: ClassVar[int] = 1
@@ -98,3 +114,10 @@ class PlannedReference:
     t_sim_s: float
     pos_world_m: Vec3
     yaw_enu_rad: float
+    segment_index: int
+    segment_kind: int
+    target_index: int
+
+
+SEGMENT_KINDS = ("path", "hold", "turn", "scan", "orbit")
+"""The kinds of reference segment (``PlannedReference.segment_kind`` indexes this)."""

@@ -55,7 +55,7 @@ def _mutated(message: VehicleState | MotorCommand, **changes: object) -> bytes:
     [
         (b"\xc1\xff\x00garbage", "not msgpack"),
         (msgpack.packb([1, 2, 3]), "expected a msgpack map"),
-        (_mutated(COMMAND, v=2), "schema version 2"),
+        (_mutated(COMMAND, v=1), "schema version 1"),
         (_mutated(COMMAND, type="VehicleState"), "wrong message type"),
         (_mutated(COMMAND, motor_rpm=[1.0, 2.0, 3.0]), "expected 4 numbers, got 3"),
         (_mutated(COMMAND, motor_rpm=[1.0, float("nan"), 3.0, 4.0]), "non-finite"),

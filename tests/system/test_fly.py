@@ -23,32 +23,41 @@ from protocol.session import ZenohConfig, open_session
 pytestmark = pytest.mark.system
 
 
-def _fly(tmp_path: Path, scenario: str, endpoint: str) -> tuple[int, dict[str, object]]:
+def _fly(tmp_path: Path, scenario: str, endpoint: str,
+         controller: str = "pid") -> tuple[int, dict[str, object]]:
     out = tmp_path / scenario
     proc = subprocess.run(
-        [sys.executable, "-m", "canopy", "fly", scenario, "--controller", "pid", "--speed",
-         "max", "--out", str(out), "--zenoh-endpoint", endpoint, "--timeout", "240"],
+        [sys.executable, "-m", "canopy", "fly", scenario, "--controller", controller,
+         "--speed", "max", "--out", str(out), "--zenoh-endpoint", endpoint, "--timeout", "240"],
         capture_output=True, text=True, timeout=300, check=False)
     report = json.loads((out / "report.json").read_text())
     return proc.returncode, report
 
 
-@pytest.mark.parametrize("scenario", ["circle", "scan"])
+@pytest.mark.parametrize(("scenario", "controller"), [("circle", "rl"), ("scan", "pid")])
 def test_that_a_shipped_scenario_flies_and_reports(tmp_path: Path, zenoh_endpoint: str,
-                                                   scenario: str) -> None:
-    code, report = _fly(tmp_path, scenario, zenoh_endpoint)
+                                                   scenario: str, controller: str) -> None:
+    code, report = _fly(tmp_path, scenario, zenoh_endpoint, controller)
     assert set(report) == set(REPORT_KEYS)
     assert code == 0, report
     assert report["completed"] is True and report["failure"] is None
-    assert report["scenario"] == scenario and report["controller"] == "pid"
+    assert report["scenario"] == scenario and report["controller"] == controller
+    assert report["conditions"]["name"] == "paper"  # the default
     assert report["collisions"] == 0
+    assert report["fallback_engaged"] is False
+    assert report["time_on_primary_s"] > 20.0
     assert report["min_clearance_m"] > 0.05
     assert report["cross_track_rmse_m"] < 0.10
     if scenario == "circle":
-        assert report["radial_err_rmse_m"] < 0.10  # the classical baseline, measured ~0.06 m
-        assert report["pointing_err_rmse_deg"] < 15.0  # the classical baseline, measured ~7°
+        # The shipped hover policy trails moving references (README, scenario table):
+        # measured ~0.14 m tracking RMSE, ~0.01 m radial, ~1° pointing under `paper`.
+        assert report["tracking_err_rmse_m"] < 0.25
+        assert report["radial_err_rmse_m"] < 0.05
+        assert report["pointing_err_rmse_deg"] < 5.0
         assert report["altitude_err_max_m"] is None
     else:
+        # the classical baseline without feed-forward trails the legs (measured ~0.18 m)
+        assert report["tracking_err_rmse_m"] < 0.30
         assert report["altitude_err_max_m"] < 0.05
         assert report["yaw_coverage_deg"] >= 350.0
         assert report["radial_err_rmse_m"] is None
@@ -125,8 +134,8 @@ def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
         assert proc.returncode == 0, proc.stdout[-2000:]
         reports[speed] = json.loads((out / "report.json").read_text())
     assert reports["max"]["realtime_factor"] > 1.5 * reports["1"]["realtime_factor"]
-    for key in ("duration_sim_s", "cross_track_rmse_m", "radial_err_rmse_m",
-                "pointing_err_rmse_deg", "min_clearance_m"):
+    for key in ("duration_sim_s", "tracking_err_rmse_m", "cross_track_rmse_m",
+                "radial_err_rmse_m", "pointing_err_rmse_deg", "min_clearance_m"):
         a, b = reports["1"][key], reports["max"][key]
         print(f"{key}: speed 1 {a:.4f}, max {b:.4f}")
         assert abs(a - b) <= 0.10 * max(abs(a), abs(b)) + 1e-3, key
