@@ -10,6 +10,9 @@ Format::
     inflation_m = 0.25              # optional (default DEFAULT_INFLATION_M)
     cruise_speed_m_s = 0.5          # optional
     land = true                     # optional: return to start and land at the end
+    release = "hold"                # optional: how an inspection target is released,
+                                    # "hold" (default: the view pose held within 0.1 m and
+                                    # 5° for dwell_s) or "paper" (the paper's rule: within 1 m)
 
     [start]
     position_m = [1.0, 1.0]         # spawn on the ground under it ([x, y] or [x, y, z])
@@ -30,8 +33,9 @@ Task kinds and their fields (every field checked; unknown keys refused):
 - ``scan``: ``position_m`` [x, y, z], ``yaw_rate_deg_s`` (default 20, ≤ 45), ``turns`` (default 1).
 - ``circle``: ``trunk`` or ``center_m`` [x, y], ``radius_m`` (0.5), ``altitude_m``,
   ``speed_m_s`` (default 0.3), ``laps`` (default 1).
-- ``helix``: ``trunk`` or ``center_m``, ``radius_m`` (0.5), ``z_start_m``, ``z_end_m``,
-  ``pitch_m`` (climb per turn, default 0.3), ``speed_m_s`` (default 0.3).
+- ``helix``: ``trunk`` or ``center_m``, ``radius_m`` (0.5), ``z_start_m``, ``z_end_m``
+  (different: a helix that neither climbs nor descends is a circle), ``pitch_m`` (climb per
+  turn, default 0.3), ``speed_m_s`` (default 0.3).
 - ``goto``: ``position_m`` [x, y, z], ``yaw_deg``.
 
 A trunk target (``trunk`` = the trunk's name or its 0-based index in the forest file) is a
@@ -133,6 +137,14 @@ class _HelixTask(_Orbit):
     z_end_m: float = Field(gt=0.0)
     pitch_m: float = Field(default=0.3, gt=0.0, le=2.0)
 
+    @model_validator(mode="after")
+    def _climbs(self) -> _HelixTask:
+        if abs(self.z_end_m - self.z_start_m) < 1e-3:
+            raise ValueError("a helix must climb or descend: z_end_m must differ from "
+                             f"z_start_m by at least 1 mm (got {self.z_start_m} and "
+                             f"{self.z_end_m}; use a circle task)")
+        return self
+
 
 class _GotoTask(BaseModel):
     model_config = _CFG
@@ -158,6 +170,7 @@ class _MissionModel(BaseModel):
     inflation_m: float = Field(default=DEFAULT_INFLATION_M, gt=0.0, le=2.0)
     cruise_speed_m_s: float = Field(default=DEFAULT_CRUISE_SPEED_M_S, gt=0.0, le=2.0)
     land: bool = True
+    release: Literal["hold", "paper"] = "hold"
     start: _Start
     task: list[_Task] = Field(min_length=1)
 
@@ -266,6 +279,7 @@ class Mission:
     start_xy_m: tuple[float, float]
     start_yaw_enu_rad: float
     tasks: tuple[Task, ...]
+    release: str = "hold"
 
 
 # ----------------------------------------------------------------------------- loading
@@ -332,7 +346,8 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
         name=model.name, forest_path=forest_path, forest=forest, inflation_m=model.inflation_m,
         cruise_speed_m_s=model.cruise_speed_m_s, land=model.land,
         start_xy_m=(model.start.position_m[0], model.start.position_m[1]),
-        start_yaw_enu_rad=math.radians(model.start.yaw_deg), tasks=tasks)
+        start_yaw_enu_rad=math.radians(model.start.yaw_deg), tasks=tasks,
+        release=model.release)
     problems = _check_against_forest(mission)
     if problems:
         raise MissionFileError(source, problems)

@@ -146,6 +146,7 @@ class MissionPlan:
     planning_s: float
     targets_total: int
     target_labels: tuple[str, ...] = field(default=())
+    release: str = "hold"
 
 
 def _vec3(v: FloatArray) -> Vec3:
@@ -237,7 +238,7 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
         start_m=(float(start[0]), float(start[1]), float(start[2])),
         start_yaw_rad=mission.start_yaw_enu_rad, tsp=tsp_info, legs=tuple(legs),
         land=mission.land, planning_s=time.perf_counter() - started,
-        targets_total=len(labels), target_labels=tuple(labels))
+        targets_total=len(labels), target_labels=tuple(labels), release=mission.release)
 
 
 ARRIVAL_DWELL_S = 0.3
@@ -284,7 +285,7 @@ def build_segments(plan: MissionPlan,
         after = leg.after
         if isinstance(after, Hold):
             append(ref.hold_segment(np.array(after.pos_world_m), after.yaw_enu_rad, after.dwell_s,
-                                    release="hold", label=leg.label))
+                                    release=plan.release, label=leg.label))
         elif isinstance(after, Turn):
             append(ref.hold_segment(np.array(after.pos_world_m), after.yaw_enu_rad, 0.0,
                                     release=None, label=leg.label))

@@ -85,6 +85,10 @@ def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
         assert frame_msg_id(frame) == 76  # COMMAND_LONG
         decoded = _encoder().parse_char(frame)
         assert decoded.get_type() == "COMMAND_LONG" and decoded.param1 == 1
+        # the gateway counts a frame after its put returns: wait for the counter, not the frame
+        deadline = time.monotonic() + 2
+        while gateway.stats()["frames_up"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.005)
         assert gateway.stats()["frames_up"] == 1
         down.undeclare()
         up.undeclare()

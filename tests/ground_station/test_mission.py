@@ -95,6 +95,8 @@ def test_that_a_valid_mission_loads_with_defaults(folder: Path) -> None:
         (('center_m = [5.0, 5.0]', 'center_m = [5.0, 5.0]\ntrunk = "oak"'), "task[3]",
          "exactly one of"),
         (("z_end_m = 1.7", ""), "task[3].z_end_m", "required field is missing"),
+        (("z_end_m = 1.7", "z_end_m = 0.5"), "task[3]", "must climb or descend"),
+        (('name = "demo"', 'name = "demo"\nrelease = "soon"'), "release", "'hold' or 'paper'"),
         (('forest = "forest.toml"', 'forest = "nope.toml"'), "forest", "cannot read"),
         (("dwell_s = 2.0", "dwell_s = nan"), "task[0].dwell_s", "finite"),
         (("[start]", "[start\n"), "<toml>", "not valid TOML"),
@@ -119,3 +121,16 @@ def test_that_a_trunk_target_faces_the_trunk_from_the_previous_side() -> None:
     east = resolve_target(FOREST, TrunkTarget(1, 0.5, 1.0, 0.0), previous_xy_m=(0.0, 0.0))
     assert east.pos_world_m == pytest.approx((2.5, 8.0, 1.0))
     assert abs(abs(east.yaw_enu_rad) - math.pi) < 1e-9
+
+
+def test_that_the_release_rule_is_chosen_per_mission(folder: Path) -> None:
+    from ground_station.plan import build_segments, plan_mission
+
+    assert loads_mission(GOOD, source="m.toml", base_dir=folder).release == "hold"
+    paper = loads_mission(GOOD.replace('name = "demo"', 'name = "demo"\nrelease = "paper"'),
+                          source="m.toml", base_dir=folder)
+    assert paper.release == "paper"
+    segments = build_segments(plan_mission(paper, leg_budget_s=0.05))
+    inspections = [s for s in segments if s.kind == "hold" and s.release is not None
+                   and not s.label.endswith(": arrival")]
+    assert inspections and {s.release for s in inspections} == {"paper"}
