@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import shutil
-import subprocess
 import sys
 import time
 from datetime import datetime
@@ -26,6 +25,7 @@ from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import Mission, MissionFileError, OrbitTask, load_mission
 from protocol.airframe import CRAZYFLIE_21
 from protocol.keys import Keys
+from protocol.provenance import git_rev
 from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
@@ -37,17 +37,6 @@ REPORT_KEYS = (
     "cross_track_max_m", "min_clearance_m", "view_pose_err_m", "view_pose_err_deg",
     "radial_err_rmse_m", "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg",
     "planning_s", "policy", "git_rev")
-
-
-def git_rev() -> str | None:
-    """The checkout's git revision (None outside a git checkout)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], check=False,
-                             capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return out.stdout.strip() or None
 
 
 def policy_info(controller: str) -> dict[str, str] | None:
@@ -84,7 +73,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(scenario=mission.name, controller=controller, wall_s=round(wall_s, 2),
-                  policy=policy_info(controller), git_rev=git_rev(),
+                  policy=policy_info(controller), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"))
     plan_path = run_dir / "flight" / "plan.json"

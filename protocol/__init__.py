@@ -4,7 +4,9 @@ Everything that crosses a process boundary is defined here and only here: messag
 dataclasses (:mod:`protocol.messages`), their msgpack codec (:mod:`protocol.codec`),
 the Zenoh key-expression table (:mod:`protocol.keys`), session configuration
 (:mod:`protocol.session`), the forest map format (:mod:`protocol.forest`) and the
-ENU/NED frame conversions used at the MAVLink boundary (:mod:`protocol.frames`).
+ENU/NED frame conversions used at the MAVLink boundary (:mod:`protocol.frames`). It also
+holds the small shared helpers every package may use, such as the git revision stamped into
+run reports and training metadata (:mod:`protocol.provenance`).
 
 Dependency rule: this package imports nothing else of the project.
 """
