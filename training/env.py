@@ -55,6 +55,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -69,9 +70,14 @@ from onboard.observation import (
     target_quat_from_yaw,
 )
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.frames import (
+    body_z_axis_world_from_quat_xyzw,
+    quat_multiply_xyzw,
+    quat_xyzw_from_euler_rad,
+)
 from protocol.messages import VehicleState
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
-from training.reward import REWARD_WEIGHTS, reward_terms
+from training.reward import reward_terms, weighted_sum
 
 logger = logging.getLogger(__name__)
 
@@ -80,26 +86,6 @@ BoolArray = npt.NDArray[np.bool_]
 
 CRITIC_OBS_DIM = OBS_DIM + 4
 """Privileged critic input: the noise-free observation plus the normalised rotor speeds."""
-
-
-def _quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton product of (N, 4) quaternions, order (x, y, z, w)."""
-    ax, ay, az, aw = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-    bx, by, bz, bw = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    out = np.empty_like(a)
-    out[:, 0] = aw * bx + ax * bw + ay * bz - az * by
-    out[:, 1] = aw * by - ax * bz + ay * bw + az * bx
-    out[:, 2] = aw * bz + ax * by - ay * bx + az * bw
-    out[:, 3] = aw * bw - ax * bx - ay * by - az * bz
-    return out
-
-
-def body_z_in_world(quat_world_xyzw: FloatArray) -> FloatArray:
-    """Third column of R(q): the body +z axis in the world frame, (N, 3)."""
-    x, y, z, w = (quat_world_xyzw[:, i] for i in range(4))
-    return np.stack(
-        [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)], axis=1
-    )
 
 
 class BatchedQuadrotor:
@@ -215,7 +201,7 @@ class BatchedQuadrotor:
             thrust = wrench[:, 0] * kf
             torque = wrench[:, 1:] * np.stack([kf, kf, km], axis=1)
             # velocities first (semi-implicit Euler), forces from the attitude at substep start
-            acc = body_z_in_world(q) * (thrust * inv_m)[:, None]
+            acc = body_z_axis_world_from_quat_xyzw(q) * (thrust * inv_m)[:, None]
             acc[:, 2] -= g
             vel += acc * dt
             jw = w * J
@@ -230,7 +216,7 @@ class BatchedQuadrotor:
             dq = np.empty_like(q)
             dq[:, :3] = w * k[:, None]
             dq[:, 3] = np.cos(angle)
-            q[:] = _quat_mul(q, dq)
+            q[:] = quat_multiply_xyzw(q, dq)
             q /= np.sqrt(np.sum(q * q, axis=1, keepdims=True))
 
     def state(self, index: int, step_id: int = 0) -> VehicleState:
@@ -323,10 +309,9 @@ class HoverVecEnv:
         c = self.config
         rng = self.rng
         m = idx.size
-        s = self.start_scale
         # a share of the episodes starts at the target: pure yaw steps and hover disturbances
         at_target = rng.uniform(0.0, 1.0, m) < c.at_target_fraction
-        s = np.where(at_target, 0.0, s)
+        s = np.where(at_target, 0.0, self.start_scale)
         radius = c.start_radius_m * s * np.sqrt(rng.uniform(0.0, 1.0, m))
         bearing = rng.uniform(-math.pi, math.pi, m)
         dz = rng.uniform(-0.5, 0.5, m) * c.start_height_m * s
@@ -335,7 +320,7 @@ class HoverVecEnv:
         roll = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)
         pitch = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)
         yaw = rng.uniform(-math.pi, math.pi, m)
-        quat = _quat_from_rpy(roll, pitch, yaw)
+        quat = quat_xyzw_from_euler_rad(roll, pitch, yaw)
         vel = rng.uniform(-c.start_speed_max_m_s, c.start_speed_max_m_s, (m, 3))
         omega = rng.uniform(-c.start_rate_max_rad_s, c.start_rate_max_rad_s, (m, 3))
         self.sim.reset(pos_world_m=pos, quat_world_xyzw=quat, vel_world_m_s=vel,
@@ -371,7 +356,7 @@ class HoverVecEnv:
         """
         sim = self.sim
         idx = slice(None) if index is None else index
-        common = {
+        common: dict[str, Any] = {
             "pos_world_m": sim.pos_world_m[idx],
             "vel_world_m_s": sim.vel_world_m_s[idx],
             "quat_world_xyzw": sim.quat_world_xyzw[idx],
@@ -414,7 +399,7 @@ class HoverVecEnv:
         err = sim.pos_world_m - self.target_pos_world_m
         too_far = np.sum(err * err, axis=1) > self.config.max_pos_err_m ** 2
         grounded = sim.pos_world_m[:, 2] < self.params.collision_radius_m
-        flipped = body_z_in_world(sim.quat_world_xyzw)[:, 2] < 0.0
+        flipped = body_z_axis_world_from_quat_xyzw(sim.quat_world_xyzw)[:, 2] < 0.0
         bad = ~np.all(np.isfinite(sim.pos_world_m), axis=1)
         return too_far | grounded | flipped | bad
 
@@ -447,9 +432,7 @@ class HoverVecEnv:
         terms = reward_terms(self.sim.pos_world_m, self.sim.vel_world_m_s,
                              self.sim.quat_world_xyzw, self.target_pos_world_m,
                              self.target_quat_world_xyzw, a, self.last_action)
-        rew = np.zeros(self.num_envs)
-        for key, weight in REWARD_WEIGHTS.items():
-            rew += weight * terms[key]
+        rew = weighted_sum(terms)
         self.last_action = a
         self.episode_step += 1
         self.episode_return += rew
@@ -469,15 +452,3 @@ class HoverVecEnv:
         info["critic_obs"] = critic
         return obs, rew.astype(np.float32), terminated, truncated, info
 
-
-def _quat_from_rpy(roll: FloatArray, pitch: FloatArray, yaw: FloatArray) -> FloatArray:
-    """(N, 4) quaternions (x, y, z, w) of intrinsic Z-Y-X Euler angles, rad."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack([
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ], axis=1)
