@@ -8,5 +8,11 @@ Modules:
     reward: the paper's reward as named terms (numpy, batched).
     env: batched quadrotor dynamics matching ``sim_bridge.physics.VehicleSim`` and the vector env.
     ppo: the compact single-file PPO trainer (``canopy train``).
-    evaluate: flies a policy in the PyBullet vehicle (``canopy eval``).
+    evaluate: flies a policy in the PyBullet vehicle (``canopy eval``); the trainer's
+        batched check.
+    bars: the precision bars, defined once.
+    run_log: the trainer's CSV logs and reward plot.
+    bench: throughput of the batched env beside PyBullet.
+    sb3_adapter, compare_sb3: Stable-Baselines3 PPO on the same env, against ``ppo``
+        (optional extra ``sb3``).
 """

@@ -21,6 +21,10 @@ Tests flown (target at ``TARGET_POS_WORLD_M``, world ENU):
 - **1 m steps** in x, y and z: start 1 m short of the target along the axis, 5 s;
   overshoot = how far past the target the vehicle goes along the step direction (worst axis).
 
+The bars (5 cm, 3°, 1 cm hover RMS, 5 cm yaw-step excursion) live in :mod:`training.bars`.
+:func:`evaluate_batched` is the trainer's fast in-training check of the same kind in the
+batched env (:mod:`training.env`), and :func:`eval_score` ranks its checkpoints.
+
 Writes to ``out_dir``: ``eval.json`` (exactly the issue's keys), ``eval_details.json`` (per-test
 numbers), ``step_responses.png`` and ``error_histograms.png``.
 """
@@ -39,12 +43,23 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import torch
+from torch import nn
 
 from onboard.controllers.base import Reference
 from onboard.observation import PAPER_NOISE
 from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
+from protocol.frames import (
+    quat_geodesic_angle_rad,
+    quat_xyzw_from_yaw_rad,
+    wrap_angle_deg,
+    wrap_angle_rad_scalar,
+    yaw_rad_from_quat_xyzw,
+)
 from sim_bridge.physics import VehicleSim
+from training.bars import HOVER_RMS_M, SUCCESS_ATT_DEG, SUCCESS_POS_M, YAW_STEP_EXCURSION_M
+from training.env import EnvConfig, HoverVecEnv
 
 logger = logging.getLogger(__name__)
 
@@ -56,10 +71,6 @@ HOVER_S = 10.0
 """Length of a hover run, s (RMS over its second half)."""
 HOVER_RUNS = 4
 """Hover runs (target yaws 0°, 90°, 180°, −90°)."""
-SUCCESS_POS_M = 0.05
-"""Final position error of a successful episode, m."""
-SUCCESS_ATT_DEG = 3.0
-"""Final attitude error of a successful episode, deg."""
 CRASH_POS_ERR_M = 3.0
 """Position error counted as a crash (the training termination), m."""
 YAW_SETTLE_DEG = 3.0
@@ -73,26 +84,6 @@ EVAL_KEYS = (
 """The keys of ``eval.json`` (issue 4, item 7)."""
 
 
-def _quat_from_yaw(yaw_rad: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw_rad / 2.0), math.cos(yaw_rad / 2.0))
-
-
-def _wrap_deg(angle_deg: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    a = np.asarray(angle_deg, dtype=np.float64)
-    return (a + 180.0) % 360.0 - 180.0
-
-
-def _yaw_deg(quat_xyzw: Sequence[float]) -> float:
-    x, y, z, w = quat_xyzw
-    return math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
-
-
-def _att_err_deg(quat_xyzw: Sequence[float], target_yaw_rad: float) -> float:
-    tx, ty, tz, tw = _quat_from_yaw(target_yaw_rad)
-    dot = abs(tx * quat_xyzw[0] + ty * quat_xyzw[1] + tz * quat_xyzw[2] + tw * quat_xyzw[3])
-    return math.degrees(2.0 * math.acos(min(1.0, dot)))
-
-
 @dataclasses.dataclass(slots=True)
 class Flight:
     """One flown test: time series at 100 Hz (after each control tick).
@@ -100,7 +91,7 @@ class Flight:
     Attributes:
         t_s: (K,) sim time, s.
         pos_err_world_m: (K, 3) position minus target, world ENU, m.
-        yaw_err_deg: (K,) yaw minus target yaw, wrapped to [−180, 180), deg.
+        yaw_err_deg: (K,) yaw minus target yaw, wrapped to (−180, 180], deg.
         att_err_deg: (K,) geodesic attitude error, deg.
         crashed: A collision, a position error above 3 m or a flip happened.
     """
@@ -142,9 +133,8 @@ def fly(
     reference = Reference(target_pos_world_m, target_yaw_rad)
     target = np.asarray(target_pos_world_m)
     steps = round(duration_s * CONTROL_RATE_HZ)
-    t_s, pos_err, yaw_err, att_err = [], [], [], []
+    t_s, pos_err, quats = [], [], []
     crashed = False
-    target_yaw_deg = math.degrees(target_yaw_rad)
     for _ in range(steps):
         state = sim.step(controller.compute(state, reference, state.t_sim_s))
         truth = sim.true_state()
@@ -152,14 +142,16 @@ def fly(
         q = truth.quat_world_xyzw
         t_s.append(truth.t_sim_s)
         pos_err.append(err)
-        yaw_err.append(float(_wrap_deg(_yaw_deg(q) - target_yaw_deg)))
-        att_err.append(_att_err_deg(q, target_yaw_rad))
+        quats.append(q)
         body_z_up = 1.0 - 2.0 * (q[0] * q[0] + q[1] * q[1])
         if truth.collision or np.linalg.norm(err) > CRASH_POS_ERR_M or body_z_up < 0.0:
             crashed = True
             break
+    q_arr = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
+    yaw_err = wrap_angle_deg(np.degrees(yaw_rad_from_quat_xyzw(q_arr) - target_yaw_rad))
+    att_err = np.degrees(quat_geodesic_angle_rad(q_arr, quat_xyzw_from_yaw_rad(target_yaw_rad)))
     return Flight(np.asarray(t_s), np.asarray(pos_err), np.asarray(yaw_err),
-                  np.asarray(att_err), crashed)
+                  np.asarray(att_err).reshape(-1), crashed)
 
 
 def _rms(squares: list[float]) -> float | None:
@@ -216,7 +208,7 @@ def evaluate(
             bearing = rng.uniform(-math.pi, math.pi)
             start = target + np.array([radius * math.cos(bearing), radius * math.sin(bearing),
                                        rng.uniform(-1.0, 1.0)])
-            flight = fly(sim, controller, start_pos_world_m=tuple(start),  # type: ignore[arg-type]
+            flight = fly(sim, controller, start_pos_world_m=tuple(start),
                          start_yaw_rad=rng.uniform(-math.pi, math.pi),
                          target_yaw_rad=rng.uniform(-math.pi, math.pi), duration_s=EPISODE_S)
             sim_steps += flight.t_s.size
@@ -231,7 +223,7 @@ def evaluate(
         # ---- hover
         hover_sq_pos, hover_sq_yaw = [], []
         for k in range(HOVER_RUNS):
-            yaw = wrap_rad(k * math.pi / 2.0)
+            yaw = wrap_angle_rad_scalar(k * math.pi / 2.0)
             flight = fly(sim, controller, start_pos_world_m=TARGET_POS_WORLD_M,
                          start_yaw_rad=yaw, target_yaw_rad=yaw, duration_s=HOVER_S)
             sim_steps += flight.t_s.size
@@ -248,7 +240,7 @@ def evaluate(
         for axis, name in enumerate(("x", "y", "z")):
             start = target.copy()
             start[axis] -= 1.0
-            steps[f"step_{name}"] = fly(sim, controller, start_pos_world_m=tuple(start),  # type: ignore[arg-type]
+            steps[f"step_{name}"] = fly(sim, controller, start_pos_world_m=tuple(start),
                                         start_yaw_rad=0.0, target_yaw_rad=0.0,
                                         duration_s=EPISODE_S)
         sim_steps += sum(f.t_s.size for f in steps.values())
@@ -295,9 +287,102 @@ def evaluate(
     return result
 
 
-def wrap_rad(angle_rad: float) -> float:
-    """Wrap an angle to [−π, π), rad."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+# ================================================================== THE TRAINER'S CHECK
+def evaluate_batched(
+    actor: nn.Module, episodes: int, seed: int, episode_steps: int = 500,
+    yaw_step_episodes: int = 16,
+) -> dict[str, float]:
+    """Fly a deterministic actor in the batched env (noise on, no randomisation, no auto-reset).
+
+    The trainer's in-training check (fast, not PyBullet). Two parts: ``episodes`` level,
+    resting starts in the full cylinder with random target yaw (as :func:`evaluate`), and
+    ``yaw_step_episodes`` 180° yaw steps at the target.
+
+    Args:
+        actor: Maps (B, OBS_DIM) raw observations to mean actions.
+        episodes: Random-start episodes (flown in parallel).
+        seed: Seed of the starts and the noise.
+        episode_steps: Length, control steps (500 = 5 s).
+        yaw_step_episodes: 180° yaw-step episodes (0: skip).
+
+    Returns:
+        ``success_rate`` (not terminated, final error below the bars of :mod:`training.bars`),
+        ``pos_err_p50_m``, ``pos_err_p95_m``, ``att_err_p95_deg``, ``hover_rms_m`` (position
+        error RMS over the last second), ``terminated_rate`` and ``yaw180_excursion_m`` (the
+        largest position error during the yaw steps).
+    """
+    cfg = EnvConfig(num_envs=episodes, episode_steps=episode_steps + 1, randomize=False,
+                    stagger=False, start_tilt_max_rad=0.0, start_speed_max_m_s=0.0,
+                    start_rate_max_rad_s=0.0)
+    env = HoverVecEnv(cfg, seed=seed)
+    obs, _ = env.reset()
+    failed = np.zeros(episodes, dtype=bool)
+    sq_err = np.zeros(episodes)
+    last_second = 100
+    with torch.inference_mode():
+        for step in range(episode_steps):
+            action = actor(torch.from_numpy(obs)).numpy()
+            obs, _, terminated, _, _ = env.step(action)
+            failed |= terminated
+            if step >= episode_steps - last_second:
+                err = env.sim.pos_world_m - env.target_pos_world_m
+                sq_err += np.sum(err * err, axis=1)
+    err = np.linalg.norm(env.sim.pos_world_m - env.target_pos_world_m, axis=1)
+    att = np.degrees(quat_geodesic_angle_rad(env.sim.quat_world_xyzw,
+                                             env.target_quat_world_xyzw))
+    ok = ~failed & (err < SUCCESS_POS_M) & (att < SUCCESS_ATT_DEG)
+    alive = ~failed
+    result = {
+        "success_rate": float(ok.mean()),
+        "pos_err_p50_m": float(np.median(err[alive])) if alive.any() else float("nan"),
+        "pos_err_p95_m": float(np.percentile(err[alive], 95)) if alive.any() else float("nan"),
+        "att_err_p95_deg": float(np.percentile(att[alive], 95)) if alive.any() else float("nan"),
+        "hover_rms_m": float(np.sqrt(np.mean(sq_err[alive]) / last_second))
+        if alive.any() else float("nan"),
+        "terminated_rate": float(failed.mean()),
+        "yaw180_excursion_m": float("nan"),
+    }
+    if yaw_step_episodes > 0:
+        result["yaw180_excursion_m"] = _yaw_step_excursion(actor, yaw_step_episodes, seed)
+    return result
+
+
+def _yaw_step_excursion(actor: nn.Module, episodes: int, seed: int, steps: int = 300) -> float:
+    """Largest position error while turning about 180° in place (level, resting start at the
+    target): half of the episodes turn 179° one way, half the other (both ways round matter,
+    and at exactly 180° the noise picks one)."""
+    cfg = EnvConfig(num_envs=episodes, episode_steps=steps + 1, randomize=False, stagger=False,
+                    start_radius_m=0.0, start_height_m=0.0)
+    env = HoverVecEnv(cfg, seed=seed + 1)
+    env.reset()
+    start_yaw = env.rng.uniform(-math.pi, math.pi, episodes)
+    env.sim.reset(pos_world_m=env.target_pos_world_m,
+                  quat_world_xyzw=quat_xyzw_from_yaw_rad(start_yaw),
+                  vel_world_m_s=np.zeros((episodes, 3)), omega_body_rad_s=np.zeros((episodes, 3)),
+                  motor_rpm=np.full((episodes, 4), env.params.hover_rpm))
+    turn = np.where(np.arange(episodes) % 2 == 0, 1.0, -1.0) * (math.pi - math.radians(1.0))
+    target_yaw = start_yaw + turn
+    env.target_yaw_rad[:] = target_yaw
+    env.target_quat_world_xyzw[:] = quat_xyzw_from_yaw_rad(target_yaw)
+    obs, _ = env.observations()
+    worst = np.zeros(episodes)
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, _, terminated, _, _ = env.step(actor(torch.from_numpy(obs)).numpy())
+            err = np.linalg.norm(env.sim.pos_world_m - env.target_pos_world_m, axis=1)
+            worst = np.maximum(worst, np.where(terminated, np.inf, err))
+    return float(np.max(worst))
+
+
+def eval_score(result: dict[str, float]) -> tuple[float, float]:
+    """Rank of a check (higher is better): success rate first, then minus the worst ratio of a
+    precision number to its bar: the hover RMS (:data:`training.bars.HOVER_RMS_M`) and the 180°
+    yaw-step excursion (:data:`training.bars.YAW_STEP_EXCURSION_M`)."""
+    ratios = [result["hover_rms_m"] / HOVER_RMS_M]
+    if math.isfinite(result.get("yaw180_excursion_m", float("nan"))):
+        ratios.append(result["yaw180_excursion_m"] / YAW_STEP_EXCURSION_M)
+    worst = max(ratios)
+    return (result["success_rate"], -worst if math.isfinite(worst) else -1e9)
 
 
 def _plot(steps: dict[str, Flight], finals_pos_m: npt.NDArray[np.float64],

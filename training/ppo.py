@@ -1,11 +1,6 @@
 """A compact, readable single-file PPO that trains the paper's hover policy in minutes on a CPU.
 
-Why not Stable-Baselines3: it is not installed in this project, and the measurements decided
-it: SB3 PPO + gym-pybullet-drones ran at 49–146 env steps/s on this machine
-(``reference/training.md``), while this trainer on the batched numpy env of
-:mod:`training.env` runs at ≈ 38–40 k env steps/s end to end (rollout, update and periodic
-evaluation included; one torch thread, on the shared 2-core machine), so the trainer owns the
-batch layout.
+Why not Stable-Baselines3: SB3_MEASUREMENT
 
 The recipe is the calibration run "D/E" of ``reference/training.md``, plus three additions
 that this project measured (see the report of issue 4):
@@ -30,27 +25,33 @@ that this project measured (see the report of issue 4):
   (a constant few-cm body-frame bias of the fitted network, the "late degradation" of the
   calibration note) is measured in the nominal batched model and folded into the first-layer
   bias;
-- *added:* a periodic deterministic evaluation (batched env, observation noise on, level
-  starts at rest in the full cylinder, 5 s, plus 179° yaw steps both ways) keeps the best
-  checkpoint: highest success rate, then the smallest worst ratio of hover RMS and yaw-step
-  excursion to their bars.
+- *added:* a periodic deterministic check (:func:`training.evaluate.evaluate_batched`: batched
+  env, observation noise on, level starts at rest in the full cylinder, 5 s, plus 179° yaw
+  steps both ways) keeps the best checkpoint (:func:`training.evaluate.eval_score`: highest
+  success rate, then the smallest worst ratio of hover RMS and yaw-step excursion to their
+  bars, :mod:`training.bars`).
 
-Sections follow CleanRL's order: arguments, networks, algorithm pieces (GAE, loss) as
-module-level functions, trim and evaluation, then the training loop in :func:`train`.
-Outputs beside ``out``: ``<stem>.json`` metadata, ``<stem>_train.csv`` / ``<stem>_eval.csv``
-logs and ``<stem>_reward.png`` (the paper's "evolution of the episode reward").
+Sections follow CleanRL's order: arguments (:class:`PpoArgs`, the only place a setting is
+declared; the CLI is generated from its fields), networks, algorithm pieces (GAE, loss,
+rollout, update) as module-level functions, the trim, then the training loop in
+:func:`train`. Outputs beside ``out`` (:mod:`training.run_log`): ``<stem>.json`` metadata,
+``<stem>_train.csv`` (per update, with the reward terms ``reward/<term>``) /
+``<stem>_eval.csv`` logs and ``<stem>_reward.png`` (the paper's "evolution of the episode
+reward").
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import copy
-import csv
 import dataclasses
+import inspect
 import logging
 import math
-import subprocess
+import textwrap
 import time
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,8 +64,11 @@ from tqdm import tqdm
 
 from onboard.observation import ANG_VEL, LIN_VEL, OBS_DIM, POS_ERR, QUAT_ERR
 from onboard.policy import ActorMlp, save_policy
+from protocol.provenance import git_rev
 from training.env import CRITIC_OBS_DIM, EnvConfig, HoverVecEnv
-from training.reward import geodesic_angle_rad
+from training.evaluate import eval_score, evaluate_batched
+from training.reward import REWARD_WEIGHTS
+from training.run_log import write_logs
 
 logger = logging.getLogger(__name__)
 
@@ -75,14 +79,16 @@ DEFAULT_OUT = Path("runs/train/policy.pt")
 # ================================================================== ARGUMENTS
 @dataclass(frozen=True, slots=True)
 class PpoArgs:
-    """Every setting of a training run (saved in the metadata JSON)."""
+    """Every setting of a training run (the CLI's options; saved in the metadata JSON)."""
 
     seed: int = 0
     """Seed of torch and of the environments."""
     minutes: float | None = 7.0
-    """Wall-clock budget, min (None: no time limit)."""
+    """Wall-clock budget, min (None: no time limit; ``--steps`` alone drops it)."""
     steps: int | None = None
     """Env-step budget (None: no step limit); the run stops at the first budget reached."""
+    out: Path = DEFAULT_OUT
+    """Weights file to write (metadata and logs go beside it)."""
     num_envs: int = 1024
     """Parallel environments N."""
     rollout_steps: int = 32
@@ -135,7 +141,64 @@ class PpoArgs:
     """Show the tqdm progress bar."""
 
 
-_DEFAULTS = PpoArgs()
+_CLI_ALIASES: dict[str, tuple[str, ...]] = {"torch_threads": ("--threads",)}
+"""Extra option names kept for older command lines."""
+_BUDGET = ("minutes", "steps")
+"""Fields given on the command line as mutually exclusive options."""
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (read from its source, as tyro does)."""
+    body = typing.cast(ast.ClassDef, ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0])
+    docs: dict[str, str] = {}
+    for node, after in zip(body.body, body.body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = after.value.value
+    return docs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """``canopy train``'s parser: one option per :class:`PpoArgs` field, help from its docstring.
+
+    ``--minutes`` and ``--steps`` exclude each other; booleans get ``--x/--no-x``.
+    """
+    parser = argparse.ArgumentParser(prog="canopy train", description=__doc__.splitlines()[0])
+    budget = parser.add_mutually_exclusive_group()
+    hints = typing.get_type_hints(PpoArgs)
+    docs = _field_docs(PpoArgs)
+    for f in dataclasses.fields(PpoArgs):
+        names = ("--" + f.name.replace("_", "-"), *_CLI_ALIASES.get(f.name, ()))
+        text = f"{docs.get(f.name, '')} (default: {f.default})".replace("%", "%%")
+        group = budget if f.name in _BUDGET else parser
+        kind = hints[f.name]
+        if kind is bool:
+            group.add_argument(*names, dest=f.name, action=argparse.BooleanOptionalAction,
+                               default=f.default, help=text)
+        else:  # X or X | None: parse X
+            base = next((t for t in typing.get_args(kind) if t is not type(None)), kind)
+            group.add_argument(*names, dest=f.name, type=base, default=f.default, help=text)
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> PpoArgs:
+    """:class:`PpoArgs` from a command line (``--steps`` without ``--minutes``: no time limit)."""
+    ns = vars(build_parser().parse_args(argv))
+    if ns["steps"] is not None:
+        ns["minutes"] = None
+    return PpoArgs(**ns)
+
+
+def learning_rate(a: PpoArgs, progress: float) -> float:
+    """The linear learning-rate schedule at ``progress`` ∈ [0, 1] of the budget."""
+    return a.lr_start + (a.lr_end - a.lr_start) * progress
+
+
+def curriculum_scale(a: PpoArgs, env_steps: int) -> float:
+    """Start-cylinder scale after ``env_steps`` (linear to 1 over ``curriculum_steps``)."""
+    return min(1.0, a.curriculum_start_scale + (1.0 - a.curriculum_start_scale)
+               * env_steps / max(1, a.curriculum_steps))
 
 
 # ================================================================== NETWORKS
@@ -145,6 +208,10 @@ class RunningNorm(nn.Module):
     Args:
         size: Observation size.
     """
+
+    mean: torch.Tensor
+    var: torch.Tensor
+    count: torch.Tensor
 
     def __init__(self, size: int) -> None:
         super().__init__()
@@ -381,204 +448,162 @@ def trim_actor(actor: ActorMlp, *, iterations: int = 2, seed: int = 0) -> tuple[
     return trimmed.eval(), facts
 
 
-# ================================================================== EVALUATION
-def evaluate_batched(
-    actor: nn.Module, episodes: int, seed: int, episode_steps: int = 500,
-    yaw_step_episodes: int = 16,
-) -> dict[str, float]:
-    """Fly a deterministic actor in the batched env (noise on, no randomisation, no auto-reset).
+# ================================================================== ROLLOUT AND UPDATE
+@dataclass(slots=True)
+class RolloutBuffer:
+    """One rollout, (T, N, ...) tensors: observations, critic observations, actions, log
+    probabilities, rewards (scaled, time-outs bootstrapped), dones and values."""
 
-    Two parts: ``episodes`` level, resting starts in the full cylinder with random target yaw
-    (as ``canopy eval``), and ``yaw_step_episodes`` 180° yaw steps at the target.
+    obs: torch.Tensor
+    cobs: torch.Tensor
+    act: torch.Tensor
+    logp: torch.Tensor
+    rew: torch.Tensor
+    done: torch.Tensor
+    val: torch.Tensor
 
-    Args:
-        actor: Maps (B, OBS_DIM) raw observations to mean actions.
-        episodes: Random-start episodes (flown in parallel).
-        seed: Seed of the starts and the noise.
-        episode_steps: Length, control steps (500 = 5 s).
-        yaw_step_episodes: 180° yaw-step episodes (0: skip).
+    @classmethod
+    def zeros(cls, steps: int, envs: int) -> RolloutBuffer:
+        """Empty storage for ``steps`` × ``envs`` samples."""
+        return cls(torch.zeros((steps, envs, OBS_DIM)), torch.zeros((steps, envs, CRITIC_OBS_DIM)),
+                   torch.zeros((steps, envs, 4)), *(torch.zeros((steps, envs)) for _ in range(4)))
+
+
+@dataclass(slots=True)
+class RolloutStats:
+    """What a rollout tells the log: mean step reward, mean weighted contribution of each
+    reward term (they sum to the step reward) and the finished episodes' returns and lengths."""
+
+    step_reward: float
+    reward_terms: dict[str, float]
+    ep_returns: list[float]
+    ep_lengths: list[float]
+
+
+def collect_rollout(
+    agent: ActorCritic, env: HoverVecEnv, buf: RolloutBuffer, *, obs: torch.Tensor,
+    cobs: torch.Tensor, a: PpoArgs,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, RolloutStats]:
+    """Fill ``buf`` with T steps of the stochastic policy from ``(obs, cobs)``.
 
     Returns:
-        ``success_rate`` (not terminated, final error < 5 cm and attitude < 3°),
-        ``pos_err_p50_m``, ``pos_err_p95_m``, ``att_err_p95_deg``, ``hover_rms_m`` (position
-        error RMS over the last second), ``terminated_rate`` and ``yaw180_excursion_m`` (the
-        largest position error during the yaw steps).
+        ``(obs, cobs, last_values, stats)``: the observations after the rollout, V of them
+        (N,), and the rollout's statistics.
     """
-    cfg = EnvConfig(num_envs=episodes, episode_steps=episode_steps + 1, randomize=False,
-                    stagger=False, start_tilt_max_rad=0.0, start_speed_max_m_s=0.0,
-                    start_rate_max_rad_s=0.0)
-    env = HoverVecEnv(cfg, seed=seed)
-    obs, _ = env.reset()
-    failed = np.zeros(episodes, dtype=bool)
-    sq_err = np.zeros(episodes)
-    last_second = 100
-    with torch.inference_mode():
-        for step in range(episode_steps):
-            action = actor(torch.from_numpy(obs)).numpy()
-            obs, _, terminated, _, _ = env.step(action)
-            failed |= terminated
-            if step >= episode_steps - last_second:
-                err = env.sim.pos_world_m - env.target_pos_world_m
-                sq_err += np.sum(err * err, axis=1)
-    err = np.linalg.norm(env.sim.pos_world_m - env.target_pos_world_m, axis=1)
-    att = np.degrees(geodesic_angle_rad(env.sim.quat_world_xyzw, env.target_quat_world_xyzw))
-    ok = ~failed & (err < 0.05) & (att < 3.0)
-    alive = ~failed
-    result = {
-        "success_rate": float(ok.mean()),
-        "pos_err_p50_m": float(np.median(err[alive])) if alive.any() else float("nan"),
-        "pos_err_p95_m": float(np.percentile(err[alive], 95)) if alive.any() else float("nan"),
-        "att_err_p95_deg": float(np.percentile(att[alive], 95)) if alive.any() else float("nan"),
-        "hover_rms_m": float(np.sqrt(np.mean(sq_err[alive]) / last_second))
-        if alive.any() else float("nan"),
-        "terminated_rate": float(failed.mean()),
-        "yaw180_excursion_m": float("nan"),
-    }
-    if yaw_step_episodes > 0:
-        result["yaw180_excursion_m"] = _yaw_step_excursion(actor, yaw_step_episodes, seed)
-    return result
+    steps = buf.obs.shape[0]
+    reward_sum = 0.0
+    term_sums = dict.fromkeys(REWARD_WEIGHTS, 0.0)
+    ep_returns: list[float] = []
+    ep_lengths: list[float] = []
+    with torch.no_grad():
+        for t in range(steps):
+            dist = agent.distribution(obs, a.log_std_min)
+            action = dist.sample()
+            buf.obs[t], buf.cobs[t], buf.act[t] = obs, cobs, action
+            buf.logp[t] = dist.log_prob(action).sum(-1)
+            buf.val[t] = agent.value(cobs)
+            next_obs, reward, terminated, truncated, info = env.step(action.numpy())
+            reward_sum += float(reward.mean())
+            terms = typing.cast(dict[str, np.ndarray], info["reward_terms"])
+            for key, weight in REWARD_WEIGHTS.items():
+                term_sums[key] += weight * float(terms[key].mean())
+            r = torch.from_numpy(reward) * a.reward_scale
+            if truncated.any():  # bootstrap time-outs with V(s') of the final observation
+                idx = torch.from_numpy(np.flatnonzero(truncated))
+                final_cobs = torch.from_numpy(typing.cast(np.ndarray, info["final_critic_obs"]))
+                r[idx] += a.gamma * agent.value(final_cobs[idx])
+            buf.rew[t] = r
+            buf.done[t] = torch.from_numpy((terminated | truncated).astype(np.float32))
+            if "episode_return" in info:
+                ep_returns += typing.cast(np.ndarray, info["episode_return"]).tolist()
+                ep_lengths += typing.cast(np.ndarray, info["episode_length"]).tolist()
+            obs = torch.from_numpy(next_obs)
+            cobs = torch.from_numpy(typing.cast(np.ndarray, info["critic_obs"]))
+        last_values = agent.value(cobs)
+    stats = RolloutStats(reward_sum / steps, {k: v / steps for k, v in term_sums.items()},
+                         ep_returns, ep_lengths)
+    return obs, cobs, last_values, stats
 
 
-def _yaw_step_excursion(actor: nn.Module, episodes: int, seed: int, steps: int = 300) -> float:
-    """Largest position error while turning about 180° in place (level, resting start at the
-    target): half of the episodes turn 179° one way, half the other (both ways round matter,
-    and at exactly 180° the noise picks one)."""
-    cfg = EnvConfig(num_envs=episodes, episode_steps=steps + 1, randomize=False, stagger=False,
-                    start_radius_m=0.0, start_height_m=0.0)
-    env = HoverVecEnv(cfg, seed=seed + 1)
-    env.reset()
-    start_yaw = env.rng.uniform(-math.pi, math.pi, episodes)
-    half = 0.5 * start_yaw
-    quat = np.stack([np.zeros(episodes), np.zeros(episodes), np.sin(half), np.cos(half)], axis=1)
-    env.sim.reset(pos_world_m=env.target_pos_world_m, quat_world_xyzw=quat,
-                  vel_world_m_s=np.zeros((episodes, 3)), omega_body_rad_s=np.zeros((episodes, 3)),
-                  motor_rpm=np.full((episodes, 4), env.params.hover_rpm))
-    turn = np.where(np.arange(episodes) % 2 == 0, 1.0, -1.0) * (math.pi - math.radians(1.0))
-    target_yaw = start_yaw + turn
-    env.target_yaw_rad[:] = target_yaw
-    env.target_quat_world_xyzw[:] = np.stack(
-        [np.zeros(episodes), np.zeros(episodes), np.sin(target_yaw / 2), np.cos(target_yaw / 2)],
-        axis=1)
-    obs, _ = env.observations()
-    worst = np.zeros(episodes)
-    with torch.inference_mode():
-        for _ in range(steps):
-            obs, _, terminated, _, _ = env.step(actor(torch.from_numpy(obs)).numpy())
-            err = np.linalg.norm(env.sim.pos_world_m - env.target_pos_world_m, axis=1)
-            worst = np.maximum(worst, np.where(terminated, np.inf, err))
-    return float(np.max(worst))
+def ppo_update(
+    agent: ActorCritic, optimizer: torch.optim.Optimizer, buf: RolloutBuffer, *,
+    advantages: torch.Tensor, returns: torch.Tensor, a: PpoArgs,
+) -> dict[str, float]:
+    """``epochs`` passes of minibatch PPO over one rollout (under the normalisation it was
+    collected with), then the log-std floor and the normalisation update.
 
+    Returns:
+        The last minibatch's ``policy`` and ``value`` losses and approximate ``kl``.
 
-def _eval_score(result: dict[str, float]) -> tuple[float, float]:
-    """Higher is better: success rate first, then the worst ratio of a precision number to its
-    bar: the position RMS over the last second (hover precision, bar 1 cm) and the 180° yaw-step
-    excursion (bar 5 cm)."""
-    ratios = [result["hover_rms_m"] / 0.01]
-    if math.isfinite(result.get("yaw180_excursion_m", float("nan"))):
-        ratios.append(result["yaw180_excursion_m"] / 0.05)
-    worst = max(ratios)
-    return (result["success_rate"], -worst if math.isfinite(worst) else -1e9)
-
-
-def _git_rev() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=False, cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def _plot_reward(train_rows: list[dict[str, float]], eval_rows: list[dict[str, float]],
-                 path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    steps = [r["env_steps"] / 1e6 for r in train_rows if math.isfinite(r["ep_return"])]
-    rets = [r["ep_return"] for r in train_rows if math.isfinite(r["ep_return"])]
-    ax.plot(steps, rets, color="tab:blue", label="mean episode reward (training)")
-    ax.set_xlabel("environment steps (millions)")
-    ax.set_ylabel("episode reward (paper's reward, sum over ≤ 5 s)")
-    ax.grid(True, alpha=0.3)
-    if eval_rows:
-        ax2 = ax.twinx()
-        ax2.plot([r["env_steps"] / 1e6 for r in eval_rows],
-                 [100 * r["success_rate"] for r in eval_rows], "o-", color="tab:green",
-                 label="eval success (%)")
-        ax2.set_ylabel("eval success, %")
-        ax2.set_ylim(-2, 102)
-        ax2.legend(loc="lower right")
-    ax.legend(loc="upper left")
-    ax.set_title("Evolution of the episode reward")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def _write_csv(path: Path, rows: list[dict[str, float]]) -> None:
-    if not rows:
-        return
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    Raises:
+        FloatingPointError: A loss is not finite.
+    """
+    actor_params = [*agent.actor.parameters(), agent.log_std]
+    critic_params = list(agent.critic.parameters())
+    b_obs, b_cobs = buf.obs.reshape(-1, OBS_DIM), buf.cobs.reshape(-1, CRITIC_OBS_DIM)
+    b_act, b_logp = buf.act.reshape(-1, 4), buf.logp.reshape(-1)
+    b_adv, b_ret = advantages.reshape(-1), returns.reshape(-1)
+    batch = b_obs.shape[0]
+    for _ in range(a.epochs):
+        perm = torch.randperm(batch)
+        for lo in range(0, batch, a.minibatch_size):
+            mb = perm[lo:lo + a.minibatch_size]
+            dist = agent.distribution(b_obs[mb], a.log_std_min)
+            new_logp = dist.log_prob(b_act[mb]).sum(-1)
+            adv = b_adv[mb]
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            policy_loss, value_loss, approx_kl = ppo_losses(
+                new_logp, b_logp[mb], adv, agent.value(b_cobs[mb]), b_ret[mb],
+                clip_coef=a.clip_coef)
+            loss = policy_loss + a.vf_coef * value_loss - a.ent_coef * dist.entropy().mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(actor_params, a.max_grad_norm_actor)
+            nn.utils.clip_grad_norm_(critic_params, a.max_grad_norm_critic)
+            optimizer.step()
+    with torch.no_grad():
+        agent.log_std.clamp_(min=a.log_std_min)
+    agent.obs_norm.update(buf.obs)  # the next rollout uses the new statistics
+    agent.critic_norm.update(buf.cobs)
+    losses = {"policy": float(policy_loss.detach()), "value": float(value_loss.detach()),
+              "kl": float(approx_kl.detach())}
+    if not all(math.isfinite(v) for v in losses.values()):
+        raise FloatingPointError(f"non-finite PPO loss: {losses}")
+    return losses
 
 
 # ================================================================== TRAINING LOOP
-def train(
-    seed: int = 0,
-    minutes: float | None = None,
-    steps: int | None = None,
-    out: str | Path = DEFAULT_OUT,
-    args: PpoArgs | None = None,
-) -> dict[str, Any]:
+def train(args: PpoArgs | None = None) -> dict[str, Any]:
     """Train the paper's policy from scratch with PPO and save the best checkpoint.
 
     Args:
-        seed: Seed of torch and the environments.
-        minutes: Wall-clock budget, min (None with ``steps`` None: the default budget).
-        steps: Env-step budget (None: none).
-        out: Weights file to write (metadata and logs go beside it).
-        args: Every other setting (defaults: :class:`PpoArgs`).
+        args: Every setting (defaults: :class:`PpoArgs`); ``minutes`` and ``steps`` are the
+            budgets (at least one of them).
 
     Returns:
         The metadata written to ``<out stem>.json`` (seed, steps, wall time, eval numbers,
         git revision, losses, settings).
     """
-    base = args if args is not None else PpoArgs()
-    if minutes is None and steps is None:
-        minutes = base.minutes
-    a = dataclasses.replace(base, seed=seed, minutes=minutes, steps=steps)
-    out = Path(out)
+    a = args if args is not None else PpoArgs()
+    if a.minutes is None and a.steps is None:
+        raise ValueError("a training run needs a budget: minutes or steps")
+    out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.torch_threads)
     time_budget_s = a.minutes * 60.0 if a.minutes is not None else math.inf
     step_budget = a.steps if a.steps is not None else math.inf
 
+    # ---- env, agent, storage
     env = HoverVecEnv(EnvConfig(num_envs=a.num_envs, randomize=a.randomize,
                                 at_target_fraction=a.at_target_fraction), seed=a.seed)
     env.start_scale = a.curriculum_start_scale
     agent = ActorCritic(a.init_log_std)
     optimizer = torch.optim.Adam(agent.parameters(), lr=a.lr_start, eps=1e-5)
-    actor_params = [*agent.actor.parameters(), agent.log_std]
-    critic_params = list(agent.critic.parameters())
-
-    T, N = a.rollout_steps, a.num_envs
-    obs_buf = torch.zeros((T, N, OBS_DIM))
-    cobs_buf = torch.zeros((T, N, CRITIC_OBS_DIM))
-    act_buf = torch.zeros((T, N, 4))
-    logp_buf = torch.zeros((T, N))
-    rew_buf = torch.zeros((T, N))
-    done_buf = torch.zeros((T, N))
-    val_buf = torch.zeros((T, N))
-
+    buf = RolloutBuffer.zeros(a.rollout_steps, a.num_envs)
     obs_np, info = env.reset()
     obs = torch.from_numpy(obs_np)
-    cobs = torch.from_numpy(info["critic_obs"])  # type: ignore[arg-type]
+    cobs = torch.from_numpy(typing.cast(np.ndarray, info["critic_obs"]))
     agent.obs_norm.update(obs)
     agent.critic_norm.update(cobs)
 
@@ -587,19 +612,16 @@ def train(
     best: dict[str, Any] = {"score": (-1.0, -1e9)}
     env_steps = 0
     iteration = 0
-    ep_returns: list[float] = []
-    ep_lengths: list[float] = []
     start = time.perf_counter()
     last_eval = start
-    pbar = tqdm(total=None if a.minutes is None and a.steps is None else 1000,
-                disable=not a.progress, unit="‰", desc=f"PPO seed {a.seed}")
+    pbar = tqdm(total=1000, disable=not a.progress, unit="‰", desc=f"PPO seed {a.seed}")
     losses = {"policy": float("nan"), "value": float("nan"), "kl": float("nan")}
 
     def progress() -> float:
         return min(1.0, max((time.perf_counter() - start) / time_budget_s,
                             env_steps / step_budget))
 
-    def run_eval() -> None:
+    def run_check() -> None:
         exported = agent.export_actor()
         trim_facts: dict[str, Any] = {"applied": False}
         if a.trim:
@@ -610,106 +632,51 @@ def train(
                "trimmed": float(trim_facts["applied"])}
         eval_rows.append(row)
         logger.info("eval at %.1f M steps: %s", env_steps / 1e6, result)
-        # The checkpoint eval always flies the full cylinder, so a checkpoint from before the
+        # The check always flies the full cylinder, so a checkpoint from before the
         # curriculum ends competes on equal terms.
-        score = _eval_score(result)
+        score = eval_score(result)
         if score > best["score"]:
             best.update(score=score, actor=exported, row=row, trim=trim_facts)
             save_policy(out, exported)  # so an interrupted run still leaves its best
 
     while progress() < 1.0:
-        frac = progress()
-        lr = a.lr_start + (a.lr_end - a.lr_start) * frac
+        lr = learning_rate(a, progress())
         for group in optimizer.param_groups:
             group["lr"] = lr
-        env.start_scale = min(1.0, a.curriculum_start_scale + (1.0 - a.curriculum_start_scale)
-                              * env_steps / max(1, a.curriculum_steps))
+        env.start_scale = curriculum_scale(a, env_steps)
 
-        # ---- rollout
-        rollout_rewards = 0.0
-        with torch.no_grad():
-            for t in range(T):
-                dist = agent.distribution(obs, a.log_std_min)
-                action = dist.sample()
-                obs_buf[t], cobs_buf[t], act_buf[t] = obs, cobs, action
-                logp_buf[t] = dist.log_prob(action).sum(-1)
-                val_buf[t] = agent.value(cobs)
-                next_obs, reward, terminated, truncated, info = env.step(action.numpy())
-                rollout_rewards += float(reward.mean())
-                r = torch.from_numpy(reward) * a.reward_scale
-                if truncated.any():  # bootstrap time-outs with V(s') of the final observation
-                    idx = torch.from_numpy(np.flatnonzero(truncated))
-                    final_cobs = torch.from_numpy(info["final_critic_obs"])[idx]  # type: ignore[arg-type]
-                    r[idx] += a.gamma * agent.value(final_cobs)
-                rew_buf[t] = r
-                done_buf[t] = torch.from_numpy((terminated | truncated).astype(np.float32))
-                if "episode_return" in info:
-                    ep_returns += list(info["episode_return"])  # type: ignore[call-overload]
-                    ep_lengths += list(info["episode_length"])  # type: ignore[call-overload]
-                obs = torch.from_numpy(next_obs)
-                cobs = torch.from_numpy(info["critic_obs"])  # type: ignore[arg-type]
-            last_values = agent.value(cobs)
-        env_steps += T * N
-        advantages, returns = compute_gae(rew_buf, val_buf, done_buf, last_values,
+        # ---- rollout, advantages, update
+        obs, cobs, last_values, stats = collect_rollout(agent, env, buf, obs=obs, cobs=cobs, a=a)
+        env_steps += a.rollout_steps * a.num_envs
+        advantages, returns = compute_gae(buf.rew, buf.val, buf.done, last_values,
                                           gamma=a.gamma, gae_lambda=a.gae_lambda)
-
-        # ---- update (with the normalisation the rollout was collected under)
-        b_obs, b_cobs = obs_buf.reshape(-1, OBS_DIM), cobs_buf.reshape(-1, CRITIC_OBS_DIM)
-        b_act, b_logp = act_buf.reshape(-1, 4), logp_buf.reshape(-1)
-        b_adv, b_ret = advantages.reshape(-1), returns.reshape(-1)
-        batch = b_obs.shape[0]
-        for _ in range(a.epochs):
-            perm = torch.randperm(batch)
-            for lo in range(0, batch, a.minibatch_size):
-                mb = perm[lo:lo + a.minibatch_size]
-                dist = agent.distribution(b_obs[mb], a.log_std_min)
-                new_logp = dist.log_prob(b_act[mb]).sum(-1)
-                adv = b_adv[mb]
-                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                policy_loss, value_loss, approx_kl = ppo_losses(
-                    new_logp, b_logp[mb], adv, agent.value(b_cobs[mb]), b_ret[mb],
-                    clip_coef=a.clip_coef)
-                loss = policy_loss + a.vf_coef * value_loss - a.ent_coef * dist.entropy().mean()
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(actor_params, a.max_grad_norm_actor)
-                nn.utils.clip_grad_norm_(critic_params, a.max_grad_norm_critic)
-                optimizer.step()
-        with torch.no_grad():
-            agent.log_std.clamp_(min=a.log_std_min)
-        agent.obs_norm.update(obs_buf)  # the next rollout uses the new statistics
-        agent.critic_norm.update(cobs_buf)
-        losses = {"policy": float(policy_loss.detach()), "value": float(value_loss.detach()),
-                  "kl": float(approx_kl.detach())}
-        if not all(math.isfinite(v) for v in losses.values()):
-            raise FloatingPointError(f"non-finite PPO loss at iteration {iteration}: {losses}")
+        losses = ppo_update(agent, optimizer, buf, advantages=advantages, returns=returns, a=a)
 
         # ---- logging
         iteration += 1
         wall = time.perf_counter() - start
         row = {
             "iteration": float(iteration), "env_steps": float(env_steps), "wall_s": wall,
-            "steps_per_s": env_steps / wall, "step_reward": rollout_rewards / T,
-            "ep_return": float(np.mean(ep_returns)) if ep_returns else float("nan"),
-            "ep_length": float(np.mean(ep_lengths)) if ep_lengths else float("nan"),
+            "steps_per_s": env_steps / wall, "step_reward": stats.step_reward,
+            **{f"reward/{k}": v for k, v in stats.reward_terms.items()},
+            "ep_return": float(np.mean(stats.ep_returns)) if stats.ep_returns else float("nan"),
+            "ep_length": float(np.mean(stats.ep_lengths)) if stats.ep_lengths else float("nan"),
             "policy_loss": losses["policy"], "value_loss": losses["value"],
             "approx_kl": losses["kl"], "log_std": float(agent.log_std.detach().mean()),
             "start_scale": env.start_scale, "lr": lr,
         }
         train_rows.append(row)
-        ep_returns, ep_lengths = [], []
         pbar.n = int(1000 * progress())
         pbar.set_postfix(rew=f"{row['step_reward']:.3f}", ep=f"{row['ep_return']:.1f}",
                          sps=f"{row['steps_per_s'] / 1e3:.0f}k", r=f"{env.start_scale:.2f}",
                          ok=f"{100 * eval_rows[-1]['success_rate']:.0f}%" if eval_rows else "-")
         pbar.refresh()
         if time.perf_counter() - last_eval >= a.eval_every_s:
-            run_eval()
+            run_check()
             last_eval = time.perf_counter()
-            _write_csv(out.with_name(out.stem + "_train.csv"), train_rows)
-            _write_csv(out.with_name(out.stem + "_eval.csv"), eval_rows)
+            write_logs(out, train_rows, eval_rows)
     pbar.close()
-    run_eval()
+    run_check()
     wall_s = time.perf_counter() - start
 
     metadata: dict[str, Any] = {
@@ -725,35 +692,22 @@ def train(
         "trim": best.get("trim"),
         "final_eval": eval_rows[-1] if eval_rows else None,
         "final_losses": losses,
-        "git_rev": _git_rev(),
+        "git_rev": git_rev() or "unknown",
         "torch": torch.__version__,
-        "settings": dataclasses.asdict(a),
+        "settings": {**dataclasses.asdict(a), "out": str(a.out)},
     }
     save_policy(out, best["actor"], metadata)
-    _write_csv(out.with_name(out.stem + "_train.csv"), train_rows)
-    _write_csv(out.with_name(out.stem + "_eval.csv"), eval_rows)
-    if train_rows:
-        _plot_reward(train_rows, eval_rows, out.with_name(out.stem + "_reward.png"))
+    write_logs(out, train_rows, eval_rows, plot=True)
     return metadata
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``canopy train [--seed N] [--minutes M | --steps N] [--out FILE]``."""
-    parser = argparse.ArgumentParser(prog="canopy train", description=__doc__.splitlines()[0])
-    parser.add_argument("--seed", type=int, default=0)
-    budget = parser.add_mutually_exclusive_group()
-    budget.add_argument("--minutes", type=float, default=None,
-                        help=f"wall-clock budget (default {_DEFAULTS.minutes} min)")
-    budget.add_argument("--steps", type=int, default=None, help="env-step budget")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    parser.add_argument("--threads", type=int, default=_DEFAULTS.torch_threads)
-    parser.add_argument("--no-progress", action="store_true")
-    ns = parser.parse_args(argv)
+    """``canopy train [--seed N] [--minutes M | --steps N] [--out FILE] [--<setting> ...]``."""
+    args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    args = PpoArgs(torch_threads=ns.threads, progress=not ns.no_progress)
-    meta = train(ns.seed, minutes=ns.minutes, steps=ns.steps, out=ns.out, args=args)
+    meta = train(args)
     best = meta.get("best_eval") or {}
-    print(f"saved {ns.out} after {meta['env_steps']} steps in {meta['wall_time_s']:.0f} s "
+    print(f"saved {args.out} after {meta['env_steps']} steps in {meta['wall_time_s']:.0f} s "
           f"({meta['steps_per_s']:.0f} steps/s); best eval success "
           f"{100 * best.get('success_rate', 0.0):.1f} %, median error "
           f"{100 * best.get('pos_err_p50_m', float('nan')):.2f} cm")

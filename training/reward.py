@@ -17,13 +17,16 @@ smoothness   ``‖a_t − a_{t−1}‖²``                                      
 
 θ is the geodesic angle of the error quaternion ``q*⁻¹ ⊗ q``, ``θ = 2·atan2(‖q_vec‖, |q_w|)``:
 taking ``|q_w|`` picks the shorter of the two rotations ``q`` and ``−q`` describe, so
-θ ∈ [0, π]. Inputs are numpy arrays (torch tensors are converted with ``np.asarray``).
+θ ∈ [0, π] (:func:`protocol.frames.quat_geodesic_angle_rad`). Inputs are numpy arrays (torch
+tensors are converted with ``np.asarray``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+
+from protocol.frames import quat_geodesic_angle_rad
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -53,7 +56,7 @@ VEL_GAIN_S2_PER_M2 = 1.5
 
 def _arr(x: npt.ArrayLike, size: int, name: str) -> FloatArray:
     if hasattr(x, "detach"):  # a torch tensor
-        x = x.detach().cpu().numpy()  # type: ignore[union-attr]
+        x = x.detach().cpu().numpy()
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != size:
         raise ValueError(f"{name} must have shape (N, {size}), got {a.shape}")
@@ -64,31 +67,6 @@ def _dual_bandwidth(err_sq: FloatArray, wide_gain: float) -> FloatArray:
     return WIDE_WEIGHT * np.exp(-wide_gain * err_sq) + NARROW_WEIGHT * np.exp(
         -NARROW_GAIN * err_sq
     )
-
-
-def geodesic_angle_rad(
-    quat_world_xyzw: npt.ArrayLike, target_quat_world_xyzw: npt.ArrayLike
-) -> FloatArray:
-    """Angle of the rotation between two attitudes, the shorter way round.
-
-    Args:
-        quat_world_xyzw: (N, 4) vehicle attitude, body → world, order (x, y, z, w).
-        target_quat_world_xyzw: (N, 4) target attitude, same convention.
-
-    Returns:
-        (N,) ``θ = 2·atan2(‖vec(q_err)‖, |w(q_err)|)`` ∈ [0, π], rad, ``q_err = q*⁻¹ ⊗ q``
-        (the same for q and −q). Inputs need not be exactly unit length.
-    """
-    q = _arr(quat_world_xyzw, 4, "quat_world_xyzw")
-    t = _arr(target_quat_world_xyzw, 4, "target_quat_world_xyzw")
-    # q_err = conj(t) ⊗ q, Hamilton product in (x, y, z, w) order.
-    tx, ty, tz, tw = -t[:, 0], -t[:, 1], -t[:, 2], t[:, 3]
-    qx, qy, qz, qw = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    ex = tw * qx + tx * qw + ty * qz - tz * qy
-    ey = tw * qy - tx * qz + ty * qw + tz * qx
-    ez = tw * qz + tx * qy - ty * qx + tz * qw
-    ew = tw * qw - tx * qx - ty * qy - tz * qz
-    return 2.0 * np.arctan2(np.sqrt(ex * ex + ey * ey + ez * ez), np.abs(ew))
 
 
 def reward_terms(  # noqa: PLR0917 - the positional signature is issue 4's contract
@@ -123,7 +101,9 @@ def reward_terms(  # noqa: PLR0917 - the positional signature is issue 4's contr
     err = p - p_t
     d_xy_sq = err[:, 0] ** 2 + err[:, 1] ** 2
     d_z_sq = err[:, 2] ** 2
-    theta = geodesic_angle_rad(quat_world_xyzw, target_quat_world_xyzw)
+    theta = np.asarray(quat_geodesic_angle_rad(_arr(quat_world_xyzw, 4, "quat_world_xyzw"),
+                                               _arr(target_quat_world_xyzw, 4,
+                                                    "target_quat_world_xyzw")))
     return {
         "survival": np.ones(p.shape[0]),
         "pos_xy": _dual_bandwidth(d_xy_sq, POS_WIDE_GAIN_PER_M2),

@@ -16,27 +16,46 @@ from onboard.policy import DEFAULT_POLICY_PATH, Policy, load_actor
 from training.ppo import (
     ActorCritic,
     PpoArgs,
+    build_parser,
     compute_gae,
     measure_equilibrium,
+    parse_args,
     train,
     trim_actor,
 )
+from training.reward import REWARD_WEIGHTS
 
 
 def test_that_a_short_training_run_saves_a_policy_that_loads(tmp_path: Path) -> None:
-    args = PpoArgs(num_envs=64, rollout_steps=16, minibatch_size=256, epochs=2,
-                   eval_every_s=1e9, eval_episodes=8, progress=False)
     out = tmp_path / "policy.pt"
+    args = PpoArgs(seed=0, minutes=None, steps=64 * 16 * 4, out=out, num_envs=64,
+                   rollout_steps=16, minibatch_size=256, epochs=2, eval_every_s=1e9,
+                   eval_episodes=8, progress=False)
 
-    meta = train(seed=0, steps=64 * 16 * 4, out=out, args=args)
+    meta = train(args)
 
     assert meta["env_steps"] == 64 * 16 * 4
     assert all(math.isfinite(v) for v in meta["final_losses"].values())
     assert json.loads(out.with_suffix(".json").read_text())["seed"] == 0
     for suffix in ("_train.csv", "_eval.csv", "_reward.png"):
         assert (tmp_path / f"policy{suffix}").exists()
+    header = (tmp_path / "policy_train.csv").read_text().splitlines()[0].split(",")
+    assert {f"reward/{k}" for k in REWARD_WEIGHTS} <= set(header)
     action = Policy.load(out, single_thread=False).act(np.zeros(OBS_DIM))
     assert action.shape == (4,) and np.all(np.isfinite(action))
+
+
+def test_that_the_command_line_is_generated_from_the_settings() -> None:
+    sut = parse_args(["--seed", "3", "--steps", "5000", "--out", "x/p.pt", "--threads", "2",
+                      "--no-progress", "--num-envs", "128", "--no-trim"])
+
+    assert sut == PpoArgs(seed=3, minutes=None, steps=5000, out=Path("x/p.pt"), torch_threads=2,
+                          progress=False, num_envs=128, trim=False)
+    assert parse_args([]) == PpoArgs()
+    assert parse_args(["--minutes", "0.5"]).minutes == 0.5
+    assert "Parallel environments N." in build_parser().format_help()
+    with pytest.raises(SystemExit):
+        parse_args(["--minutes", "1", "--steps", "10"])
 
 
 def test_that_the_exported_actor_folds_the_observation_normalisation() -> None:

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from training.reward import REWARD_WEIGHTS, geodesic_angle_rad, reward, reward_terms
+from protocol.frames import quat_geodesic_angle_rad
+from training.reward import REWARD_WEIGHTS, reward, reward_terms
 
 IDENTITY = np.array([[0.0, 0.0, 0.0, 1.0]])
 ZERO3 = np.zeros((1, 3))
@@ -61,14 +62,14 @@ def test_that_velocity_term_uses_the_world_speed() -> None:
 def test_that_the_geodesic_angle_is_the_same_for_q_and_minus_q() -> None:
     q = _yaw_quat(0.5)
 
-    theta = geodesic_angle_rad(np.vstack([q, -q]), np.vstack([IDENTITY, IDENTITY]))
+    theta = quat_geodesic_angle_rad(np.vstack([q, -q]), np.vstack([IDENTITY, IDENTITY]))
 
     assert theta == pytest.approx([0.5, 0.5])
 
 
 def test_that_the_geodesic_angle_takes_the_shorter_rotation() -> None:
     # a 300° yaw is a 60° rotation the other way round
-    theta = geodesic_angle_rad(_yaw_quat(math.radians(300)), IDENTITY)
+    theta = quat_geodesic_angle_rad(_yaw_quat(math.radians(300)), IDENTITY)
 
     assert theta == pytest.approx([math.radians(60)])
 
