@@ -1,6 +1,24 @@
 """A compact, readable single-file PPO that trains the paper's hover policy in minutes on a CPU.
 
-Why not Stable-Baselines3: SB3_MEASUREMENT
+Why not Stable-Baselines3 (measured 2026-12-15 on a 2-core CI-class box, shared, load
+1.4–3.4; ``python -m training.compare_sb3 --seconds 300``: SB3 2.9.2 ``PPO`` on the same
+batched env through :mod:`training.sb3_adapter`, same sizes, schedule, curriculum and network,
+the same check every 30 s; torch 2.13 CPU, one thread each, seed 0, run back to back):
+
+=======  =====================  ==================  ===================  =====================
+trainer  env steps/s, with      first check with    first check at       best check: success,
+         learning and checks    ≥ 99 % success      every bar            hover RMS, 180° exc.
+=======  =====================  ==================  ===================  =====================
+canopy   64.5 k (19.5 M/302 s)  32 s / 2.0 M steps  127 s / 8.3 M steps  100 %, 1.0 mm, 3.5 cm
+SB3 PPO  67.4 k (20.3 M/302 s)  not in 300 s        not in 300 s         91 %, 25.6 mm, 5.7 cm
+=======  =====================  ==================  ===================  =====================
+
+With ``--seconds 150 --order sb3,canopy`` the same day: canopy 50.3 k steps/s, ≥ 99 % at
+32 s, every bar not within 150 s (best 100 %, 13.0 mm, 7.1 cm); SB3 62.5 k steps/s, never
+≥ 99 % (best 95.7 %, 21.2 mm, 3.5 cm). SB3 steps 4–24 % faster, but its stock PPO
+(symmetric critic, one grad-norm clip over both networks, no log-std floor) did not reach the
+bars in either run, so this trainer stays and owns the batch layout. (Earlier, with
+gym-pybullet-drones' PyBullet env, SB3 PPO ran at 49–146 env steps/s, ``reference/training.md``.)
 
 The recipe is the calibration run "D/E" of ``reference/training.md``, plus three additions
 that this project measured (see the report of issue 4):
