@@ -591,6 +591,31 @@ def ppo_update(
 
 
 # ================================================================== TRAINING LOOP
+def run_metadata(
+    a: PpoArgs, *, env_steps: int, iterations: int, wall_s: float, best: dict[str, Any],
+    eval_rows: Sequence[dict[str, float]], losses: dict[str, float],
+) -> dict[str, Any]:
+    """What ``<out stem>.json`` records of a run: seed, budget used, the best and the final
+    check, the trim, the last losses, the git revision, the torch version and every setting."""
+    return {
+        "policy": Path(a.out).stem,
+        "interface": "paper: 17 obs (pos err, err quat, lin vel, ang vel, last action) -> 4 rpm",
+        "network": "MLP 17-64-64-4 tanh, observation normalisation folded into layer 1",
+        "seed": a.seed,
+        "env_steps": env_steps,
+        "iterations": iterations,
+        "wall_time_s": round(wall_s, 2),
+        "steps_per_s": round(env_steps / wall_s, 1),
+        "best_eval": best.get("row"),
+        "trim": best.get("trim"),
+        "final_eval": eval_rows[-1] if eval_rows else None,
+        "final_losses": losses,
+        "git_rev": git_rev() or "unknown",
+        "torch": torch.__version__,
+        "settings": {**dataclasses.asdict(a), "out": str(a.out)},
+    }
+
+
 def train(args: PpoArgs | None = None) -> dict[str, Any]:
     """Train the paper's policy from scratch with PPO and save the best checkpoint.
 
@@ -697,23 +722,8 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
     run_check()
     wall_s = time.perf_counter() - start
 
-    metadata: dict[str, Any] = {
-        "policy": out.stem,
-        "interface": "paper: 17 obs (pos err, err quat, lin vel, ang vel, last action) -> 4 rpm",
-        "network": "MLP 17-64-64-4 tanh, observation normalisation folded into layer 1",
-        "seed": a.seed,
-        "env_steps": env_steps,
-        "iterations": iteration,
-        "wall_time_s": round(wall_s, 2),
-        "steps_per_s": round(env_steps / wall_s, 1),
-        "best_eval": best.get("row"),
-        "trim": best.get("trim"),
-        "final_eval": eval_rows[-1] if eval_rows else None,
-        "final_losses": losses,
-        "git_rev": git_rev() or "unknown",
-        "torch": torch.__version__,
-        "settings": {**dataclasses.asdict(a), "out": str(a.out)},
-    }
+    metadata = run_metadata(a, env_steps=env_steps, iterations=iteration, wall_s=wall_s,
+                            best=best, eval_rows=eval_rows, losses=losses)
     save_policy(out, best["actor"], metadata)
     write_logs(out, train_rows, eval_rows, plot=True)
     return metadata
