@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import shutil
-import subprocess
 import sys
 import time
 from datetime import datetime
@@ -35,6 +34,7 @@ from ground_station.mission import (
 from protocol.airframe import CRAZYFLIE_21
 from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
 from protocol.keys import Keys
+from protocol.provenance import git_rev
 from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
@@ -46,17 +46,6 @@ REPORT_KEYS = (
     "schema_version", "scenario", "controller", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
     "realtime_factor", *METRIC_KEYS, "planning_s", "policy", "git_rev")
-
-
-def git_rev() -> str | None:
-    """The checkout's git revision (None outside a git checkout)."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], check=False,
-                             capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return out.stdout.strip() or None
 
 
 def policy_info(controller: str) -> dict[str, str] | None:
@@ -88,7 +77,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
                   controller=controller, wall_s=round(wall_s, 2),
-                  policy=policy_info(controller), git_rev=git_rev(),
+                  policy=policy_info(controller), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
                   conditions=load_conditions(conditions).to_dict())
