@@ -1,17 +1,20 @@
-"""``canopy eval``: fly a policy in the PyBullet vehicle, in-process, with observation noise on.
+"""``canopy eval``: fly a policy in the PyBullet vehicle, in-process, under flight conditions.
 
 The same cores as the SIL fly here: :class:`sim_bridge.physics.VehicleSim` (PyBullet, 500 Hz,
 motor lag) and :class:`onboard.policy.RlController` (the shared observation builder, the
-policy, the shared action mapping), with the paper's observation noise
-(:data:`onboard.observation.PAPER_NOISE`). No randomisation of the vehicle: it is the nominal
-Crazyflie of :mod:`protocol.airframe`.
+policy, the shared action mapping), under ``--conditions`` (default ``paper``): as in flight,
+the simulator puts the odometry noise on the state the controller receives (the controller
+adds none), and wind and an off-nominal airframe act on the simulated vehicle only.
 
 Tests flown (target at ``TARGET_POS_WORLD_M``, world ENU):
 
 - **random starts** (``episodes`` of them, 5 s each): position uniform in the training
-  cylinder (radius 2 m, height 2 m, centred on the target), level, at rest, rotors at hover,
-  random yaw, target yaw uniform in [−180°, 180°). Success: no crash, and after 5 s the
-  position error is below 5 cm and the attitude error (geodesic, yaw included) below 3°.
+  cylinder (radius 2 m, height 2 m, centred on the target), rotors at the nominal hover,
+  random yaw, target yaw uniform in [−180°, 180°); ``--starts perturbed`` (default) also draws
+  the training distribution's roll/pitch, velocity and body rates
+  (:class:`training.env.EnvConfig`), ``level`` starts level and at rest. Success: no crash,
+  and after 5 s the position error is below 5 cm and the attitude error (geodesic, yaw
+  included) below 3°.
   A crash is a collision, a position error above 3 m, or a flip (body z below the horizon).
 - **hover**: start at the target, 10 s; RMS position and yaw error over the last 5 s
   (``HOVER_RUNS`` runs with different target yaws, pooled).
@@ -47,17 +50,23 @@ import torch
 from torch import nn
 
 from onboard.controllers.base import Reference
-from onboard.observation import PAPER_NOISE
 from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
+from protocol.conditions import (
+    DEFAULT_CONDITIONS,
+    PRESETS,
+    ConditionsFileError,
+    load_conditions,
+)
 from protocol.frames import (
     quat_geodesic_angle_rad,
+    quat_xyzw_from_euler_rad,
     quat_xyzw_from_yaw_rad,
     wrap_angle_deg,
     wrap_angle_rad_scalar,
     yaw_rad_from_quat_xyzw,
 )
-from sim_bridge.physics import VehicleSim
+from sim_bridge.physics import SimConfig, VehicleSim
 from training.bars import HOVER_RMS_M, SUCCESS_ATT_DEG, SUCCESS_POS_M, YAW_STEP_EXCURSION_M
 from training.env import EnvConfig, HoverVecEnv
 
@@ -71,6 +80,8 @@ HOVER_S = 10.0
 """Length of a hover run, s (RMS over its second half)."""
 HOVER_RUNS = 4
 """Hover runs (target yaws 0°, 90°, 180°, −90°)."""
+STARTS = ("level", "perturbed")
+"""The kinds of random start (``--starts``)."""
 CRASH_POS_ERR_M = 3.0
 """Position error counted as a crash (the training termination), m."""
 YAW_SETTLE_DEG = 3.0
@@ -79,7 +90,8 @@ YAW_SETTLE_DEG = 3.0
 EVAL_KEYS = (
     "episodes", "success_rate", "final_pos_err_p50_m", "final_pos_err_p95_m",
     "final_yaw_err_p95_deg", "hover_pos_rms_m", "hover_yaw_rms_deg", "yaw180_settle_s",
-    "yaw180_pos_excursion_m", "step_1m_overshoot_m", "crashes", "policy", "noise",
+    "yaw180_pos_excursion_m", "step_1m_overshoot_m", "crashes", "policy", "noise", "conditions",
+    "starts",
 )
 """The keys of ``eval.json`` (issue 4, item 7)."""
 
@@ -112,23 +124,31 @@ def fly(
     target_yaw_rad: float,
     duration_s: float,
     target_pos_world_m: tuple[float, float, float] = TARGET_POS_WORLD_M,
+    start_tilt_rad: tuple[float, float] = (0.0, 0.0),
+    start_vel_world_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    start_omega_body_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Flight:
-    """Fly one test in the PyBullet vehicle from a level, resting start with rotors at hover.
+    """Fly one test in the PyBullet vehicle from a start with rotors at the nominal hover.
 
     Args:
-        sim: The vehicle (reset here).
+        sim: The vehicle (reset here); its conditions (odometry noise, wind, airframe) apply.
         controller: The RL controller (reset here).
         start_pos_world_m: Start position, world ENU, m.
         start_yaw_rad: Start yaw, ENU, rad.
         target_yaw_rad: Reference yaw, ENU, rad.
         duration_s: Flight time, s.
         target_pos_world_m: Reference position, world ENU, m.
+        start_tilt_rad: Start (roll, pitch), rad (level by default).
+        start_vel_world_m_s: Start velocity, world ENU, m/s.
+        start_omega_body_rad_s: Start body rates, FLU, rad/s.
 
     Returns:
-        The time series; the flight stops early on a crash.
+        The time series of the truth; the flight stops early on a crash.
     """
-    hover = (sim.params.hover_rpm,) * 4
-    state = sim.reset(start_pos_world_m, start_yaw_rad, motor_rpm=hover)
+    hover = (CRAZYFLIE_21.hover_rpm,) * 4
+    quat = tuple(float(v) for v in quat_xyzw_from_euler_rad(*start_tilt_rad, start_yaw_rad))
+    state = sim.reset(start_pos_world_m, quat_world_xyzw=quat, vel_world_m_s=start_vel_world_m_s,
+                      omega_body_rad_s=start_omega_body_rad_s, motor_rpm=hover)
     controller.reset()
     reference = Reference(target_pos_world_m, target_yaw_rad)
     target = np.asarray(target_pos_world_m)
@@ -178,6 +198,9 @@ def evaluate(
     episodes: int = 200,
     out_dir: str | Path = "runs/eval",
     seed: int = 0,
+    *,
+    conditions: str | Path = DEFAULT_CONDITIONS,
+    starts: str = "perturbed",
 ) -> dict[str, Any]:
     """Evaluate a policy in PyBullet and write ``eval.json``, details and plots to ``out_dir``.
 
@@ -185,18 +208,27 @@ def evaluate(
         policy_path: Weights file (:func:`onboard.policy.save_policy` format).
         episodes: Random-start episodes.
         out_dir: Output folder (created).
-        seed: Seed of the starts and of the observation noise.
+        seed: Seed of the starts and of the odometry noise.
+        conditions: Flight conditions (:mod:`protocol.conditions`): the noise is put on the
+            odometry by the simulator, as in flight; wind and the airframe act on the vehicle
+            only (the controller believes the nominal airframe).
+        starts: ``level`` (level and at rest) or ``perturbed`` (also the training
+            distribution's tilt, velocity and body rates).
 
     Returns:
         The contents of ``eval.json`` (keys :data:`EVAL_KEYS`).
     """
+    if starts not in STARTS:
+        raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
+    flight_conditions = load_conditions(conditions)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    noise_rng = np.random.default_rng([seed, 1])
-    controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=PAPER_NOISE,
-                              rng=noise_rng)
-    sim = VehicleSim(CRAZYFLIE_21)
+    controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=None)
+    sim = VehicleSim(flight_conditions.airframe.apply(CRAZYFLIE_21),
+                     config=SimConfig(noise=flight_conditions.noise, wind=flight_conditions.wind,
+                                      seed=seed + 1))
+    bounds = EnvConfig()
     target = np.asarray(TARGET_POS_WORLD_M)
     started = time.perf_counter()
     sim_steps = 0
@@ -208,9 +240,18 @@ def evaluate(
             bearing = rng.uniform(-math.pi, math.pi)
             start = target + np.array([radius * math.cos(bearing), radius * math.sin(bearing),
                                        rng.uniform(-1.0, 1.0)])
+            start_yaw, target_yaw = rng.uniform(-math.pi, math.pi, 2)
+            perturbation: dict[str, Any] = {}
+            if starts == "perturbed":
+                tilt, speed, rate = (bounds.start_tilt_max_rad, bounds.start_speed_max_m_s,
+                                     bounds.start_rate_max_rad_s)
+                perturbation = {
+                    "start_tilt_rad": tuple(rng.uniform(-tilt, tilt, 2)),
+                    "start_vel_world_m_s": tuple(rng.uniform(-speed, speed, 3)),
+                    "start_omega_body_rad_s": tuple(rng.uniform(-rate, rate, 3))}
             flight = fly(sim, controller, start_pos_world_m=tuple(start),
-                         start_yaw_rad=rng.uniform(-math.pi, math.pi),
-                         target_yaw_rad=rng.uniform(-math.pi, math.pi), duration_s=EPISODE_S)
+                         start_yaw_rad=start_yaw, target_yaw_rad=target_yaw,
+                         duration_s=EPISODE_S, **perturbation)
             sim_steps += flight.t_s.size
             final_pos = float(np.linalg.norm(flight.pos_err_world_m[-1]))
             finals_pos.append(final_pos)
@@ -266,7 +307,9 @@ def evaluate(
         "step_1m_overshoot_m": max(overshoots.values()),
         "crashes": int(np.sum(crashed) + sum(f.crashed for f in steps.values())),
         "policy": str(policy_path),
-        "noise": dataclasses.asdict(PAPER_NOISE),
+        "noise": dataclasses.asdict(flight_conditions.noise),
+        "conditions": flight_conditions.to_dict(),
+        "starts": starts,
     }
     details = {
         "seed": seed,
@@ -435,9 +478,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--conditions", default=DEFAULT_CONDITIONS, metavar="NAME|FILE.toml",
+                        help=f"flight conditions: {', '.join(PRESETS)} or a TOML file "
+                             f"(default {DEFAULT_CONDITIONS})")
+    parser.add_argument("--starts", choices=STARTS, default="perturbed",
+                        help="random starts level and at rest, or perturbed as in training "
+                             "(tilt, velocity, body rates; default perturbed)")
     ns = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    result = evaluate(ns.policy, ns.episodes, ns.out, ns.seed)
+    try:
+        load_conditions(ns.conditions)
+    except ConditionsFileError as exc:
+        parser.error(str(exc))
+    result = evaluate(ns.policy, ns.episodes, ns.out, ns.seed, conditions=ns.conditions,
+                      starts=ns.starts)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -22,9 +22,34 @@ def test_that_eval_writes_the_issue_keys_and_plots(tmp_path: Path) -> None:
     assert set(EVAL_KEYS) == {
         "episodes", "success_rate", "final_pos_err_p50_m", "final_pos_err_p95_m",
         "final_yaw_err_p95_deg", "hover_pos_rms_m", "hover_yaw_rms_deg", "yaw180_settle_s",
-        "yaw180_pos_excursion_m", "step_1m_overshoot_m", "crashes", "policy", "noise"}
+        "yaw180_pos_excursion_m", "step_1m_overshoot_m", "crashes", "policy", "noise",
+        "conditions", "starts"}
     assert written["episodes"] == 2 and 0.0 <= written["success_rate"] <= 1.0
-    assert written["noise"]["pos_err_m"] > 0.0
+    assert written["noise"]["pos_m"] > 0.0  # the paper conditions are the default
+    assert written["conditions"]["name"] == "paper" and written["starts"] == "perturbed"
     assert result["policy"] == str(policy)
     for name in ("step_responses.png", "error_histograms.png", "eval_details.json"):
         assert (tmp_path / "eval" / name).exists()
+
+
+def test_that_the_shipped_policy_meets_the_success_bar_on_perturbed_starts(
+        tmp_path: Path) -> None:
+    from onboard.policy import DEFAULT_POLICY_PATH
+    from training.bars import HOVER_RMS_M
+
+    result = evaluate(DEFAULT_POLICY_PATH, episodes=8, out_dir=tmp_path / "eval", seed=11,
+                      conditions="paper", starts="perturbed")
+    assert result["success_rate"] == 1.0 and result["crashes"] == 0
+    assert result["hover_pos_rms_m"] < HOVER_RMS_M
+
+
+def test_that_a_mismatched_airframe_is_flown_by_the_simulator_only(tmp_path: Path) -> None:
+    from onboard.policy import DEFAULT_POLICY_PATH
+
+    nominal = evaluate(DEFAULT_POLICY_PATH, episodes=1, out_dir=tmp_path / "a", seed=2,
+                       conditions="ideal", starts="level")
+    heavy = evaluate(DEFAULT_POLICY_PATH, episodes=1, out_dir=tmp_path / "b", seed=2,
+                     conditions="mismatch", starts="level")
+    assert heavy["conditions"]["airframe"]["mass_scale"] == 1.03
+    # the policy has no integral action: the heavier, weaker airframe hovers off target
+    assert heavy["hover_pos_rms_m"] > 3 * nominal["hover_pos_rms_m"]
