@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench acceptance clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,17 @@ lint: $(DEVSTAMP)
 bench: $(STAMP)
 	$(VENV)/bin/canopy bench sim
 	$(VENV)/bin/canopy bench
+
+# Long runs (not CI): the scenario benchmark over 3 seeds and three flight conditions (90
+# flights), and the shipped policy's evaluation under paper and mismatch. The README reports
+# their results with the date and revision.
+ACCEPT := runs/acceptance
+acceptance: $(STAMP)
+	$(VENV)/bin/canopy bench --seeds 3 --conditions paper,breeze,mismatch --out $(ACCEPT)/bench
+	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions paper --starts perturbed \
+		--out $(ACCEPT)/eval-paper
+	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions mismatch --starts perturbed \
+		--out $(ACCEPT)/eval-mismatch
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
