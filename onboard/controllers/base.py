@@ -25,11 +25,15 @@ class Reference:
         pos_world_m: Reference position of the centre of mass, world ENU, m.
         yaw_enu_rad: Reference yaw, ENU (counter-clockwise from East), rad.
         vel_world_m_s: Optional velocity feed-forward, world ENU, m/s (None: zero).
+        acc_world_m_s2: Optional acceleration feed-forward, world ENU, m/s² (None: zero).
+        yaw_rate_enu_rad_s: Optional yaw-rate feed-forward, ENU rad/s (None: zero).
     """
 
     pos_world_m: Vec3
     yaw_enu_rad: float = 0.0
     vel_world_m_s: Vec3 | None = None
+    acc_world_m_s2: Vec3 | None = None
+    yaw_rate_enu_rad_s: float | None = None
 
     def __post_init__(self) -> None:
         """Reject non-finite or mis-sized fields, naming the field."""
@@ -45,6 +49,15 @@ class Reference:
             raise ValueError(
                 f"Reference.vel_world_m_s must be 3 finite numbers, got {self.vel_world_m_s}"
             )
+        if self.acc_world_m_s2 is not None and (
+            len(self.acc_world_m_s2) != 3 or not all(math.isfinite(v) for v in self.acc_world_m_s2)
+        ):
+            raise ValueError(
+                f"Reference.acc_world_m_s2 must be 3 finite numbers, got {self.acc_world_m_s2}"
+            )
+        if self.yaw_rate_enu_rad_s is not None and not math.isfinite(self.yaw_rate_enu_rad_s):
+            raise ValueError(
+                f"Reference.yaw_rate_enu_rad_s must be finite, got {self.yaw_rate_enu_rad_s}")
 
 
 @runtime_checkable
