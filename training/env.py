@@ -76,6 +76,7 @@ from protocol.frames import (
     quat_xyzw_from_euler_rad,
 )
 from protocol.messages import VehicleState
+from protocol.setpoints import TRAINING_TERMINATION_RADIUS_M
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from training.reward import reward_terms, weighted_sum
 
@@ -267,7 +268,7 @@ class EnvConfig:
     start_tilt_max_rad: float = 0.2
     start_speed_max_m_s: float = 0.3
     start_rate_max_rad_s: float = 0.5
-    max_pos_err_m: float = 3.0
+    max_pos_err_m: float = TRAINING_TERMINATION_RADIUS_M
     randomize: bool = True
     mass_rel: float = 0.03
     kf_rel: float = 0.03

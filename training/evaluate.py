@@ -66,6 +66,7 @@ from protocol.frames import (
     wrap_angle_rad_scalar,
     yaw_rad_from_quat_xyzw,
 )
+from protocol.setpoints import TRAINING_TERMINATION_RADIUS_M
 from sim_bridge.physics import SimConfig, VehicleSim
 from training.bars import HOVER_RMS_M, SUCCESS_ATT_DEG, SUCCESS_POS_M, YAW_STEP_EXCURSION_M
 from training.env import EnvConfig, HoverVecEnv
@@ -82,7 +83,7 @@ HOVER_RUNS = 4
 """Hover runs (target yaws 0°, 90°, 180°, −90°)."""
 STARTS = ("level", "perturbed")
 """The kinds of random start (``--starts``)."""
-CRASH_POS_ERR_M = 3.0
+CRASH_POS_ERR_M = TRAINING_TERMINATION_RADIUS_M
 """Position error counted as a crash (the training termination), m."""
 YAW_SETTLE_DEG = 3.0
 """Yaw band of the settle time, deg."""
