@@ -147,7 +147,8 @@ def fly(
         The time series of the truth; the flight stops early on a crash.
     """
     hover = (CRAZYFLIE_21.hover_rpm,) * 4
-    quat = tuple(float(v) for v in quat_xyzw_from_euler_rad(*start_tilt_rad, start_yaw_rad))
+    qx, qy, qz, qw = (float(v) for v in quat_xyzw_from_euler_rad(*start_tilt_rad, start_yaw_rad))
+    quat = (qx, qy, qz, qw)
     state = sim.reset(start_pos_world_m, quat_world_xyzw=quat, vel_world_m_s=start_vel_world_m_s,
                       omega_body_rad_s=start_omega_body_rad_s, motor_rpm=hover)
     controller.reset()
