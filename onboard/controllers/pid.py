@@ -2,7 +2,9 @@
 
 Cascade, once per 100 Hz tick (world ENU, body FLU throughout):
 
-1. **Position PID → acceleration.** ``a = Kp·sat(p* − p) + Kd·(v* − v) + Ki·∫(p* − p) + g·ẑ``.
+1. **Position PID → acceleration.**
+   ``a = Kp·sat(p* − p) + Kd·(v* − v) + Ki·∫(p* − p) + a* + g·ẑ``, with the reference's
+   velocity ``v*`` and acceleration ``a*`` feed-forward (zero when the reference has none).
    The position error fed to the P term is saturated (``pos_err_max_*``), which caps the
    approach speed at about ``Kp·e_max/Kd`` on large steps; the integral runs only while the
    error is not saturated (conditional integration) and its contribution is clamped
@@ -12,7 +14,8 @@ Cascade, once per 100 Hz tick (world ENU, body FLU throughout):
    reference yaw followed by the tilt that takes ẑ to that axis. The collective thrust is
    ``m·a`` projected on the *current* body z (so a tilted vehicle does not lose height).
 3. **Attitude P → body rates.** From the error quaternion ``q_des⁻¹ ⊗ q`` (w ≥ 0: the short
-   way round), ``ω* = −K_att ⊙ 2·vec(q_err)``, limited per axis.
+   way round), ``ω* = −K_att ⊙ 2·vec(q_err) + ψ̇*·Rᵀẑ`` (the reference's yaw-rate
+   feed-forward, a rotation about world up, in body axes), limited per axis.
 4. **Body-rate PI → torque.** ``τ = J·(K_ω ⊙ (ω* − ω) + K_i ∫…) + ω × Jω``.
 5. **Mixer.** ``rpm² = M⁻¹ [T, τx, τy, τz]`` with :attr:`VehicleParams.inverse_mixer`. On
    saturation the yaw torque is scaled down first, then roll/pitch, so thrust and attitude
@@ -243,7 +246,8 @@ class CascadedPidController:
 
         Args:
             state: Vehicle state (world ENU, body FLU, measured rotor speeds).
-            reference: Pose reference (and optional velocity feed-forward).
+            reference: Pose reference (and optional velocity, acceleration and yaw-rate
+                feed-forward; None: none).
             t_sim_s: Sim time of this tick, s.
 
         Returns:
@@ -277,6 +281,9 @@ class CascadedPidController:
         ax = g.pos_kp_xy * ex * scale + g.pos_kd_xy * (fx - vx) + g.pos_ki_xy * i[0]
         ay = g.pos_kp_xy * ey * scale + g.pos_kd_xy * (fy - vy) + g.pos_ki_xy * i[1]
         az = g.pos_kp_z * ezs + g.pos_kd_z * (fz - vz) + g.pos_ki_z * i[2] + grav
+        acc_ff = reference.acc_world_m_s2
+        if acc_ff is not None:
+            ax, ay, az = ax + acc_ff[0], ay + acc_ff[1], az + acc_ff[2]
         az = _clamp(az, g.acc_z_min_m_s2, g.acc_z_max_m_s2)
         axy = math.hypot(ax, ay)
         axy_max = az * math.tan(g.max_tilt_rad)
@@ -309,9 +316,17 @@ class CascadedPidController:
         if e_w < 0.0:
             e_x, e_y, e_z = -e_x, -e_y, -e_z
         rmax, ymax = g.rate_max_rp_rad_s, g.rate_max_yaw_rad_s
-        wdx = _clamp(-2.0 * g.att_kp_rp * e_x, -rmax, rmax)
-        wdy = _clamp(-2.0 * g.att_kp_rp * e_y, -rmax, rmax)
-        wdz = _clamp(-2.0 * g.att_kp_yaw * e_z, -ymax, ymax)
+        wdx, wdy = -2.0 * g.att_kp_rp * e_x, -2.0 * g.att_kp_rp * e_y
+        wdz = -2.0 * g.att_kp_yaw * e_z
+        yaw_rate_ff = reference.yaw_rate_enu_rad_s
+        if yaw_rate_ff is not None:
+            # world-up rotation in body axes: the third row of R(q), i.e. Rᵀẑ
+            wdx += yaw_rate_ff * 2.0 * (qx * qz - qw * qy)
+            wdy += yaw_rate_ff * 2.0 * (qy * qz + qw * qx)
+            wdz += yaw_rate_ff * bzz
+        wdx = _clamp(wdx, -rmax, rmax)
+        wdy = _clamp(wdy, -rmax, rmax)
+        wdz = _clamp(wdz, -ymax, ymax)
 
         # ---- 4. body-rate PI → torque
         wx, wy, wz = state.omega_body_rad_s
