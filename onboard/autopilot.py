@@ -8,8 +8,11 @@ MAVLink. The onboard node feeds it:
   last tick;
 - :meth:`Autopilot.handle_command` for each decoded command → an :class:`Ack`
   (a ``MAV_RESULT`` and a reason);
-- :meth:`Autopilot.on_setpoint` for each offboard position setpoint (already converted to
-  world ENU at the MAVLink boundary);
+- :meth:`Autopilot.on_offboard_setpoint` for each offboard setpoint (already converted to
+  world ENU at the MAVLink boundary: position, velocity, acceleration, yaw or yaw rate,
+  :class:`~onboard.offboard.OffboardSetpoint`), evaluated at every tick
+  (:func:`~onboard.offboard.evaluate_at`); :meth:`Autopilot.on_setpoint` for a plain
+  position + yaw;
 - :meth:`Autopilot.on_gcs_heartbeat` for each ground-station heartbeat.
 
 This module is only the state machine: nothing here knows a MAVLink frame or a mode number.
@@ -24,7 +27,7 @@ STANDBY      disarmed, motors stopped
 IDLE         armed on the ground, motors at idle speed
 TAKEOFF      climbs along a ramp (≤ 0.5 m/s) → LOITER
 LOITER       holds the position and yaw captured on entry
-OFFBOARD     flies the streamed setpoint
+OFFBOARD     flies the streamed setpoint, with its feed-forward
 LAND         descends (≤ 0.3 m/s), touchdown → disarm
 RTL          flies home at the current altitude → LAND
 ============ ===========================================
@@ -66,7 +69,9 @@ from onboard.failsafe import (
     clamp_to_trust_radius,
     controller_fault,
 )
+from onboard.offboard import OffboardSetpoint, evaluate_at, integrate, setpoint_time_s
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
+from protocol.frames import wrap_angle_rad_scalar
 from protocol.frames import yaw_rad_from_quat_xyzw_scalar as yaw_of
 from protocol.messages import VehicleState
 from protocol.px4 import FORCE_MAGIC, LandedState, MavResult
@@ -307,9 +312,10 @@ class Autopilot:
         self._ramp_target_z_m = 0.0
         self._rtl_xy: tuple[float, float] = (0.0, 0.0)
         self._touchdown_since_s: float | None = None
-        self._setpoint: Vec3 | None = None
-        self._setpoint_yaw_rad: float | None = None
-        self._setpoint_t_s: float | None = None
+        self._sp: OffboardSetpoint | None = None
+        self._sp_t_s = 0.0  # the time the setpoint's values hold at
+        self._setpoint_t_s: float | None = None  # its arrival
+        self._vel_int_pos: Vec3 | None = None  # position reference of a velocity setpoint
         self._stream_start_s: float | None = None
         self._clamping = False
         self._last_reject_event_s = -math.inf
@@ -320,6 +326,16 @@ class Autopilot:
         self._crashed = False
 
     # ------------------------------------------------------------------ read-outs
+    @property
+    def _setpoint(self) -> Vec3 | None:
+        """Position part of the latest accepted setpoint (None: none, or velocity only)."""
+        return self._sp.pos_world_m if self._sp is not None else None
+
+    @property
+    def _setpoint_yaw_rad(self) -> float | None:
+        """Yaw of the latest accepted setpoint (None: none, or yaw rate / keep the yaw)."""
+        return self._sp.yaw_enu_rad if self._sp is not None else None
+
     @property
     def armed(self) -> bool:
         """True unless STANDBY."""
@@ -381,33 +397,40 @@ class Autopilot:
     def on_setpoint(
         self, pos_world_m: Vec3, yaw_enu_rad: float | None, t_sim_s: float
     ) -> SetpointResult:
-        """An offboard position setpoint (world ENU; yaw None = keep the current yaw reference).
+        """A position setpoint (world ENU; yaw None = keep the current yaw reference).
 
-        Setpoints outside the geofence or non-finite are rejected (the last valid one is
-        kept and they do not count as proof of life); the STATUSTEXT for rejections is
-        rate-limited to one per second.
+        The same as :meth:`on_offboard_setpoint` with a position and a yaw only.
+        """
+        return self.on_offboard_setpoint(
+            OffboardSetpoint(pos_world_m, yaw_enu_rad=yaw_enu_rad), t_sim_s)
+
+    def on_offboard_setpoint(self, setpoint: OffboardSetpoint, t_sim_s: float) -> SetpointResult:
+        """An offboard setpoint (world ENU), flown from the next tick on.
+
+        Setpoints with a position outside the geofence or a non-finite part are rejected (the
+        last valid one is kept and they do not count as proof of life); the STATUSTEXT for
+        rejections is rate-limited to one per second.
 
         Args:
-            pos_world_m: Requested position, world ENU, m.
-            yaw_enu_rad: Requested yaw, ENU, rad, or None.
+            setpoint: The setpoint (its stamp: :func:`~onboard.offboard.setpoint_time_s`).
             t_sim_s: Sim time of arrival, s.
 
         Returns:
             Whether it was accepted, and why not.
         """
-        if (
-            len(pos_world_m) != 3
-            or not all(math.isfinite(v) for v in pos_world_m)
-            or (yaw_enu_rad is not None and not math.isfinite(yaw_enu_rad))
-        ):
-            return self._reject("setpoint not finite", t_sim_s)
-        if not self.config.geofence.contains(pos_world_m):
+        reason = setpoint.invalid_reason()
+        if reason is not None:
+            return self._reject(reason, t_sim_s)
+        pos = setpoint.pos_world_m
+        if pos is not None and not self.config.geofence.contains(pos):
             return self._reject("setpoint outside geofence", t_sim_s)
         last = self._setpoint_t_s
         if last is None or t_sim_s - last > self.config.offboard_loss_timeout_s:
             self._stream_start_s = t_sim_s
-        self._setpoint = (float(pos_world_m[0]), float(pos_world_m[1]), float(pos_world_m[2]))
-        self._setpoint_yaw_rad = None if yaw_enu_rad is None else float(yaw_enu_rad)
+        if pos is not None:
+            self._vel_int_pos = None  # a later velocity-only setpoint starts afresh
+        self._sp = setpoint
+        self._sp_t_s = setpoint_time_s(setpoint.stamp_s, t_sim_s)
         self._setpoint_t_s = t_sim_s
         return SetpointResult(True)
 
@@ -563,6 +586,7 @@ class Autopilot:
         if self._stream_start_s is None or t - self._stream_start_s < c.offboard_entry_min_stream_s:
             return Ack(MavResult.DENIED, "setpoint stream too short")
         self._clamping = False
+        self._vel_int_pos = None
         self._gcs_failsafe_since_s = None
         if self.mode == Mode.IDLE and self._state is not None:
             self._hold_yaw_rad = yaw_of(self._state.quat_world_xyzw)
@@ -689,17 +713,37 @@ class Autopilot:
             return self._land_reference(state, t, dt)
         if mode == Mode.RTL:
             return self._rtl_reference(state, t, dt)
-        # OFFBOARD
-        assert self._setpoint is not None
-        target, clamped = clamp_to_trust_radius(self._setpoint, state.pos_world_m, c.trust_radius_m)
+        return self._offboard_reference(state, t, dt)
+
+    def _offboard_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
+        """The latest setpoint evaluated now: extrapolated, integrated, clamped."""
+        c = self.config
+        assert self._sp is not None
+        ev = evaluate_at(self._sp, self._sp_t_s, t)
+        vel = ev.vel_world_m_s
+        pos = ev.pos_world_m
+        if pos is None:  # velocity only: integrate, from the vehicle's position
+            assert vel is not None
+            here = self._vel_int_pos if self._vel_int_pos is not None else state.pos_world_m
+            step = integrate(here, vel, dt)
+            if c.geofence.contains(step):
+                # kept within the trust radius, so a blocked vehicle does not wind it up
+                here, _ = clamp_to_trust_radius(step, state.pos_world_m, c.trust_radius_m)
+            else:
+                vel = (0.0, 0.0, 0.0)  # stop at the fence
+            self._vel_int_pos = pos = here
+        target, clamped = clamp_to_trust_radius(pos, state.pos_world_m, c.trust_radius_m)
         if clamped and not self._clamping:
             self._emit(
                 SetpointClamped(t, f"setpoint clamped to {c.trust_radius_m:.1f} m", Severity.NOTICE)
             )
         self._clamping = clamped
-        if self._setpoint_yaw_rad is not None:
-            self._hold_yaw_rad = self._setpoint_yaw_rad
-        return Reference(target, self._hold_yaw_rad)
+        rate = ev.yaw_rate_enu_rad_s
+        if ev.yaw_enu_rad is not None:
+            self._hold_yaw_rad = ev.yaw_enu_rad
+        elif rate is not None:
+            self._hold_yaw_rad = wrap_angle_rad_scalar(self._hold_yaw_rad + rate * dt)
+        return Reference(target, self._hold_yaw_rad, vel, ev.acc_world_m_s2, rate)
 
     def _land_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
         c = self.config

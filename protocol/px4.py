@@ -10,7 +10,8 @@ recorder import the names from here; none of them writes a mode, mask or command
 - **DO_SET_MODE** (176) params 1–3 in the PX4 or the ArduCopter encoding
   (:func:`decode_do_set_mode`, :data:`ARDUCOPTER_AS_PX4`), normalised to the PX4 modes the
   vehicle offers (:data:`SUPPORTED_PX4_MODES`).
-- **Offboard setpoints**: the ``type_mask`` values and frames accepted.
+- **Offboard setpoints**: the ``type_mask`` values and frames accepted
+  (:data:`SETPOINT_TYPE_MASKS`, :class:`SetpointFields`, :func:`type_mask_of`).
 - **Commands**: :class:`MavCmd` (the ``MAV_CMD`` ids the project uses, pymavlink's numbers),
   :class:`MavResult`, :class:`LandedState`, :data:`FORCE_MAGIC`.
 - **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header;
@@ -109,11 +110,78 @@ FORCE_MAGIC = 21196
 
 # ----------------------------------------------------------------------------- setpoints
 
+_IGNORE_POS: int = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_IGNORE_VEL: int = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_IGNORE_ACC: int = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+_IGNORE_YAW: int = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+_IGNORE_YAW_RATE: int = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+
+class SetpointFields(NamedTuple):
+    """Which parts of a SET_POSITION_TARGET_LOCAL_NED / POSITION_TARGET_LOCAL_NED are used."""
+
+    position: bool
+    velocity: bool
+    acceleration: bool
+    yaw: bool
+    yaw_rate: bool
+
+
+def type_mask_of(used: SetpointFields) -> int:
+    """The ``type_mask`` (every bit an *ignore* bit) of the fields used; never FORCE_SET."""
+    return ((0 if used.position else _IGNORE_POS) | (0 if used.velocity else _IGNORE_VEL)
+            | (0 if used.acceleration else _IGNORE_ACC) | (0 if used.yaw else _IGNORE_YAW)
+            | (0 if used.yaw_rate else _IGNORE_YAW_RATE))
+
+
 TYPE_MASK_POSITION_YAW = 2552
-"""Ignore velocity, acceleration and yaw rate: position + yaw (MAVSDK ``set_position_ned``)."""
+"""Position + yaw (MAVSDK ``set_position_ned``)."""
 TYPE_MASK_POSITION = 3576
-"""Ignore velocity, acceleration, yaw and yaw rate: position only (MAVProxy ``position``)."""
-SETPOINT_TYPE_MASKS = (TYPE_MASK_POSITION_YAW, TYPE_MASK_POSITION)
+"""Position only, the current yaw kept (MAVProxy ``position``)."""
+TYPE_MASK_VELOCITY_YAW = 2503
+"""Velocity + yaw (MAVSDK ``set_velocity_ned``)."""
+TYPE_MASK_POSITION_VELOCITY_YAW = 2496
+"""Position + velocity + yaw (MAVSDK ``set_position_velocity_ned``)."""
+TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW = 2048
+"""Position + velocity + acceleration + yaw (MAVSDK ``set_position_velocity_acceleration_ned``)."""
+TYPE_MASK_POSITION_YAW_RATE = 1528
+"""Position + yaw rate."""
+TYPE_MASK_VELOCITY_YAW_RATE = 1479
+"""Velocity + yaw rate (MAVSDK ``set_velocity_body``, sent in BODY_NED)."""
+TYPE_MASK_POSITION_VELOCITY_YAW_RATE = 1472
+"""Position + velocity + yaw rate."""
+TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE = 1024
+"""Position + velocity + acceleration + yaw rate."""
+
+_F = SetpointFields
+SETPOINT_TYPE_MASKS: dict[int, SetpointFields] = {
+    TYPE_MASK_POSITION_YAW: _F(True, False, False, True, False),
+    TYPE_MASK_POSITION_YAW_RATE: _F(True, False, False, False, True),
+    TYPE_MASK_POSITION: _F(True, False, False, False, False),
+    TYPE_MASK_VELOCITY_YAW: _F(False, True, False, True, False),
+    TYPE_MASK_VELOCITY_YAW_RATE: _F(False, True, False, False, True),
+    TYPE_MASK_POSITION_VELOCITY_YAW: _F(True, True, False, True, False),
+    TYPE_MASK_POSITION_VELOCITY_YAW_RATE: _F(True, True, False, False, True),
+    TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW: _F(True, True, True, True, False),
+    TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE: _F(True, True, True, False, True),
+}
+"""The accepted ``type_mask`` values and what each uses: what PX4 multicopter offboard accepts
+(position; velocity; position + velocity; position + velocity + acceleration), each with yaw
+or with yaw rate, plus position alone (MAVProxy). The yaw variants are exactly the masks
+MAVSDK's offboard plugin sends (``src/mavsdk/plugins/offboard/offboard_impl.cpp``:
+``send_position_ned`` 2552, ``send_velocity_ned`` 2503, ``send_position_velocity_ned`` 2496,
+``send_position_velocity_acceleration_ned`` 2048, all in LOCAL_NED; ``send_velocity_body``
+1479 in BODY_NED). Refused: both or neither of yaw and yaw rate with a velocity (e.g. 0,
+3527), acceleration alone, FORCE_SET."""
 
 MAV_FRAME_LOCAL_NED: int = mavlink.MAV_FRAME_LOCAL_NED
 MAV_FRAME_BODY_NED: int = mavlink.MAV_FRAME_BODY_NED

@@ -25,9 +25,12 @@ in its own module of :mod:`onboard.mavlink`:
 - **Commands** (:mod:`~onboard.mavlink.commands`, COMMAND_LONG and COMMAND_INT) each answered
   by COMMAND_ACK; anything outside the dispatch table UNSUPPORTED. The legacy SET_MODE message
   is answered with a COMMAND_ACK for DO_SET_MODE.
-- **Offboard** (:mod:`~onboard.mavlink.setpoints`): SET_POSITION_TARGET_LOCAL_NED, position
-  (+ yaw) in LOCAL_NED or BODY_NED. Other masks and frames are rejected with a STATUSTEXT
-  (rate-limited) and counted.
+- **Offboard** (:mod:`~onboard.mavlink.setpoints`): SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED
+  or BODY_NED with the masks PX4 multicopters accept (position; velocity; position + velocity;
+  position + velocity + acceleration; with yaw or yaw rate;
+  :data:`protocol.px4.SETPOINT_TYPE_MASKS`), evaluated by the autopilot at its tick
+  (:mod:`onboard.offboard`); POSITION_TARGET_LOCAL_NED echoes the reference flown. Other
+  masks and frames are rejected with a STATUSTEXT (rate-limited) and counted.
 - **Parameters** (:mod:`~onboard.mavlink.params`, PARAM_REQUEST_LIST / _READ / _SET →
   PARAM_VALUE, all REAL32). A refused value is answered with the unchanged PARAM_VALUE and a
   STATUSTEXT.
@@ -319,14 +322,12 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             self.stats.rejected_setpoints += 1
             self.own_text(Severity.WARNING, reason, t_wall_s, out)
             return
-        sp = setpoint_to_world(
-            m.coordinate_frame, m.type_mask, (m.x, m.y, m.z), float(m.yaw), self._state
-        )
+        sp = setpoint_to_world(m, self._state)
         if sp is None:
             self.stats.rejected_setpoints += 1
             self.own_text(Severity.WARNING, "BODY_NED setpoint: no state", t_wall_s, out)
             return
-        if not self.autopilot.on_setpoint(sp.pos_world_m, sp.yaw_enu_rad, self._t_sim_s).accepted:
+        if not self.autopilot.on_offboard_setpoint(sp, self._t_sim_s).accepted:
             self.stats.rejected_setpoints += 1
 
     def _on_set_mode(self, m: mavlink.MAVLink_set_mode_message, _t: float, out: Frames) -> None:

@@ -18,13 +18,11 @@ from onboard.mavlink import telemetry as tm
 from onboard.mavlink.commands import MavMessage
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
 from onboard.mavlink.modes import heartbeat_fields
-from protocol import frames
 from protocol.messages import VehicleState
 from protocol.px4 import (
     MAV_AUTOPILOT_PX4,
     MAV_FRAME_LOCAL_NED,
     MAV_TYPE_QUADROTOR,
-    TYPE_MASK_POSITION_YAW,
 )
 
 
@@ -232,12 +230,8 @@ class StreamsMixin:
         tick = self._tick
         if tick is None or tick.reference is None:
             return None
-        ref = tick.reference
-        n, e, d = tm.ned(ref.pos_world_m)
-        yaw = float(frames.yaw_enu_to_ned_rad(ref.yaw_enu_rad))
         return self._mav.position_target_local_ned_encode(
-            self._time_boot_ms, MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW,
-            n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0,
+            self._time_boot_ms, MAV_FRAME_LOCAL_NED, *tm.position_target_fields(tick.reference)
         )
 
     def _home_position(self) -> MavMessage | None:

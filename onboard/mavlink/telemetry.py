@@ -14,8 +14,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from onboard.controllers.base import Reference
 from protocol import frames
 from protocol.messages import VehicleState
+from protocol.px4 import SetpointFields, type_mask_of
 
 Vec3 = tuple[float, float, float]
 
@@ -133,6 +135,23 @@ def ned(vec_world: Vec3) -> Vec3:
     """A world ENU vector in NED, as floats."""
     n, e, d = frames.enu_to_ned(vec_world)
     return float(n), float(e), float(d)
+
+
+def position_target_fields(ref: Reference) -> tuple[float, ...]:
+    """POSITION_TARGET_LOCAL_NED after the frame: the reference flown, in NED.
+
+    ``type_mask`` marks what the reference has: always position and yaw, velocity,
+    acceleration and yaw rate when given (their fields are 0 otherwise).
+    """
+    mask = type_mask_of(SetpointFields(True, ref.vel_world_m_s is not None,
+                                       ref.acc_world_m_s2 is not None, True,
+                                       ref.yaw_rate_enu_rad_s is not None))
+    zero = (0.0, 0.0, 0.0)
+    vel = ned(ref.vel_world_m_s) if ref.vel_world_m_s is not None else zero
+    acc = ned(ref.acc_world_m_s2) if ref.acc_world_m_s2 is not None else zero
+    yaw = float(frames.yaw_enu_to_ned_rad(ref.yaw_enu_rad))
+    rate = -ref.yaw_rate_enu_rad_s if ref.yaw_rate_enu_rad_s is not None else 0.0
+    return (mask, *ned(ref.pos_world_m), *vel, *acc, yaw, rate)
 
 
 def local_position_ned_fields(s: VehicleState) -> tuple[float, ...]:

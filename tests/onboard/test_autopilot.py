@@ -6,6 +6,7 @@ flight tests close the loop with the PID controller and the PyBullet vehicle.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -42,6 +43,7 @@ from onboard.mavlink.modes import (
     heartbeat_fields,
     px4_custom_mode,
 )
+from onboard.offboard import OffboardSetpoint
 from protocol.airframe import CRAZYFLIE_21
 from protocol.messages import VehicleState
 from protocol.px4 import LandedState, MavResult, heartbeat_base_mode
@@ -577,3 +579,106 @@ def test_that_rtl_returns_home_and_lands_in_pybullet(sim) -> None:
     state, _ = _run(sut, sim, state, 12.0)
     assert sut.mode == Mode.STANDBY
     assert math.hypot(state.pos_world_m[0], state.pos_world_m[1]) < 0.1
+
+
+# ----------------------------------------------------------------------------- feed-forward
+
+
+def offboard_autopilot(pos=(0.0, 0.0, 1.0), config=None):
+    """An autopilot flying OFFBOARD on a position setpoint at ``pos`` (vehicle there too)."""
+    sut, clock, primary = hovering_autopilot(config, pos=pos)
+    stream(sut, clock, pos, 0.0, 0.1, pos=pos)
+    assert sut.handle_command(SetMode(Mode.OFFBOARD), clock.t).accepted
+    return sut, clock, primary
+
+
+def test_that_the_flown_reference_does_not_depend_on_when_the_setpoint_arrived() -> None:
+    p, v, a = (0.2, 0.0, 1.0), (0.5, -0.2, 0.1), (0.4, 0.0, -0.2)
+    refs = []
+    for delay_ticks in (0, 1):
+        sut, clock, _ = offboard_autopilot()
+        t0 = clock.t
+        sp = OffboardSetpoint(p, v, a, 0.3, None, stamp_s=t0)
+        tick_for(sut, clock, 0.01 * delay_ticks)
+        assert sut.on_offboard_setpoint(sp, clock.t).accepted
+        tick_for(sut, clock, 0.03 - 0.01 * delay_ticks)
+        assert clock.t == pytest.approx(t0 + 0.03)
+        refs.append(sut.update(make_state(t0 + 0.03, pos=(0.0, 0.0, 1.0)), t0 + 0.03).reference)
+    assert refs[0] == refs[1]
+    dt = 0.03
+    assert refs[0].pos_world_m == pytest.approx(
+        [p[k] + v[k] * dt + 0.5 * a[k] * dt * dt for k in range(3)])
+    assert refs[0].vel_world_m_s == pytest.approx([v[k] + a[k] * dt for k in range(3)])
+    assert refs[0].acc_world_m_s2 == a and refs[0].yaw_enu_rad == 0.3
+
+
+def test_that_extrapolation_stops_at_half_a_second_and_foreign_stamps_count_from_arrival() -> None:
+    sut, clock, _ = offboard_autopilot()
+    sp = OffboardSetpoint((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), stamp_s=clock.t)
+    sut.on_offboard_setpoint(sp, clock.t)
+    ref = tick_for(sut, clock, 0.8)[-1].reference
+    assert ref.pos_world_m == pytest.approx((0.5, 0.0, 1.0))  # Δt clamped to 0.5 s
+    # MAVSDK stamps its own clock: a stamp far from the sim time counts as the arrival.
+    for stamp in (1e6, -5.0):
+        sut.on_offboard_setpoint(dataclasses.replace(sp, stamp_s=stamp), clock.t)
+        ref = tick_for(sut, clock, 0.1)[-1].reference
+        assert ref.pos_world_m == pytest.approx((0.1, 0.0, 1.0))
+
+
+def test_that_a_velocity_setpoint_integrates_from_the_vehicle_position() -> None:
+    sut, clock, primary = offboard_autopilot(pos=(0.3, 0.1, 1.0))
+    vel = OffboardSetpoint(None, (0.5, 0.0, -0.1), yaw_enu_rad=0.2, stamp_s=clock.t)
+    ticks = []
+    for _ in range(20):  # 1 s at 20 Hz
+        sut.on_offboard_setpoint(dataclasses.replace(vel, stamp_s=clock.t), clock.t)
+        ticks += tick_for(sut, clock, 0.05, pos=(0.3, 0.1, 1.0))
+    assert sut.mode == Mode.OFFBOARD
+    ref = ticks[-1].reference
+    assert ref.pos_world_m == pytest.approx((0.3 + 0.5, 0.1, 1.0 - 0.1))
+    assert ref.vel_world_m_s == (0.5, 0.0, -0.1) and ref.yaw_enu_rad == 0.2
+    assert primary.calls[-1][1] == ref
+    # A position setpoint, then velocity again: integration restarts at the vehicle.
+    sut.on_offboard_setpoint(OffboardSetpoint((0.0, 0.0, 1.0)), clock.t)
+    tick_for(sut, clock, 0.05, pos=(1.0, 1.0, 1.0))
+    sut.on_offboard_setpoint(dataclasses.replace(vel, stamp_s=clock.t), clock.t)
+    ref = tick_for(sut, clock, 0.01, pos=(1.0, 1.0, 1.0))[0].reference
+    assert ref.pos_world_m == pytest.approx((1.005, 1.0, 0.999))
+
+
+def test_that_a_velocity_reference_neither_winds_up_nor_leaves_the_geofence() -> None:
+    config = AutopilotConfig(geofence=Geofence((-2.0, -2.0, 0.0), (2.0, 2.0, 2.0)),
+                             trust_radius_m=1.0)
+    sut, clock, _ = offboard_autopilot(config=config)
+    vel = OffboardSetpoint(None, (1.0, 0.0, 0.0), yaw_enu_rad=0.0)
+    for _ in range(80):  # 4 s at 1 m/s, the vehicle stuck at the start
+        sut.on_offboard_setpoint(vel, clock.t)
+        ref = tick_for(sut, clock, 0.05)[-1].reference
+    assert ref.pos_world_m == pytest.approx((1.0, 0.0, 1.0))
+    for _ in range(40):  # the vehicle follows to the fence (x = 2): the reference stops there
+        sut.on_offboard_setpoint(vel, clock.t)
+        ref = tick_for(sut, clock, 0.05, pos=(1.9, 0.0, 1.0))[-1].reference
+    assert 1.99 <= ref.pos_world_m[0] <= 2.0 and ref.vel_world_m_s == (0.0, 0.0, 0.0)
+
+
+def test_that_a_yaw_rate_setpoint_integrates_the_yaw_reference() -> None:
+    sut, clock, _ = offboard_autopilot()
+    sp = OffboardSetpoint((0.0, 0.0, 1.0), yaw_rate_enu_rad_s=0.5)
+    for _ in range(20):
+        sut.on_offboard_setpoint(sp, clock.t)
+        ref = tick_for(sut, clock, 0.05)[-1].reference
+    assert ref.yaw_enu_rad == pytest.approx(0.5) and ref.yaw_rate_enu_rad_s == 0.5
+
+
+def test_that_the_trust_radius_clamps_the_position_part_and_keeps_the_feed_forward() -> None:
+    sut, clock, _ = offboard_autopilot()
+    sp = OffboardSetpoint((5.0, 0.0, 1.0), (0.5, 0.0, 0.0), (0.1, 0.0, 0.0), 0.0)
+    sut.on_offboard_setpoint(sp, clock.t)
+    ticks = tick_for(sut, clock, 0.05)
+    ref = ticks[-1].reference
+    assert math.dist(ref.pos_world_m, (0.0, 0.0, 1.0)) == pytest.approx(2.5)
+    assert ref.vel_world_m_s[0] > 0.5 and ref.acc_world_m_s2 == (0.1, 0.0, 0.0)
+    assert len(events_of(ticks, SetpointClamped)) == 1
+    outside = OffboardSetpoint((0.0, 100.0, 1.0), (0.5, 0.0, 0.0))
+    assert "geofence" in sut.on_offboard_setpoint(outside, clock.t).reason
+    bad = OffboardSetpoint((0.0, 0.0, 1.0), (math.nan, 0.0, 0.0))
+    assert not sut.on_offboard_setpoint(bad, clock.t).accepted
