@@ -26,11 +26,20 @@ from onboard.mavlink.modes import px4_custom_mode
 from protocol import frames
 from protocol.airframe import CRAZYFLIE_21
 from protocol.messages import VehicleState
-from protocol.px4 import TYPE_MASK_POSITION, TYPE_MASK_POSITION_YAW
+from protocol.px4 import (
+    SETPOINT_TYPE_MASKS,
+    TYPE_MASK_POSITION,
+    TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE,
+    TYPE_MASK_POSITION_YAW,
+    SetpointFields,
+    type_mask_of,
+)
 
 REST_Z = CRAZYFLIE_21.collision_height_m / 2
 WALL0 = 1.75e9  # a Unix time
 NAN = float("nan")
+FULL_POS, FULL_VEL, FULL_ACC = (1.0, 0.5, -1.0), (0.1, 0.2, -0.3), (0.01, 0.02, -0.03)
+FULL_YAW, FULL_YAW_RATE = 0.5, 0.25  # NED, rad and rad/s
 
 
 class Gcs:
@@ -65,6 +74,12 @@ class Gcs:
                  mask: int = TYPE_MASK_POSITION_YAW, frame: int = 1) -> bytes:
         return self.frame(self.mav.set_position_target_local_ned_encode(
             0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0))
+
+    def full_setpoint(self, mask: int, frame: int, *, time_boot_ms: int = 0) -> bytes:
+        """A setpoint with every field set (FULL_*), whichever the mask uses."""
+        return self.frame(self.mav.set_position_target_local_ned_encode(
+            time_boot_ms, 1, 1, frame, mask, *FULL_POS, *FULL_VEL, *FULL_ACC, FULL_YAW,
+            FULL_YAW_RATE))
 
 
 def state(step: int = 0, *, pos=(0.0, 0.0, REST_Z), yaw_enu: float = 0.0, tilt_rad: float = 0.0,
@@ -525,3 +540,92 @@ def test_that_with_a_key_only_correctly_signed_commands_are_accepted() -> None:
     assert right.decode(rig.endpoint.on_frame(replay, rig.wall))[0].result == 0
     rig.autopilot.handle_command(Arm(), 0.0)
     assert rig.endpoint.on_frame(replay, rig.wall) == []
+
+
+# ----------------------------------------------------------------------------- feed-forward
+
+def _enu(v_ned) -> tuple[float, float, float]:
+    return tuple(float(x) for x in frames.ned_to_enu(v_ned))
+
+
+@pytest.mark.parametrize("mask", sorted(SETPOINT_TYPE_MASKS))
+def test_that_every_accepted_local_ned_mask_reaches_the_autopilot_with_just_its_fields(
+        mask: int) -> None:
+    used = SETPOINT_TYPE_MASKS[mask]
+    rig = _armed_rig()
+    rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_LOCAL_NED, time_boot_ms=20))
+    sp = rig.autopilot._sp
+    assert rig.endpoint.stats.rejected_setpoints == 0 and sp is not None
+    approx = pytest.approx
+
+    def part(flag: bool, expected):
+        return approx(expected, abs=1e-6) if flag else None
+
+    assert sp.pos_world_m == part(used.position, _enu(FULL_POS))
+    assert sp.vel_world_m_s == part(used.velocity, _enu(FULL_VEL))
+    assert sp.acc_world_m_s2 == part(used.acceleration, _enu(FULL_ACC))
+    assert sp.yaw_enu_rad == part(used.yaw, math.pi / 2 - FULL_YAW)
+    assert sp.yaw_rate_enu_rad_s == part(used.yaw_rate, -FULL_YAW_RATE)
+    assert sp.stamp_s == 0.02
+    assert type_mask_of(used) == mask
+
+
+@pytest.mark.parametrize("mask", sorted(SETPOINT_TYPE_MASKS))
+def test_that_every_accepted_body_ned_mask_is_rotated_by_the_heading(mask: int) -> None:
+    used = SETPOINT_TYPE_MASKS[mask]
+    rig = Rig()
+    here = (1.0, 1.0, REST_Z)
+    rig.tick(state(0, pos=here, yaw_enu=math.pi / 2))  # facing north: forward = north
+    rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_BODY_NED))
+    sp = rig.autopilot._sp
+    assert sp is not None
+
+    def flu_north(v):  # forward/right/down while facing north → ENU
+        return pytest.approx((v[1], v[0], -v[2]), abs=1e-6)
+
+    if used.position:
+        offset = [a - b for a, b in zip(sp.pos_world_m, here, strict=True)]
+        assert offset == flu_north(FULL_POS)
+    assert sp.vel_world_m_s == (flu_north(FULL_VEL) if used.velocity else None)
+    assert sp.acc_world_m_s2 == (flu_north(FULL_ACC) if used.acceleration else None)
+    if used.yaw:
+        assert sp.yaw_enu_rad == pytest.approx(math.pi / 2 - FULL_YAW)
+    assert sp.yaw_rate_enu_rad_s == (pytest.approx(-FULL_YAW_RATE) if used.yaw_rate else None)
+
+
+@pytest.mark.parametrize("mask", [
+    455,  # velocity with both yaw and yaw rate
+    504,  # position with both
+    3527,  # velocity with neither
+    3135,  # acceleration only
+    2048 | 512,  # position + velocity + force
+    4095,  # nothing
+])
+def test_that_masks_px4_does_not_take_from_mavsdk_are_refused(mask: int) -> None:
+    rig = _armed_rig()
+    msgs = rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_LOCAL_NED))
+    assert rig.autopilot._sp is None and rig.endpoint.stats.rejected_setpoints == 1
+    assert f"type_mask {mask} unsupported" in of_type(msgs, "STATUSTEXT")[0].text
+
+
+def test_that_position_target_local_ned_echoes_the_feed_forward_flown() -> None:
+    rig = _armed_rig()
+    mask = TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE
+    rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_LOCAL_NED, time_boot_ms=10))
+    rig.tick()
+    assert acks(rig.send(rig.gcs.cmd(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0))) == [(176, 0)]
+    now_s = rig.step * 0.01
+    rig.tick()
+    msgs = rig.send(rig.gcs.cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 85))
+    t = of_type(msgs, "POSITION_TARGET_LOCAL_NED")[0]
+    dt = now_s - 0.01  # stamp 10 ms, evaluated at the tick
+    assert (t.x, t.y, t.z) == pytest.approx(
+        [p + v * dt + 0.5 * a * dt * dt for p, v, a in zip(FULL_POS, FULL_VEL, FULL_ACC,
+                                                            strict=True)], abs=1e-5)
+    assert (t.vx, t.vy, t.vz) == pytest.approx(
+        [v + a * dt for v, a in zip(FULL_VEL, FULL_ACC, strict=True)], abs=1e-5)
+    assert (t.afx, t.afy, t.afz) == pytest.approx(FULL_ACC, abs=1e-6)
+    assert t.yaw_rate == pytest.approx(FULL_YAW_RATE)
+    # the yaw flown (integrated from the rate) and the yaw rate: no ignore bit at all
+    assert t.type_mask == type_mask_of(SetpointFields(True, True, True, True, True)) == 0
+    assert t.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED

@@ -90,3 +90,18 @@ def test_that_the_three_radii_nest() -> None:
     assert 0.0 < ground_trust_radius_m(0.4) == 0.2
     with pytest.raises(ValueError):
         ground_trust_radius_m(0.0)
+
+
+def test_that_the_setpoint_masks_are_mavsdks_and_each_says_what_it_uses() -> None:
+    # MAVSDK offboard_impl.cpp: set_position_ned, set_velocity_ned, set_position_velocity_ned,
+    # set_position_velocity_acceleration_ned (LOCAL_NED), set_velocity_body (BODY_NED).
+    assert (px4.TYPE_MASK_POSITION_YAW, px4.TYPE_MASK_VELOCITY_YAW,
+            px4.TYPE_MASK_POSITION_VELOCITY_YAW,
+            px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
+            px4.TYPE_MASK_VELOCITY_YAW_RATE) == (2552, 2503, 2496, 2048, 1479)
+    assert len(px4.SETPOINT_TYPE_MASKS) == 9
+    for mask, used in px4.SETPOINT_TYPE_MASKS.items():
+        assert px4.type_mask_of(used) == mask
+        assert used.position or used.velocity
+        assert not (used.yaw and used.yaw_rate)
+    assert px4.type_mask_of(px4.SetpointFields(False, False, False, False, False)) == 0xDFF
