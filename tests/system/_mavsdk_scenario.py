@@ -3,9 +3,11 @@
 ``python tests/system/_mavsdk_scenario.py PORT`` connects on ``udpin://127.0.0.1:PORT``,
 arms, takes off to 1 m, turns to face north in offboard, flies to a point 1.5 m north of the
 hover point with yaw 90°, measures how well it holds it, stops offboard, lands and waits
-for the disarm. It prints one JSON object (the measurements and each step's outcome) as its
-last stdout line. Running MAVSDK in a child keeps the C library's threads and sockets out of
-the pytest process and lets the test bound the whole scenario with a timeout.
+for the disarm. ``... PORT feed-forward`` instead flies each of MAVSDK's offboard setpoint
+kinds in turn after the take-off (:func:`feed_forward`). Either prints one JSON object (the
+measurements and each step's outcome) as its last stdout line. Running MAVSDK in a child
+keeps the C library's threads and sockets out of the pytest process and lets the test bound
+the whole scenario with a timeout.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from collections.abc import Callable
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
-from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+from mavsdk.plugins.offboard import AccelerationNed, Offboard, PositionNedYaw, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
 HOLD_WINDOW_S = 2.0
@@ -45,8 +47,39 @@ def _snapshot(telemetry: Telemetry) -> list[float]:
             round(telemetry.attitude_euler().yaw_deg, 2)]
 
 
-def main(port: int) -> dict[str, object]:
-    """Fly the scenario; return the measurements."""
+Step = Callable[[str], None]
+
+
+def _take_off(mavsdk: Mavsdk, port: int, result: dict[str, object], step: Step,
+              ) -> tuple[Action, Telemetry, Offboard, object]:
+    """Connect, arm, take off to 1 m and wait for HOLD; the plugins and the hover position."""
+    mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    t0 = time.monotonic()
+    system = mavsdk.first_autopilot(timeout_s=15.0)
+    if system is None:
+        raise RuntimeError("no autopilot found")
+    result["connect_s"] = round(time.monotonic() - t0, 2)
+    result["autopilot"] = str(system.autopilot_type())
+    step("first_autopilot")
+    action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
+    _wait(lambda: telemetry.health().is_armable, 10.0, "is_armable")
+    step("is_armable")
+    action.arm()
+    step("arm")
+    action.set_takeoff_altitude(1.0)
+    step("set_takeoff_altitude")
+    action.takeoff()
+    step("takeoff")
+    _wait(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 10.0, "mode TAKEOFF")
+    _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 30.0, "take-off to end in HOLD")
+    hover = telemetry.position_velocity_ned().position
+    result["hover_ned_m"] = [hover.north_m, hover.east_m, hover.down_m]
+    step("hold after take-off")
+    return action, telemetry, offboard, hover
+
+
+def _run(port: int, fly: Callable[[Mavsdk, dict[str, object], Step], None]) -> dict[str, object]:
+    """Run ``fly`` with a fresh MAVSDK; its outcome (or the error) as a dict."""
     result: dict[str, object] = {"steps": []}
     steps: list[str] = result["steps"]  # type: ignore[assignment]
     t_start = time.monotonic()
@@ -56,74 +89,7 @@ def main(port: int) -> dict[str, object]:
 
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        t0 = time.monotonic()
-        system = mavsdk.first_autopilot(timeout_s=15.0)
-        if system is None:
-            raise RuntimeError("no autopilot found")
-        result["connect_s"] = round(time.monotonic() - t0, 2)
-        result["autopilot"] = str(system.autopilot_type())
-        step("first_autopilot")
-        action, telemetry, offboard = Action(system), Telemetry(system), Offboard(system)
-        _wait(lambda: telemetry.health().is_armable, 10.0, "is_armable")
-        step("is_armable")
-        action.arm()
-        step("arm")
-        action.set_takeoff_altitude(1.0)
-        step("set_takeoff_altitude")
-        action.takeoff()
-        step("takeoff")
-        _wait(lambda: telemetry.flight_mode() == FlightMode.TAKEOFF, 10.0, "mode TAKEOFF")
-        _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 30.0, "take-off to end in HOLD")
-        hover = telemetry.position_velocity_ned().position
-        result["hover_ned_m"] = [hover.north_m, hover.east_m, hover.down_m]
-        step("hold after take-off")
-        # The vehicle starts facing east (NED yaw 90°): face north first, so that the
-        # 90° of the target is a real turn.
-        here = (hover.north_m, hover.east_m, hover.down_m)
-        offboard.set_position_ned(PositionNedYaw(*here, 0.0))
-        offboard.start()
-        _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
-        step("offboard start")
-        _wait(lambda: _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 0.0) < 1.0, 15.0,
-              "facing north")
-        step("facing north")
-        target = (hover.north_m + 1.5, hover.east_m, hover.down_m)
-        offboard.set_position_ned(PositionNedYaw(*target, 90.0))
-
-        result["at_offboard_start"] = _snapshot(telemetry)
-
-        def errors() -> tuple[float, float]:
-            p = telemetry.position_velocity_ned().position
-            pos_err = math.dist((p.north_m, p.east_m, p.down_m), target)
-            yaw_err = _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 90.0)
-            if not (math.isfinite(pos_err) and math.isfinite(yaw_err)):
-                raise RuntimeError(f"non-finite telemetry: {_snapshot(telemetry)}")
-            return pos_err, yaw_err
-
-        result["settle_wall_s"] = round(
-            _wait(lambda: errors()[0] < 0.03 and errors()[1] < 2.0, SETTLE_TIMEOUT_S,
-                  "the offboard target"), 2)
-        worst_pos, worst_yaw = 0.0, 0.0
-        end = time.monotonic() + HOLD_WINDOW_S
-        samples = 0
-        while time.monotonic() < end:
-            pos_err, yaw_err = errors()
-            worst_pos, worst_yaw = max(worst_pos, pos_err), max(worst_yaw, yaw_err)
-            samples += 1
-            time.sleep(0.02)
-        result["at_hold_end"] = _snapshot(telemetry)
-        result["hold_max_pos_err_m"] = worst_pos
-        result["hold_max_yaw_err_deg"] = worst_yaw
-        result["hold_samples"] = samples
-        step("hold offboard target")
-        offboard.stop()
-        _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 10.0, "HOLD after stop")
-        step("offboard stop")
-        action.land()
-        step("land")
-        result["land_wall_s"] = round(_wait(lambda: not telemetry.armed(), 40.0, "disarm"), 2)
-        step("disarmed")
+        fly(mavsdk, result, step)
         result["ok"] = True
     except Exception as exc:  # report what failed, as JSON, to the test
         result["ok"] = False
@@ -133,5 +99,156 @@ def main(port: int) -> dict[str, object]:
     return result
 
 
+def main(port: int) -> dict[str, object]:
+    """Fly the scenario; return the measurements."""
+    return _run(port, lambda mavsdk, result, step: _hold_scenario(mavsdk, port, result, step))
+
+
+def _hold_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object], step: Step) -> None:
+    action, telemetry, offboard, hover = _take_off(mavsdk, port, result, step)
+    # The vehicle starts facing east (NED yaw 90°): face north first, so that the
+    # 90° of the target is a real turn.
+    here = (hover.north_m, hover.east_m, hover.down_m)
+    offboard.set_position_ned(PositionNedYaw(*here, 0.0))
+    offboard.start()
+    _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
+    step("offboard start")
+    _wait(lambda: _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 0.0) < 1.0, 15.0,
+          "facing north")
+    step("facing north")
+    target = (hover.north_m + 1.5, hover.east_m, hover.down_m)
+    offboard.set_position_ned(PositionNedYaw(*target, 90.0))
+
+    result["at_offboard_start"] = _snapshot(telemetry)
+
+    def errors() -> tuple[float, float]:
+        p = telemetry.position_velocity_ned().position
+        pos_err = math.dist((p.north_m, p.east_m, p.down_m), target)
+        yaw_err = _yaw_error_deg(telemetry.attitude_euler().yaw_deg, 90.0)
+        if not (math.isfinite(pos_err) and math.isfinite(yaw_err)):
+            raise RuntimeError(f"non-finite telemetry: {_snapshot(telemetry)}")
+        return pos_err, yaw_err
+
+    result["settle_wall_s"] = round(
+        _wait(lambda: errors()[0] < 0.03 and errors()[1] < 2.0, SETTLE_TIMEOUT_S,
+              "the offboard target"), 2)
+    worst_pos, worst_yaw = 0.0, 0.0
+    end = time.monotonic() + HOLD_WINDOW_S
+    samples = 0
+    while time.monotonic() < end:
+        pos_err, yaw_err = errors()
+        worst_pos, worst_yaw = max(worst_pos, pos_err), max(worst_yaw, yaw_err)
+        samples += 1
+        time.sleep(0.02)
+    result["at_hold_end"] = _snapshot(telemetry)
+    result["hold_max_pos_err_m"] = worst_pos
+    result["hold_max_yaw_err_deg"] = worst_yaw
+    result["hold_samples"] = samples
+    step("hold offboard target")
+    offboard.stop()
+    _wait(lambda: telemetry.flight_mode() == FlightMode.HOLD, 10.0, "HOLD after stop")
+    step("offboard stop")
+    action.land()
+    step("land")
+    result["land_wall_s"] = round(_wait(lambda: not telemetry.armed(), 40.0, "disarm"), 2)
+    step("disarmed")
+
+
+
+TRACK_S = 2.0
+"""How long each moving setpoint is streamed, s (wall; the stack runs at --speed 1)."""
+
+
+def _track(telemetry: Telemetry, send: Callable[[float], tuple[float, float, float]],
+           seconds: float) -> tuple[float, list[float]]:
+    """Stream ``send(t)`` (it sends the setpoint of time t and returns its NED position) at
+    20 Hz for ``seconds``; the RMS distance from the setpoint's position (ignoring the first
+    0.5 s) and the last position."""
+    errors = []
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < seconds:
+        target = send(t)
+        p = telemetry.position_velocity_ned().position
+        if t > 0.5:
+            errors.append(math.dist((p.north_m, p.east_m, p.down_m), target))
+        time.sleep(0.05)
+    return math.sqrt(sum(e * e for e in errors) / max(len(errors), 1)), _snapshot(telemetry)
+
+
+def _feed_forward_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
+                           step: Step) -> None:
+    _, telemetry, offboard, hover = _take_off(mavsdk, port, result, step)
+    yaw = 90.0  # it faces east: keep it
+    n0, e0, d0 = hover.north_m, hover.east_m, hover.down_m
+
+    # 1. set_position_ned: 0.5 m north
+    offboard.set_position_ned(PositionNedYaw(n0, e0, d0, yaw))
+    offboard.start()
+    _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
+    step("offboard start")
+    target = (n0 + 0.5, e0, d0)
+    offboard.set_position_ned(PositionNedYaw(*target, yaw))
+
+    def distance() -> float:
+        p = telemetry.position_velocity_ned().position
+        return math.dist((p.north_m, p.east_m, p.down_m), target)
+
+    result["position_reach_s"] = round(_wait(lambda: distance() < 0.05, 15.0, "the point"), 2)
+    step("set_position_ned")
+
+    # 2. set_velocity_ned: 0.4 m/s east for TRACK_S
+    start = _snapshot(telemetry)
+    offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.4, 0.0, yaw))
+    time.sleep(TRACK_S)
+    v = telemetry.position_velocity_ned().velocity
+    result["velocity_ned_m_s"] = [round(v.north_m_s, 3), round(v.east_m_s, 3),
+                                  round(v.down_m_s, 3)]
+    end = _snapshot(telemetry)
+    result["velocity_moved_ned_m"] = [round(b - a, 3) for a, b in zip(start[:3], end[:3],
+                                                                     strict=True)]
+    step("set_velocity_ned")
+
+    # 3. set_position_velocity_ned: a 0.3 m/s line north from where it is
+    p = telemetry.position_velocity_ned().position
+    n1, e1, d1 = p.north_m, p.east_m, p.down_m
+    offboard.set_position_ned(PositionNedYaw(n1, e1, d1, yaw))
+    time.sleep(1.0)
+
+    def line(t: float) -> tuple[float, float, float]:
+        pos = (n1 + 0.3 * t, e1, d1)
+        offboard.set_position_velocity_ned(PositionNedYaw(*pos, yaw),
+                                           VelocityNedYaw(0.3, 0.0, 0.0, yaw))
+        return pos
+
+    result["line_rms_m"], result["line_end"] = _track(telemetry, line, TRACK_S)
+    result["line_end_target"] = list(line(TRACK_S))
+    step("set_position_velocity_ned")
+
+    # 4. set_position_velocity_acceleration_ned: a 0.4 m-radius circle at 0.4 m/s
+    time.sleep(1.0)
+    p = telemetry.position_velocity_ned().position
+    cn, ce, cd = p.north_m - 0.4, p.east_m, p.down_m  # it starts on the circle
+    r, w = 0.4, 1.0
+
+    def circle(t: float) -> tuple[float, float, float]:
+        c, s = math.cos(w * t), math.sin(w * t)
+        pos = (cn + r * c, ce + r * s, cd)
+        offboard.set_position_velocity_acceleration_ned(
+            PositionNedYaw(*pos, yaw), VelocityNedYaw(-r * w * s, r * w * c, 0.0, yaw),
+            AccelerationNed(-r * w * w * c, -r * w * w * s, 0.0))
+        return pos
+
+    result["circle_rms_m"], _ = _track(telemetry, circle, 2 * math.pi / w)
+    step("set_position_velocity_acceleration_ned")
+    offboard.stop()
+
+
+def feed_forward(port: int) -> dict[str, object]:
+    """Fly each MAVSDK offboard setpoint kind in turn; return the measurements."""
+    return _run(port, lambda mavsdk, result, step: _feed_forward_scenario(
+        mavsdk, port, result, step))
+
+
 if __name__ == "__main__":
-    print(json.dumps(main(int(sys.argv[1]))), flush=True)
+    scenario = feed_forward if sys.argv[2:] == ["feed-forward"] else main
+    print(json.dumps(scenario(int(sys.argv[1]))), flush=True)

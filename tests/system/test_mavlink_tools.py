@@ -393,3 +393,27 @@ def test_that_mavproxy_arms_and_takes_off_under_pexpect(
             client.close()
             child.sendline("exit")
             child.close(force=True)
+
+
+def test_that_mavsdk_flies_position_velocity_and_feed_forward_setpoints_with_the_pid(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0, controller="pid") as (
+            sup, api_port, _gcs):
+        proc = subprocess.run(
+            [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port), "feed-forward"],
+            capture_output=True, text=True, timeout=90, stdin=subprocess.DEVNULL, check=False)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
+        result = json.loads(lines[-1])
+        print(f"MAVSDK feed-forward scenario: {result}")
+        assert result["ok"], result
+        # set_velocity_ned 0.4 m/s east for 2 s: it went east, at about that speed
+        moved_n, moved_e, moved_d = result["velocity_moved_ned_m"]
+        assert moved_e > 0.5 and abs(moved_n) < 0.1 and abs(moved_d) < 0.1
+        assert result["velocity_ned_m_s"][1] == pytest.approx(0.4, abs=0.08)
+        # set_position_velocity_ned along a line, ..._acceleration_ned around a circle
+        assert result["line_rms_m"] < 0.05
+        assert math.dist(result["line_end"][:3], result["line_end_target"]) < 0.1
+        assert result["circle_rms_m"] < 0.05
+        assert sup.children["onboard"].restarts == 0
