@@ -304,19 +304,25 @@ def test_that_with_signing_only_correctly_signed_commands_are_obeyed(
 # ----------------------------------------------------------------------------- MAVSDK
 
 
+def _mavsdk_scenario(api_port: int, *args: str, timeout_s: float) -> dict:
+    """Run ``_mavsdk_scenario.py`` against the stack; its JSON result (printed too)."""
+    proc = subprocess.run(
+        [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port), *args],
+        capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL, check=False)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
+    result = json.loads(lines[-1])
+    print(f"MAVSDK scenario {' '.join(args)}: {result}")
+    return result
+
+
 @pytest.mark.parametrize("controller", ["pid", "rl"])
 def test_that_mavsdk_arms_takes_off_holds_an_offboard_target_and_lands(
         zenoh_endpoint: str, namespace: str, tmp_path: Path, controller: str) -> None:
     pytest.importorskip("mavsdk")
     with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0, controller=controller) as (
             sup, api_port, _gcs):
-        proc = subprocess.run(
-            [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port)],
-            capture_output=True, text=True, timeout=180, stdin=subprocess.DEVNULL, check=False)
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-        assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
-        result = json.loads(lines[-1])
-        print(f"MAVSDK scenario: {result}")
+        result = _mavsdk_scenario(api_port, timeout_s=180)
         assert result["ok"], result
         assert result["hold_max_pos_err_m"] < 0.05
         assert result["hold_max_yaw_err_deg"] < 3.0
@@ -400,13 +406,7 @@ def test_that_mavsdk_flies_position_velocity_and_feed_forward_setpoints_with_the
     pytest.importorskip("mavsdk")
     with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0, controller="pid") as (
             sup, api_port, _gcs):
-        proc = subprocess.run(
-            [sys.executable, str(HERE / "_mavsdk_scenario.py"), str(api_port), "feed-forward"],
-            capture_output=True, text=True, timeout=90, stdin=subprocess.DEVNULL, check=False)
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-        assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
-        result = json.loads(lines[-1])
-        print(f"MAVSDK feed-forward scenario: {result}")
+        result = _mavsdk_scenario(api_port, "feed-forward", timeout_s=90)
         assert result["ok"], result
         # set_velocity_ned 0.4 m/s east for 2 s: it went east, at about that speed
         moved_n, moved_e, moved_d = result["velocity_moved_ned_m"]
