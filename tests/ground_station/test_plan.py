@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from ground_station.geometry import InflatedTrunks, path_is_free
 from ground_station.mission import load_mission
 from ground_station.plan import Hold, Orbit, build_segments, plan_mission, plan_to_json
 from protocol.forest import dump_forest
+from tests.ground_station.conftest import ReferenceChecker
 
 MISSION = """
 name = "four-targets"
@@ -46,7 +48,7 @@ def mission_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
-        mission_file: Path) -> None:
+        mission_file: Path, check_reference: ReferenceChecker) -> None:
     mission = load_mission(mission_file)
     sut = plan_mission(mission, leg_budget_s=0.5, seed=2)
     assert sut.targets_total == 4
@@ -64,6 +66,20 @@ def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
     assert np.allclose(sut.legs[-1].waypoints_m[-1], [1.0, 1.0, sut.takeoff_alt_m])
     segments = build_segments(sut)
     assert ref.concatenate_check(segments, tol_m=1e-6) == []
+    # Within every limit, and each leg's reference on the leg's polyline (the clearance the
+    # planner proved holds for what is flown): the leg's samples lie on its segments.
+    legs = iter(leg for leg in sut.legs if leg.length_m > 1e-6)
+    for seg in segments:
+        check_reference(seg, speed_m_s=sut.cruise_speed_m_s,
+                        yaw_rate_rad_s=ref.DEFAULT_YAW_RATE_RAD_S)
+        if seg.kind == "path":
+            w = next(legs).waypoints_m
+            for tau in np.linspace(0.0, seg.duration_s, 400):
+                p = seg.at(float(tau))[0]
+                off = [np.linalg.norm(np.cross(p - a, b - a)) / np.linalg.norm(b - a)
+                       if np.dot(p - a, b - a) >= 0 and np.dot(p - b, a - b) >= 0 else np.inf
+                       for a, b in itertools.pairwise(w) if np.any(a != b)]
+                assert min(off) < 1e-9, seg.label
     kinds = [s.kind for s in segments]
     assert sum(s.release == "hold" and not s.label.endswith(": arrival") for s in segments) == 4
     assert sum(s.label.endswith(": arrival") for s in segments) == 1  # before the orbit
