@@ -26,8 +26,9 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   ref_x/y/z_m, ref_yaw_rad (the reference after the onboard clamp; has_reference false on the
   ground) and fallback (the runtime-assurance backup answered);
 - ``reference``: the ground station's planned reference before any shaping
-  (``gs/reference``): seq, t_sim_s, x/y/z_m, yaw_rad, segment_index, segment_kind (``path``,
-  ``hold``, ``turn``, ``scan``, ``orbit``), target_index (−1 unless a view-pose hold);
+  (``gs/reference``): seq, t_sim_s, x/y/z_m, vx/vy/vz_m_s, ax/ay/az_m_s2, yaw_rad,
+  yaw_rate_rad_s, segment_index, segment_kind (``path``, ``hold``, ``turn``, ``scan``,
+  ``orbit``), target_index (−1 unless a view-pose hold);
 - ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
   x/y/z_m, yaw_rad, type_mask, frame;
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
@@ -151,12 +152,16 @@ class FlightRecorder:
     def _on_reference(self, payload: bytes) -> None:
         r = decode_planned_reference(payload)
         x, y, z = r.pos_world_m
+        vx, vy, vz = r.vel_world_m_s
+        ax, ay, az = r.acc_world_m_s2
         if not 0 <= r.segment_kind < len(SEGMENT_KINDS):
             raise ProtocolError(f"PlannedReference.segment_kind: {r.segment_kind} is not one of "
                                 f"0..{len(SEGMENT_KINDS) - 1}")
         self._rows["reference"].append({
             "seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
-            "yaw_rad": r.yaw_enu_rad, "segment_index": r.segment_index,
+            "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "ax_m_s2": ax, "ay_m_s2": ay,
+            "az_m_s2": az, "yaw_rad": r.yaw_enu_rad, "yaw_rate_rad_s": r.yaw_rate_enu_rad_s,
+            "segment_index": r.segment_index,
             "segment_kind": SEGMENT_KINDS[r.segment_kind], "target_index": r.target_index})
 
     def _on_motors(self, payload: bytes) -> None:

@@ -36,6 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference-lead", type=float, default=0.0,
                         help="sample the streamed setpoint position this many s ahead "
                              "(lead compensation of the controller's lag; default 0)")
+    parser.add_argument("--feedforward", action="store_true",
+                        help="stream the reference's velocity, acceleration and yaw rate with "
+                             "each setpoint (position + velocity + acceleration + yaw + yaw "
+                             "rate mask; default off: position + yaw)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
@@ -47,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         node = GroundStationNode(session, keys, gateway=gateway,
                                  plan_options={"leg_budget_s": args.leg_budget,
                                                "seed": args.plan_seed},
-                                 reference_lead_s=args.reference_lead)
+                                 reference_lead_s=args.reference_lead,
+                                 feedforward=args.feedforward)
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

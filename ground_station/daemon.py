@@ -57,10 +57,11 @@ class MissionDaemon:
     """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close()."""
 
     def __init__(self, session: zenoh.Session, keys: Keys,
-                 plan_options: dict[str, Any] | None = None, reference_lead_s: float = 0.0
-                 ) -> None:
+                 plan_options: dict[str, Any] | None = None, reference_lead_s: float = 0.0,
+                 feedforward: bool = False) -> None:
         self.keys = keys
         self.reference_lead_s = reference_lead_s
+        self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
         self._down = session.declare_subscriber(keys.mavlink_down)
@@ -160,7 +161,8 @@ class MissionDaemon:
                 self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
             except OSError as exc:
                 logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
-        self.executor = MissionExecutor(value, lead_s=self.reference_lead_s)
+        self.executor = MissionExecutor(value, lead_s=self.reference_lead_s,
+                                        feedforward=self.feedforward)
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
 

@@ -19,6 +19,13 @@ Trust radius: when the vehicle links, the executor reads its ``OFB_TRUST_RAD``
 carrot :data:`protocol.setpoints.GROUND_TRUST_MARGIN_M` inside it; if no answer has come when
 the reference starts, the follower keeps the protocol default (2.0 m against 2.5 m).
 
+Feed-forward (``feedforward``, ``--feedforward``; off by default until the vehicle side
+accepts it): every setpoint carries the reference's velocity, acceleration and yaw rate
+(:meth:`~ground_station.reference.ReferenceFollower.update`: those of the clock as it ran) in
+SET_POSITION_TARGET_LOCAL_NED with :data:`protocol.px4.TYPE_MASK_POS_VEL_ACC_YAW_RATE`,
+stamped with the sim time of the sample; off, the frames are position + yaw
+(:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before. The lead shifts only the position.
+
 Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
 reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
 streaming, so the vehicle holds; when telemetry returns the mission resumes, re-entering
@@ -27,6 +34,7 @@ OFFBOARD if the vehicle left it meanwhile.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -95,11 +103,13 @@ class MissionExecutor:
     """Flies one plan. Not thread-safe: call from one loop."""
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
-                 telemetry_timeout_s: float = 1.0, lead_s: float = DEFAULT_LEAD_S) -> None:
+                 telemetry_timeout_s: float = 1.0, lead_s: float = DEFAULT_LEAD_S,
+                 feedforward: bool = False) -> None:
         if not 0.0 <= lead_s <= 2.0:
             raise ValueError(f"lead_s must be in [0, 2] s, got {lead_s}")
         self.plan = plan
         self.lead_s = lead_s
+        self.feedforward = feedforward
         self.client = client if client is not None else VehicleClient()
         self.telemetry_timeout_s = telemetry_timeout_s
         self.segments = build_segments(plan)
@@ -160,18 +170,26 @@ class MissionExecutor:
         self._last_setpoint = sample
         self._last_setpoint_wall = wall_s
         self._telemetry_t_at_send = self.client.telemetry.t_sim_s
+        if not self.feedforward:
+            return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
+                                        self.client.telemetry.t_sim_s)
         return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
-                                    self.client.telemetry.t_sim_s)
+                                    self.client.telemetry.t_sim_s,
+                                    vel_world_m_s=sample.vel_world_m_s,
+                                    acc_world_m_s2=sample.acc_world_m_s2,
+                                    yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
 
     def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
-        """Queue the planned reference of a new sim time (before the lead and the clamp)."""
+        """Queue the planned reference of a new sim time (before the lead and the clamp; its
+        derivatives are the follower's, those of the clock as it ran)."""
         if t_sim_s <= self._reference_t or sample.done:
             return
         self._reference_t = t_sim_s
         index = sample.segment_index
         self._references.append(PlannedReference(
             self._reference_seq, t_sim_s, sample.planned, sample.yaw_enu_rad, index,
-            SEGMENT_KINDS.index(self.segments[index].kind), self._target_of_segment[index]))
+            SEGMENT_KINDS.index(self.segments[index].kind), self._target_of_segment[index],
+            sample.vel_world_m_s, sample.acc_world_m_s2, sample.yaw_rate_enu_rad_s))
         self._reference_seq += 1
 
     def take_references(self) -> list[PlannedReference]:
@@ -352,7 +370,8 @@ class MissionExecutor:
 
     def _lead(self, sample: ReferenceSample, pos_world_m: tuple[float, float, float]
               ) -> ReferenceSample:
-        """The setpoint with its position ``lead_s`` ahead (see :data:`DEFAULT_LEAD_S`)."""
+        """The setpoint with its position ``lead_s`` ahead (see :data:`DEFAULT_LEAD_S`); the
+        yaw and the feed-forward stay those of the sample."""
         f = self.follower
         if self.lead_s <= 0.0 or f.done or sample.clamped:
             return sample
@@ -370,9 +389,8 @@ class MissionExecutor:
             index += 1
         if math.dist(pos, pos_world_m) > f.trust_radius_m:
             return sample
-        return ReferenceSample((float(pos[0]), float(pos[1]), float(pos[2])),
-                               sample.yaw_enu_rad, sample.segment_index, sample.label,
-                               sample.done, sample.clamped)
+        return dataclasses.replace(sample, pos_world_m=(float(pos[0]), float(pos[1]),
+                                                        float(pos[2])), planned_pos_world_m=None)
 
     def _phase_landing(self, wall_s: float) -> list[bytes]:
         tel = self.client.telemetry

@@ -106,9 +106,12 @@ class PlannedReference:
         segment_kind: What that segment is, an index into :data:`SEGMENT_KINDS`.
         target_index: The inspection target whose view pose this segment holds, 0-based
             (``-1`` for every other segment).
+        vel_world_m_s: Planned velocity v*(t), world ENU, m/s.
+        acc_world_m_s2: Planned acceleration a*(t), world ENU, m/s².
+        yaw_rate_enu_rad_s: Planned yaw rate ψ̇*(t), ENU rad/s.
     """
 
-    SCHEMA_VERSION: ClassVar[int] = 1
+    SCHEMA_VERSION: ClassVar[int] = 2
 
     seq: int
     t_sim_s: float
@@ -117,6 +120,9 @@ class PlannedReference:
     segment_index: int
     segment_kind: int
     target_index: int
+    vel_world_m_s: Vec3 = (0.0, 0.0, 0.0)
+    acc_world_m_s2: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rate_enu_rad_s: float = 0.0
 
 
 SEGMENT_KINDS = ("path", "hold", "turn", "scan", "orbit")

@@ -8,10 +8,12 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from ground_station.executor import MissionExecutor
 from ground_station.plan import Hold, Leg, MissionPlan
+from protocol.px4 import TYPE_MASK_POS_VEL_ACC_YAW_RATE, TYPE_MASK_POSITION_YAW
 
 
 def _plan() -> MissionPlan:
@@ -37,6 +39,7 @@ class FakeVehicle:
         self.yaw = 0.0
         self.t = 0.0
         self.setpoints = 0
+        self.setpoint_msgs: list[mavlink2.MAVLink_message] = []
         self.commands: list[int] = []
         self.status = mavlink2.MAV_STATE_ACTIVE
         self.trust_radius_m: float | None = None  # OFB_TRUST_RAD answer (None: silent)
@@ -64,6 +67,7 @@ class FakeVehicle:
                         mavlink2.MAV_PARAM_TYPE_REAL32, 1, 0).pack(self.mav))
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self.setpoints += 1
+                    self.setpoint_msgs.append(msg)
                     if self.main == 6:
                         self.pos = [msg.y, msg.x, -msg.z]
                         self.yaw = math.pi / 2 - msg.yaw
@@ -178,3 +182,50 @@ def test_that_a_silent_vehicle_leaves_the_default_trust_radius() -> None:
     assert sut.progress.phase == "following"
     assert sut.follower.trust_radius_m == 2.0
     assert any("no OFB_TRUST_RAD" in e for e in sut.progress.events)
+
+
+def _feed_forward(msg: mavlink2.MAVLink_message) -> tuple[float, ...]:
+    return (msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw_rate)
+
+
+def test_that_without_feedforward_the_setpoints_are_position_and_yaw_as_before() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    _run(sut, vehicle, 400)
+    assert sut.progress.phase == "completed"
+    assert {m.type_mask for m in vehicle.setpoint_msgs} == {TYPE_MASK_POSITION_YAW}
+    assert all(_feed_forward(m) == (0.0,) * 7 for m in vehicle.setpoint_msgs)
+
+
+def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives() -> None:
+    sut, vehicle = MissionExecutor(_plan(), feedforward=True), FakeVehicle()
+    _run(sut, vehicle, 400)
+    assert sut.progress.phase == "completed", sut.progress.events
+    msgs = vehicle.setpoint_msgs
+    assert {m.type_mask for m in msgs} == {TYPE_MASK_POS_VEL_ACC_YAW_RATE}
+    assert all(m.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED for m in msgs)
+    # The leg runs east (ENU +x = NED +y): north and down stay 0, east rises to the cruise.
+    east = np.array([m.vy for m in msgs])
+    assert east.max() == pytest.approx(0.5, abs=1e-6) and east.min() >= 0.0
+    assert max(abs(m.vx) + abs(m.vz) for m in msgs) == 0.0
+    accel = np.array([m.afy for m in msgs])
+    assert 0.5 < accel.max() <= 1.0 + 1e-6 and accel.min() < -0.5  # ramps up and down
+    # Each frame is stamped with the sim time of the sample it carries (no lead, no clamp here:
+    # the planned reference of that time).
+    planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
+    moving = [m for m in msgs if m.vy > 0]
+    assert moving and all(m.time_boot_ms in planned for m in moving)
+    for m in moving:
+        r = planned[m.time_boot_ms]
+        assert (m.y, m.vy, m.afy) == pytest.approx(
+            (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0]), abs=1e-6)
+
+
+def test_that_the_lead_shifts_only_the_position_of_a_feed_forward_setpoint() -> None:
+    sut, vehicle = MissionExecutor(_plan(), lead_s=0.5, feedforward=True), FakeVehicle()
+    _run(sut, vehicle, 400)
+    planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
+    moving = [(m, planned[m.time_boot_ms]) for m in vehicle.setpoint_msgs
+              if m.vy > 0 and m.time_boot_ms in planned]
+    assert moving
+    assert all(m.vy == pytest.approx(r.vel_world_m_s[0], abs=1e-6) for m, r in moving)
+    assert any(m.y > r.pos_world_m[0] + 0.05 for m, r in moving)  # the position is ahead

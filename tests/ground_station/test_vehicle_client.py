@@ -74,3 +74,29 @@ def test_that_garbage_and_other_systems_are_ignored() -> None:
     other = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
     sut.feed(other.local_position_ned_encode(1, 9.0, 9.0, -9.0, 0, 0, 0).pack(other), 1.0)
     assert sut.telemetry.pos_world_m is None
+
+
+def test_that_feed_forward_setpoints_carry_ned_velocity_acceleration_and_yaw_rate() -> None:
+    sut = VehicleClient()
+    pos, vel, acc = (1.0, 2.0, 3.0), (0.3, -0.2, 0.1), (0.5, 0.25, -0.75)
+
+    msg = _decode(sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel, acc_world_m_s2=acc,
+                               yaw_rate_enu_rad_s=0.4))
+    plain = _decode(sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel, acc_world_m_s2=acc))
+
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (msg.type_mask, msg.coordinate_frame) == (0, mavlink2.MAV_FRAME_LOCAL_NED)
+    assert plain.type_mask == mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE  # 2048
+    for m in (msg, plain):
+        assert (m.x, m.y, m.z) == (2.0, 1.0, -3.0)
+        assert (m.vx, m.vy, m.vz) == pytest.approx((-0.2, 0.3, -0.1), abs=1e-7)  # N, E, D
+        assert (m.afx, m.afy, m.afz) == pytest.approx((0.25, 0.5, 0.75), abs=1e-7)
+        assert abs(m.yaw - math.pi / 2) < 1e-6
+        assert m.time_boot_ms == 4500
+        assert not m.type_mask & mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET  # an acceleration
+    assert msg.yaw_rate == pytest.approx(-0.4)  # NED yaw is clockwise
+    assert plain.yaw_rate == 0.0
+    with pytest.raises(ValueError, match="both"):
+        sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel)
+    with pytest.raises(ValueError, match="yaw-rate"):
+        sut.setpoint(pos, 0.0, t_sim_s=4.5, yaw_rate_enu_rad_s=0.1)

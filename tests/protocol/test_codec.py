@@ -10,9 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.codec import decode, decode_motor_command, decode_vehicle_state, encode
+from protocol.codec import (
+    decode,
+    decode_motor_command,
+    decode_planned_reference,
+    decode_vehicle_state,
+    encode,
+)
 from protocol.errors import ProtocolError
-from protocol.messages import MotorCommand, VehicleState
+from protocol.messages import MotorCommand, PlannedReference, VehicleState
 
 STATE = VehicleState(
     step_id=42, t_sim_s=0.42, pos_world_m=(1.0, -2.0, 0.5), vel_world_m_s=(0.1, 0.2, -0.3),
@@ -119,3 +125,18 @@ def test_that_random_maps_only_ever_raise_protocol_error(body: dict[str, object]
     except ProtocolError:
         return
     assert all(math.isfinite(v) and v >= 0 for v in decoded.motor_rpm)
+
+
+def test_that_a_planned_reference_round_trips_with_its_derivatives() -> None:
+    sut = PlannedReference(seq=3, t_sim_s=12.34, pos_world_m=(1.0, 2.0, 1.0), yaw_enu_rad=0.5,
+                           segment_index=4, segment_kind=0, target_index=-1,
+                           vel_world_m_s=(0.5, 0.0, -0.1), acc_world_m_s2=(0.0, 1.0, 0.0),
+                           yaw_rate_enu_rad_s=-0.25)
+
+    body = msgpack.unpackb(encode(sut))
+
+    assert body["v"] == PlannedReference.SCHEMA_VERSION == 2
+    assert body["vel_world_m_s"] == [0.5, 0.0, -0.1]
+    assert decode_planned_reference(encode(sut)) == sut
+    with pytest.raises(ProtocolError, match="schema version 1"):
+        decode_planned_reference(msgpack.packb({**body, "v": 1}))
