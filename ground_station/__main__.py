@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="sample the streamed setpoint position this many s ahead "
                              "(lead compensation of the controller's lag; default 0)")
     parser.add_argument("--feedforward", action="store_true",
-                        help="stream the reference's velocity, acceleration and yaw rate with "
-                             "each setpoint (position + velocity + acceleration + yaw + yaw "
-                             "rate mask; default off: position + yaw)")
+                        help="stream the reference's velocity and acceleration with each "
+                             "setpoint (position + velocity + acceleration + yaw mask, 2048; "
+                             "default off: position + yaw, 2552)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()

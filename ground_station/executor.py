@@ -20,11 +20,13 @@ carrot :data:`protocol.setpoints.GROUND_TRUST_MARGIN_M` inside it; if no answer 
 the reference starts, the follower keeps the protocol default (2.0 m against 2.5 m).
 
 Feed-forward (``feedforward``, ``--feedforward``; off by default until the vehicle side
-accepts it): every setpoint carries the reference's velocity, acceleration and yaw rate
+accepts it): every setpoint carries the reference's velocity and acceleration
 (:meth:`~ground_station.reference.ReferenceFollower.update`: those of the clock as it ran) in
-SET_POSITION_TARGET_LOCAL_NED with :data:`protocol.px4.TYPE_MASK_POS_VEL_ACC_YAW_RATE`,
-stamped with the sim time of the sample; off, the frames are position + yaw
-(:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before. The lead shifts only the position.
+SET_POSITION_TARGET_LOCAL_NED with
+:data:`protocol.px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW`, stamped with the sim time of
+the sample (PX4 takes yaw or yaw rate with a velocity, not both: ψ̇* goes to the log only); off,
+the frames are position + yaw (:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before. The
+lead shifts only the position.
 
 Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
 reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
@@ -176,8 +178,7 @@ class MissionExecutor:
         return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
                                     self.client.telemetry.t_sim_s,
                                     vel_world_m_s=sample.vel_world_m_s,
-                                    acc_world_m_s2=sample.acc_world_m_s2,
-                                    yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
+                                    acc_world_m_s2=sample.acc_world_m_s2)
 
     def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
         """Queue the planned reference of a new sim time (before the lead and the clamp; its

@@ -114,11 +114,8 @@ TYPE_MASK_POSITION_YAW = 2552
 TYPE_MASK_POSITION = 3576
 """Ignore velocity, acceleration, yaw and yaw rate: position only (MAVProxy ``position``)."""
 SETPOINT_TYPE_MASKS = (TYPE_MASK_POSITION_YAW, TYPE_MASK_POSITION)
-TYPE_MASK_POS_VEL_ACC_YAW = 2048
-"""Ignore yaw rate only: position + velocity + acceleration (FORCE_SET clear: an acceleration,
-not a force) + yaw (MAVSDK ``set_position_velocity_acceleration_ned``)."""
-TYPE_MASK_POS_VEL_ACC_YAW_RATE = 0
-"""Ignore nothing: position + velocity + acceleration + yaw + yaw-rate feed-forward."""
+TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW = 2048
+"""Position + velocity + acceleration + yaw (MAVSDK ``set_position_velocity_acceleration_ned``)."""
 
 MAV_FRAME_LOCAL_NED: int = mavlink.MAV_FRAME_LOCAL_NED
 MAV_FRAME_BODY_NED: int = mavlink.MAV_FRAME_BODY_NED

@@ -76,27 +76,27 @@ def test_that_garbage_and_other_systems_are_ignored() -> None:
     assert sut.telemetry.pos_world_m is None
 
 
-def test_that_feed_forward_setpoints_carry_ned_velocity_acceleration_and_yaw_rate() -> None:
+def test_that_feed_forward_setpoints_carry_ned_velocity_and_acceleration() -> None:
     sut = VehicleClient()
     pos, vel, acc = (1.0, 2.0, 3.0), (0.3, -0.2, 0.1), (0.5, 0.25, -0.75)
 
-    msg = _decode(sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel, acc_world_m_s2=acc,
-                               yaw_rate_enu_rad_s=0.4))
-    plain = _decode(sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel, acc_world_m_s2=acc))
+    msg = _decode(sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel, acc_world_m_s2=acc))
 
     assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
-    assert (msg.type_mask, msg.coordinate_frame) == (0, mavlink2.MAV_FRAME_LOCAL_NED)
-    assert plain.type_mask == mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE  # 2048
-    for m in (msg, plain):
-        assert (m.x, m.y, m.z) == (2.0, 1.0, -3.0)
-        assert (m.vx, m.vy, m.vz) == pytest.approx((-0.2, 0.3, -0.1), abs=1e-7)  # N, E, D
-        assert (m.afx, m.afy, m.afz) == pytest.approx((0.25, 0.5, 0.75), abs=1e-7)
-        assert abs(m.yaw - math.pi / 2) < 1e-6
-        assert m.time_boot_ms == 4500
-        assert not m.type_mask & mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET  # an acceleration
-    assert msg.yaw_rate == pytest.approx(-0.4)  # NED yaw is clockwise
-    assert plain.yaw_rate == 0.0
+    # MAVSDK's set_position_velocity_acceleration_ned: only the yaw rate ignored (2048).
+    assert msg.type_mask == mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE == 2048
+    assert msg.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED
+    assert not msg.type_mask & mavlink2.POSITION_TARGET_TYPEMASK_FORCE_SET  # an acceleration
+    assert (msg.x, msg.y, msg.z) == (2.0, 1.0, -3.0)
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((-0.2, 0.3, -0.1), abs=1e-7)  # N, E, D
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx((0.25, 0.5, 0.75), abs=1e-7)
+    assert abs(msg.yaw - math.pi / 2) < 1e-6 and msg.yaw_rate == 0.0
+    assert msg.time_boot_ms == 4500
     with pytest.raises(ValueError, match="both"):
         sut.setpoint(pos, 0.0, t_sim_s=4.5, vel_world_m_s=vel)
-    with pytest.raises(ValueError, match="yaw-rate"):
-        sut.setpoint(pos, 0.0, t_sim_s=4.5, yaw_rate_enu_rad_s=0.1)
+
+
+def test_that_a_setpoint_is_stamped_with_its_sim_time_to_the_millisecond() -> None:
+    sut = VehicleClient()
+    for ms in (1_001, 1_003, 2_500):  # ms / 1000 * 1000 falls just below 1001 and 1003
+        assert _decode(sut.setpoint((0.0, 0.0, 1.0), 0.0, t_sim_s=ms / 1000)).time_boot_ms == ms
