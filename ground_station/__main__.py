@@ -36,10 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference-lead", type=float, default=0.0,
                         help="sample the streamed setpoint position this many s ahead "
                              "(lead compensation of the controller's lag; default 0)")
-    parser.add_argument("--feedforward", action="store_true",
-                        help="stream the reference's velocity and acceleration with each "
-                             "setpoint (position + velocity + acceleration + yaw mask, 2048; "
-                             "default off: position + yaw, 2552)")
+    parser.add_argument("--no-feedforward", dest="feedforward", action="store_false",
+                        help="stream position + yaw only (mask 2552) instead of the reference "
+                             "with its velocity and acceleration (mask 2048, the default)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()

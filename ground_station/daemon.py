@@ -58,7 +58,7 @@ class MissionDaemon:
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  plan_options: dict[str, Any] | None = None, reference_lead_s: float = 0.0,
-                 feedforward: bool = False) -> None:
+                 feedforward: bool = True) -> None:
         self.keys = keys
         self.reference_lead_s = reference_lead_s
         self.feedforward = feedforward

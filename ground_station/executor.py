@@ -19,8 +19,8 @@ Trust radius: when the vehicle links, the executor reads its ``OFB_TRUST_RAD``
 carrot :data:`protocol.setpoints.GROUND_TRUST_MARGIN_M` inside it; if no answer has come when
 the reference starts, the follower keeps the protocol default (2.0 m against 2.5 m).
 
-Feed-forward (``feedforward``, ``--feedforward``; off by default until the vehicle side
-accepts it): every setpoint carries the reference's velocity and acceleration
+Feed-forward (``feedforward``, on by default; ``--no-feedforward`` turns it off): every
+setpoint carries the reference's velocity and acceleration
 (:meth:`~ground_station.reference.ReferenceFollower.update`: those of the clock as it ran) in
 SET_POSITION_TARGET_LOCAL_NED with
 :data:`protocol.px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW`, stamped with the sim time of
@@ -106,7 +106,7 @@ class MissionExecutor:
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
                  telemetry_timeout_s: float = 1.0, lead_s: float = DEFAULT_LEAD_S,
-                 feedforward: bool = False) -> None:
+                 feedforward: bool = True) -> None:
         if not 0.0 <= lead_s <= 2.0:
             raise ValueError(f"lead_s must be in [0, 2] s, got {lead_s}")
         self.plan = plan

@@ -189,7 +189,7 @@ def _feed_forward(msg: mavlink2.MAVLink_message) -> tuple[float, ...]:
 
 
 def test_that_without_feedforward_the_setpoints_are_position_and_yaw_as_before() -> None:
-    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    sut, vehicle = MissionExecutor(_plan(), feedforward=False), FakeVehicle()
     _run(sut, vehicle, 400)
     assert sut.progress.phase == "completed"
     assert {m.type_mask for m in vehicle.setpoint_msgs} == {TYPE_MASK_POSITION_YAW}
