@@ -119,6 +119,8 @@ def _cell(value: object) -> str:
         return _cell(value)
     if isinstance(value, bool):
         return "yes" if value else "NO"
+    if isinstance(value, float) and value.is_integer() and abs(value) < 1e6:
+        return str(int(value))
     if isinstance(value, float):
         return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
     return str(value)
@@ -214,20 +216,7 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
     (out_dir / "bench.json").write_text(json.dumps(
         {"schema_version": BENCH_SCHEMA_VERSION, "seeds": seeds, "conditions": conds,
          "cells": cells, "runs": runs}, indent=1))
-    tables = []
-    for cond in conds:
-        name = Path(cond).stem
-        header = "| scenario | controller | " + " | ".join(h for _k, h in HEADLINE) + " |"
-        lines = [f"Conditions `{name}`, {seeds} seeds (median, min–max):", "", header,
-                 "|" + "---|" * (len(HEADLINE) + 2)]
-        for c in cells:
-            if c["conditions"] != name:
-                continue
-            mark = f" **FAILED seeds {c['failed_seeds']}**" if c["failed_seeds"] else ""
-            lines.append(f"| {c['scenario']} | {c['controller']}{mark} | "
-                         + " | ".join(_agg_cell(c[k]) for k, _h in HEADLINE) + " |")
-        tables.append("\n".join(lines) + "\n")
-    text = "\n".join(tables)
+    text = bench_tables(cells, [Path(c).stem for c in conds], seeds)
     (out_dir / "bench.md").write_text(text)
     print(text)
     keys = (("tracking_err_rmse_m", "tracking error RMSE (m)"),
@@ -250,11 +239,28 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
     return 0 if failures == 0 else 1
 
 
+def bench_tables(cells: list[dict[str, Any]], conditions: list[str], seeds: int) -> str:
+    """The Markdown tables of ``bench.md``: one per conditions, a row per scenario × controller."""
+    tables = []
+    for name in conditions:
+        header = "| scenario | controller | " + " | ".join(h for _k, h in HEADLINE) + " |"
+        lines = [f"Conditions `{name}`, {seeds} seeds (median, min–max; yes/no columns: "
+                 "runs out of the seeds):", "", header, "|" + "---|" * (len(HEADLINE) + 2)]
+        for c in cells:
+            if c["conditions"] != name:
+                continue
+            mark = f" **FAILED seeds {c['failed_seeds']}**" if c["failed_seeds"] else ""
+            lines.append(f"| {c['scenario']} | {c['controller']}{mark} | "
+                         + " | ".join(_agg_cell(c[k]) for k, _h in HEADLINE) + " |")
+        tables.append("\n".join(lines) + "\n")
+    return "\n".join(tables)
+
+
 def _agg_cell(cell: dict[str, Any] | None) -> str:
     if cell is None:
         return "–"
     if "all" in cell:
-        return "yes" if cell["all"] else f"NO ({cell['count']}/{cell['n']})"
+        return f"{cell['count']}/{cell['n']}"
     never = f" ({cell['never']} never)" if cell.get("never") else ""
     if "median" not in cell:
         return f"never{never}"
