@@ -23,8 +23,8 @@ Feed-forward (``feedforward``, on by default; ``--no-feedforward`` turns it off)
 setpoint carries the reference's velocity and acceleration
 (:meth:`~ground_station.reference.ReferenceFollower.update`: those of the clock as it ran) in
 SET_POSITION_TARGET_LOCAL_NED with
-:data:`protocol.px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW`, stamped with the sim time of
-the sample (PX4 takes yaw or yaw rate with a velocity, not both: ψ̇* goes to the log only); off,
+:data:`protocol.px4.TYPE_MASK_FULL` (position, velocity, acceleration, yaw and yaw rate),
+stamped with the sim time of the sample; off,
 the frames are position + yaw (:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before. The
 lead shifts only the position.
 
@@ -178,7 +178,8 @@ class MissionExecutor:
         return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
                                     self.client.telemetry.t_sim_s,
                                     vel_world_m_s=sample.vel_world_m_s,
-                                    acc_world_m_s2=sample.acc_world_m_s2)
+                                    acc_world_m_s2=sample.acc_world_m_s2,
+                                    yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
 
     def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
         """Queue the planned reference of a new sim time (before the lead and the clamp; its

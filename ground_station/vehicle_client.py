@@ -35,6 +35,7 @@ from protocol.px4 import (
     MAV_FRAME_LOCAL_NED,
     PX4_AUTO_LOITER,
     PX4_OFFBOARD,
+    TYPE_MASK_FULL,
     TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
     TYPE_MASK_POSITION_YAW,
     MavCmd,
@@ -214,27 +215,32 @@ class VehicleClient:
 
     def setpoint(self, pos_world_m: tuple[float, float, float], yaw_enu_rad: float,
                  t_sim_s: float, *, vel_world_m_s: tuple[float, float, float] | None = None,
-                 acc_world_m_s2: tuple[float, float, float] | None = None) -> bytes:
+                 acc_world_m_s2: tuple[float, float, float] | None = None,
+                 yaw_rate_enu_rad_s: float | None = None) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED, frame LOCAL_NED, stamped with the sample's sim time.
 
         Without feed-forward: position + yaw (:data:`~protocol.px4.TYPE_MASK_POSITION_YAW`).
         With ``vel_world_m_s`` and ``acc_world_m_s2`` (world ENU, m/s and m/s², both or
         neither): position + velocity + acceleration + yaw
         (:data:`~protocol.px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW`, what MAVSDK's
-        ``set_position_velocity_acceleration_ned`` sends). PX4 takes yaw *or* yaw rate with a
-        velocity, never both, so a yaw reference travels without its rate.
+        ``set_position_velocity_acceleration_ned`` sends); with ``yaw_rate_enu_rad_s`` too,
+        the full setpoint (:data:`~protocol.px4.TYPE_MASK_FULL`: yaw and its rate, as PX4's
+        trajectory setpoint takes them).
         """
         if (vel_world_m_s is None) != (acc_world_m_s2 is None):
             raise ValueError("give both velocity and acceleration feed-forward, or neither")
         n, e, d = (float(v) for v in enu_to_ned(pos_world_m))
-        vn = ve = vd = an = ae = ad = 0.0
+        vn = ve = vd = an = ae = ad = rate_ned = 0.0
         mask = TYPE_MASK_POSITION_YAW
         if vel_world_m_s is not None and acc_world_m_s2 is not None:
             vn, ve, vd = (float(v) for v in enu_to_ned(vel_world_m_s))
             an, ae, ad = (float(v) for v in enu_to_ned(acc_world_m_s2))
             mask = TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW
+            if yaw_rate_enu_rad_s is not None:
+                rate_ned = -float(yaw_rate_enu_rad_s)  # NED yaw turns clockwise
+                mask = TYPE_MASK_FULL
         return self._pack(self._mav.set_position_target_local_ned_encode(
             round(t_sim_s * 1000) & 0xFFFFFFFF, self.target_system, self.target_component,
             MAV_FRAME_LOCAL_NED, mask, n, e, d, vn, ve, vd, an, ae, ad,
-            float(yaw_enu_to_ned_rad(yaw_enu_rad)), 0.0))
+            float(yaw_enu_to_ned_rad(yaw_enu_rad)), rate_ned))
 

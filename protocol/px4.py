@@ -161,6 +161,10 @@ TYPE_MASK_POSITION_VELOCITY_YAW_RATE = 1472
 """Position + velocity + yaw rate."""
 TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE = 1024
 """Position + velocity + acceleration + yaw rate."""
+TYPE_MASK_FULL = 0
+"""Everything used: position + velocity + acceleration + yaw + yaw rate. PX4 takes both yaw
+fields of a multicopter trajectory setpoint (``yaw`` the setpoint, ``yawspeed`` its
+feed-forward); canopy's ground station streams its reference this way."""
 
 _F = SetpointFields
 SETPOINT_TYPE_MASKS: dict[int, SetpointFields] = {
@@ -173,6 +177,7 @@ SETPOINT_TYPE_MASKS: dict[int, SetpointFields] = {
     TYPE_MASK_POSITION_VELOCITY_YAW_RATE: _F(True, True, False, False, True),
     TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW: _F(True, True, True, True, False),
     TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW_RATE: _F(True, True, True, False, True),
+    TYPE_MASK_FULL: _F(True, True, True, True, True),
 }
 """The accepted ``type_mask`` values and what each uses: what PX4 multicopter offboard accepts
 (position; velocity; position + velocity; position + velocity + acceleration), each with yaw
@@ -180,8 +185,9 @@ or with yaw rate, plus position alone (MAVProxy). The yaw variants are exactly t
 MAVSDK's offboard plugin sends (``src/mavsdk/plugins/offboard/offboard_impl.cpp``:
 ``send_position_ned`` 2552, ``send_velocity_ned`` 2503, ``send_position_velocity_ned`` 2496,
 ``send_position_velocity_acceleration_ned`` 2048, all in LOCAL_NED; ``send_velocity_body``
-1479 in BODY_NED). Refused: both or neither of yaw and yaw rate with a velocity (e.g. 0,
-3527), acceleration alone, FORCE_SET."""
+1479 in BODY_NED), and the full setpoint (0: yaw with its rate as feed-forward, what the
+ground station streams). Refused: both yaw and yaw rate with less than position + velocity +
+acceleration (e.g. 455, 504), neither with a velocity (3527), acceleration alone, FORCE_SET."""
 
 MAV_FRAME_LOCAL_NED: int = mavlink.MAV_FRAME_LOCAL_NED
 MAV_FRAME_BODY_NED: int = mavlink.MAV_FRAME_BODY_NED

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from ground_station.executor import MissionExecutor
 from ground_station.plan import Hold, Leg, MissionPlan
-from protocol.px4 import TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW, TYPE_MASK_POSITION_YAW
+from protocol.px4 import TYPE_MASK_FULL, TYPE_MASK_POSITION_YAW
 
 
 def _plan() -> MissionPlan:
@@ -201,7 +201,7 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
     _run(sut, vehicle, 400)
     assert sut.progress.phase == "completed", sut.progress.events
     msgs = vehicle.setpoint_msgs
-    assert {m.type_mask for m in msgs} == {TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW}
+    assert {m.type_mask for m in msgs} == {TYPE_MASK_FULL}
     assert all(m.coordinate_frame == mavlink2.MAV_FRAME_LOCAL_NED for m in msgs)
     # The leg runs east (ENU +x = NED +y): north and down stay 0, east rises to the cruise.
     east = np.array([m.vy for m in msgs])
@@ -216,8 +216,9 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
     assert moving and all(m.time_boot_ms in planned for m in moving)
     for m in moving:
         r = planned[m.time_boot_ms]
-        assert (m.y, m.vy, m.afy) == pytest.approx(
-            (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0]), abs=1e-6)
+        assert (m.y, m.vy, m.afy, -m.yaw_rate) == pytest.approx(
+            (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0], r.yaw_rate_enu_rad_s),
+            abs=1e-6)
 
 
 def test_that_the_lead_shifts_only_the_position_of_a_feed_forward_setpoint() -> None:

@@ -100,3 +100,11 @@ def test_that_a_setpoint_is_stamped_with_its_sim_time_to_the_millisecond() -> No
     sut = VehicleClient()
     for ms in (1_001, 1_003, 2_500):  # ms / 1000 * 1000 falls just below 1001 and 1003
         assert _decode(sut.setpoint((0.0, 0.0, 1.0), 0.0, t_sim_s=ms / 1000)).time_boot_ms == ms
+
+
+def test_that_a_yaw_rate_makes_the_full_setpoint_with_the_ned_rate() -> None:
+    sut = VehicleClient()
+    msg = _decode(sut.setpoint((1.0, 2.0, 3.0), 0.0, t_sim_s=1.0, vel_world_m_s=(0.1, 0, 0),
+                               acc_world_m_s2=(0, 0, 0), yaw_rate_enu_rad_s=0.4))
+    assert msg.type_mask == 0  # every field used: yaw and its rate, as PX4 takes them
+    assert msg.yaw_rate == pytest.approx(-0.4)  # ENU counter-clockwise = NED negative

@@ -337,7 +337,7 @@ def test_that_body_ned_setpoints_are_offsets_in_the_heading_frame() -> None:
 
 
 @pytest.mark.parametrize(("mask", "frame"), [
-    (0, 1), (3527, 1), (TYPE_MASK_POSITION_YAW, 7), (TYPE_MASK_POSITION_YAW, 4),
+    (3527, 1), (TYPE_MASK_POSITION_YAW, 7), (TYPE_MASK_POSITION_YAW, 4),
     (TYPE_MASK_POSITION, 9)])
 def test_that_other_masks_and_frames_are_rejected_with_a_statustext(mask: int, frame: int) -> None:
     rig = _armed_rig()

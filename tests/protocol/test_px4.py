@@ -99,9 +99,10 @@ def test_that_the_setpoint_masks_are_mavsdks_and_each_says_what_it_uses() -> Non
             px4.TYPE_MASK_POSITION_VELOCITY_YAW,
             px4.TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
             px4.TYPE_MASK_VELOCITY_YAW_RATE) == (2552, 2503, 2496, 2048, 1479)
-    assert len(px4.SETPOINT_TYPE_MASKS) == 9
+    assert len(px4.SETPOINT_TYPE_MASKS) == 10
     for mask, used in px4.SETPOINT_TYPE_MASKS.items():
         assert px4.type_mask_of(used) == mask
         assert used.position or used.velocity
-        assert not (used.yaw and used.yaw_rate)
+        # both yaw fields only in the full setpoint (yaw + its rate as feed-forward)
+        assert not (used.yaw and used.yaw_rate) or mask == px4.TYPE_MASK_FULL == 0
     assert px4.type_mask_of(px4.SetpointFields(False, False, False, False, False)) == 0xDFF
