@@ -30,13 +30,36 @@ policy sees what a noisy estimator would hand it). Randomness comes only from an
 
 All functions take a single vehicle (1-D inputs, 1-D output of shape ``(OBS_DIM,)``) or a
 batch of N vehicles (leading axis N, output ``(N, OBS_DIM)``).
+
+Observation kinds (:class:`ObservationSpec`, named in every policy's metadata as
+``"observation": {"kind": ..., "version": ...}``; a policy without the field is ``paper`` v1):
+
+- ``paper`` v1: the table above (the reference is a still pose ``p*``, ``ψ*``).
+- ``track`` v1: the same 17 slots for a *moving* reference ``p*(t)``, ``ψ*(t)`` with velocity
+  ``v*`` (world ENU) and yaw rate ``ψ̇*`` (about world z):
+
+  * POS_ERR: ``R(q)ᵀ·(p − p*)`` (as paper);
+  * QUAT_ERR: ``q*⁻¹ ⊗ q`` with ``q*`` level at yaw ψ* (as paper);
+  * LIN_VEL: the velocity error to a leading velocity reference, ``R(q)ᵀ·(v − v* − τ·a*)``
+    with the reference acceleration ``a*`` (world ENU; zero when not given) and
+    τ = :data:`TRACK_ACC_LEAD_S` (0.25 s): ``v* + τ·a* ≈ v*(t + τ)``, so the policy, whose
+    velocity loop settles in about τ, gets the acceleration feed-forward through the same
+    slot;
+  * ANG_VEL: the body-rate error ``ω − R(q)ᵀ·(0, 0, ψ̇*)``: the reference frame turns at ψ̇*
+    about world z, and that rate is expressed in the body axes (for a level vehicle simply
+    ``ω − (0, 0, ψ̇*)``);
+  * LAST_ACT: the previous action (as paper).
+
+  With ``v* = 0``, ``a* = 0`` and ``ψ̇* = 0`` the two kinds are the same numbers, bit for bit (the
+  subtractions are of exact zeros); the noise (same σ, same slots) is drawn identically.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -116,6 +139,65 @@ PAPER_NOISE = ObservationNoise()
 """The paper's table: σ_p 1e-3, σ_q 2e-3, σ_v 1e-3, σ_ω 2e-3."""
 
 
+@dataclass(frozen=True, slots=True)
+class ObservationSpec:
+    """Which observation a policy expects: a kind and its version.
+
+    Attributes:
+        kind: ``paper`` (still pose reference) or ``track`` (moving reference).
+        version: The kind's version (both are 1).
+    """
+
+    kind: str = "paper"
+    version: int = 1
+
+    def __post_init__(self) -> None:
+        """Reject a kind or version this builder does not make."""
+        if OBSERVATION_VERSIONS.get(self.kind) != self.version:
+            known = ", ".join(f"{k} v{v}" for k, v in OBSERVATION_VERSIONS.items())
+            raise ValueError(f"observation {self.kind!r} v{self.version} is not built by this "
+                             f"code (it builds: {known})")
+
+    @property
+    def tracks(self) -> bool:
+        """Whether the velocity and rate slots are errors to the reference's v* and ψ̇*."""
+        return self.kind == "track"
+
+    def to_dict(self) -> dict[str, str | int]:
+        """``{"kind": ..., "version": ...}``, as stored in a policy's metadata."""
+        return {"kind": self.kind, "version": self.version}
+
+    @classmethod
+    def from_metadata(cls, metadata: Mapping[str, Any]) -> ObservationSpec:
+        """The spec named by a policy's metadata (no ``observation`` field: ``paper`` v1).
+
+        Raises:
+            ValueError: the field is malformed or names a kind/version not built here.
+        """
+        field = metadata.get("observation")
+        if field is None:
+            return PAPER_OBSERVATION
+        if not isinstance(field, Mapping) or not isinstance(field.get("kind"), str) \
+                or not isinstance(field.get("version"), int):
+            raise ValueError(f"policy metadata 'observation' must be {{'kind': str, "
+                             f"'version': int}}, got {field!r}")
+        return cls(field["kind"], field["version"])
+
+
+TRACK_ACC_LEAD_S = 0.25
+"""``track``: τ, s: the velocity slot's reference leads by ``τ·a*`` (≈ v*(t + τ)), the
+acceleration feed-forward folded into the 17 slots. Chosen by measurement: the shipped hover
+policy fed the ``track`` observation, in the batched tracking check (256 random trajectories,
+:func:`training.evaluate.evaluate_track_batched`), tracks with an RMS error of 8.0 cm at
+τ = 0, 2.7 cm at 0.2 s, 2.2 cm at 0.24 s, 2.5 cm at 0.28 s and 5.2 cm at 0.4 s."""
+OBSERVATION_VERSIONS: dict[str, int] = {"paper": 1, "track": 1}
+"""The observation kinds this module builds, and the version of each."""
+PAPER_OBSERVATION = ObservationSpec("paper", 1)
+"""The paper's observation (still reference)."""
+TRACK_OBSERVATION = ObservationSpec("track", 1)
+"""The tracking observation (velocity and yaw-rate errors to a moving reference)."""
+
+
 def _batch(x: npt.ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(x, dtype=np.float64)
     if arr.ndim == 1:
@@ -154,8 +236,14 @@ def build_observation(
     last_action: npt.ArrayLike,
     noise: ObservationNoise | None = None,
     rng: np.random.Generator | None = None,
+    target_vel_world_m_s: npt.ArrayLike | None = None,
+    target_yaw_rate_rad_s: npt.ArrayLike | None = None,
+    target_acc_world_m_s2: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """Build the 17-vector for one vehicle or a batch of N (keyword-only arguments).
+
+    Without ``target_vel_world_m_s`` and ``target_yaw_rate_rad_s`` this is the ``paper``
+    observation; with them, the ``track`` one (module docstring).
 
     Args:
         pos_world_m: (3,) or (N, 3) position, world ENU, m.
@@ -168,6 +256,11 @@ def build_observation(
         last_action: (4,) or (N, 4) the previous action in [−1, 1].
         noise: Gaussian noise to add (e.g. :data:`PAPER_NOISE`); None for none.
         rng: The generator to draw noise from; required when ``noise`` is given.
+        target_vel_world_m_s: ``track``: (3,) or (N, 3) reference velocity v*, world ENU, m/s.
+        target_yaw_rate_rad_s: ``track``: scalar or (N,) reference yaw rate ψ̇* about world z,
+            rad/s.
+        target_acc_world_m_s2: ``track``: (3,) or (N, 3) reference acceleration a*, world
+            ENU, m/s² (None: zero); leads the velocity reference by :data:`TRACK_ACC_LEAD_S`.
 
     Returns:
         (OBS_DIM,) if every input is 1-D, else (N, OBS_DIM), float64. Inputs of batch size 1
@@ -211,7 +304,15 @@ def build_observation(
     rot = np.broadcast_to(rotation_matrix_from_quat_xyzw(q), (n, 3, 3))
     obs[:, POS_ERR] = np.einsum("nji,nj->ni", rot, np.broadcast_to(p - p_t, (n, 3)))
     obs[:, QUAT_ERR] = error_quaternion_xyzw(q, q_t)
+    if target_vel_world_m_s is not None:
+        v = v - _batch(target_vel_world_m_s, 3, "target_vel_world_m_s")
+    if target_acc_world_m_s2 is not None:
+        v = v - TRACK_ACC_LEAD_S * _batch(target_acc_world_m_s2, 3, "target_acc_world_m_s2")
     obs[:, LIN_VEL] = np.einsum("nji,nj->ni", rot, np.broadcast_to(v, (n, 3)))
+    if target_yaw_rate_rad_s is not None:
+        # the reference's rate (0, 0, ψ̇*) about world z, in body axes: ψ̇*·(third row of R)
+        yaw_rate = np.reshape(np.asarray(target_yaw_rate_rad_s, dtype=np.float64), (-1, 1))
+        w = w - rot[:, 2, :] * yaw_rate
     obs[:, ANG_VEL] = w
     obs[:, LAST_ACT] = a
     if noise is not None:
@@ -235,14 +336,20 @@ def target_quat_from_yaw(target_yaw_enu_rad: npt.ArrayLike) -> FloatArray:
 
 def observation_from_state(
     state: VehicleState,
-    target_pos_world_m: Sequence[float],
+    target_pos_world_m: Sequence[float] | FloatArray,
     target_yaw_enu_rad: float,
     last_action: Sequence[float] | FloatArray,
     *,
     noise: ObservationNoise | None = None,
     rng: np.random.Generator | None = None,
+    target_vel_world_m_s: Sequence[float] | None = None,
+    target_yaw_rate_rad_s: float | None = None,
+    target_acc_world_m_s2: Sequence[float] | None = None,
 ) -> FloatArray:
     """The observation of one vehicle from its :class:`VehicleState` and a pose reference.
+
+    The ``paper`` observation; the ``track`` one when the reference's velocity and yaw rate
+    are given (:func:`build_observation`).
 
     Args:
         state: The vehicle state (world ENU, body FLU).
@@ -251,6 +358,9 @@ def observation_from_state(
         last_action: The previous action, (4,) in [−1, 1].
         noise: Gaussian noise to add; None for none.
         rng: Generator for the noise.
+        target_vel_world_m_s: ``track``: reference velocity, world ENU, m/s.
+        target_yaw_rate_rad_s: ``track``: reference yaw rate about world z, rad/s.
+        target_acc_world_m_s2: ``track``: reference acceleration, world ENU, m/s².
 
     Returns:
         (OBS_DIM,) float64.
@@ -265,4 +375,7 @@ def observation_from_state(
         last_action=last_action,
         noise=noise,
         rng=rng,
+        target_vel_world_m_s=target_vel_world_m_s,
+        target_yaw_rate_rad_s=target_yaw_rate_rad_s,
+        target_acc_world_m_s2=target_acc_world_m_s2,
     )

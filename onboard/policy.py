@@ -11,7 +11,13 @@ smoke test, evaluation) and flight.
 Weights file: a ``torch.save`` of ``{"format": POLICY_FORMAT, "state_dict": {...}}`` with
 float32 tensors (about 25 kB), loaded with ``weights_only=True`` (no code is unpickled).
 Beside it, ``<stem>.json`` holds the metadata (seed, steps, wall time, eval numbers, git
-revision).
+revision) and the observation the policy expects, ``"observation": {"kind": "paper"|"track",
+"version": N}`` (:class:`onboard.observation.ObservationSpec`; no field: ``paper`` v1).
+:meth:`Policy.load` refuses a policy whose observation this code does not build.
+
+The controller (:class:`RlController`) adds integral action around the policy (on by default):
+a slow world-frame integrator of the position error shifts the position reference the policy
+sees, so an airframe off nominal (mass, kf) hovers on the reference instead of a few cm off.
 
 Inference runs single-threaded under ``torch.inference_mode`` (one 17-vector per 100 Hz tick;
 extra threads only cost synchronisation).
@@ -21,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +38,15 @@ from torch import nn
 
 from onboard.action import action_to_rpm
 from onboard.controllers.base import MotorRpm, Reference
-from onboard.observation import ACT_DIM, OBS_DIM, ObservationNoise, observation_from_state
-from protocol.airframe import CRAZYFLIE_21, VehicleParams
+from onboard.observation import (
+    ACT_DIM,
+    OBS_DIM,
+    PAPER_OBSERVATION,
+    ObservationNoise,
+    ObservationSpec,
+    observation_from_state,
+)
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
@@ -133,12 +147,16 @@ class Policy:
     Args:
         actor: The network; or use :meth:`load`.
         single_thread: Set torch to one intra-op thread (what flight wants).
+        observation: The observation the network expects (:meth:`load` reads it from the
+            metadata).
     """
 
-    def __init__(self, actor: ActorMlp, *, single_thread: bool = True) -> None:
+    def __init__(self, actor: ActorMlp, *, single_thread: bool = True,
+                 observation: ObservationSpec = PAPER_OBSERVATION) -> None:
         if single_thread:
             torch.set_num_threads(1)
         self.actor = actor.eval()
+        self.observation = observation
         # The hot path calls torch.addmm / tanh on cached (in, out) weights: no nn.Module call
         # overhead (about 3× faster for one 17-vector than ``actor(x)``; same numbers).
         linears = [m for m in actor.modules() if isinstance(m, nn.Linear)]
@@ -147,8 +165,17 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_POLICY_PATH, *, single_thread: bool = True) -> Policy:
-        """Load a weights file written by :func:`save_policy`."""
-        return cls(load_actor(path), single_thread=single_thread)
+        """Load a weights file written by :func:`save_policy` and the observation it expects.
+
+        Raises:
+            ValueError: not a canopy policy, or its metadata names an observation kind or
+                version this code does not build.
+        """
+        try:
+            spec = ObservationSpec.from_metadata(load_metadata(path))
+        except ValueError as exc:
+            raise ValueError(f"refusing policy {path}: {exc}") from None
+        return cls(load_actor(path), single_thread=single_thread, observation=spec)
 
     def act(self, obs: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Mean action(s), clipped to [−1, 1].
@@ -171,19 +198,41 @@ class Policy:
         return out[0] if x.ndim == 1 else out
 
 
+INTEGRATOR_GAIN_PER_S = 1.0
+"""Default gain k_i of the controller's position integrator, 1/s."""
+INTEGRATOR_LIMIT_M = 0.1
+"""Default clamp of each component of the integrator's reference shift, m (anti-windup)."""
+INTEGRATOR_ACTIVE_ERR_M = 0.1
+"""The integrator only runs while the position error is below this, m (no wind-up on steps)."""
+
+
 class RlController:
     """The RL policy behind the onboard :class:`~onboard.controllers.base.Controller` interface.
 
-    Each tick builds the paper's observation from the state, the reference and the last action
-    (:func:`onboard.observation.observation_from_state`), runs the policy and maps the action
-    to rpm (:func:`onboard.action.action_to_rpm`). Non-finite outputs are passed through for
-    the autopilot's runtime-assurance monitor to see.
+    Each tick builds the policy's observation (:attr:`Policy.observation`: ``paper``, or
+    ``track`` with the reference's velocity and yaw-rate feed-forward) from the state, the
+    reference and the last action (:func:`onboard.observation.observation_from_state`), runs
+    the policy and maps the action to rpm (:func:`onboard.action.action_to_rpm`). Non-finite
+    outputs are passed through for the autopilot's runtime-assurance monitor to see.
+
+    Integral action (``integrator_enabled``, on by default): classic integral augmentation
+    around the inner (policy) loop. Per tick, in the world frame,
+    ``i += k_i·(p* − p)·dt`` (dt = :data:`protocol.airframe.CONTROL_DT_S`), each component
+    clamped to ±``integrator_limit_m``, and the policy sees the position reference ``p* + i``.
+    It integrates only while ``‖p* − p‖ <`` :data:`INTEGRATOR_ACTIVE_ERR_M` (conditional
+    integration: a far start or a step does not wind it up) and restarts from zero on
+    :meth:`reset` (which the autopilot calls on a mode change). The onboard parameter
+    table's ``RL_INT_EN`` maps to :attr:`integrator_enabled` (a change takes effect at once and
+    clears the integrator).
 
     Args:
         policy: The policy (default: the shipped one).
         params: Vehicle parameters (nominal hover rpm of the action mapping).
         noise: Observation noise to add (evaluation only; flight reads real sensors).
         rng: Generator for the noise.
+        integrator_enabled: Integral action on (default) or off.
+        integrator_gain_per_s: k_i, 1/s.
+        integrator_limit_m: Clamp of each world component of the shift, m.
     """
 
     name = "rl"
@@ -195,22 +244,64 @@ class RlController:
         *,
         noise: ObservationNoise | None = None,
         rng: np.random.Generator | None = None,
+        integrator_enabled: bool = True,
+        integrator_gain_per_s: float = INTEGRATOR_GAIN_PER_S,
+        integrator_limit_m: float = INTEGRATOR_LIMIT_M,
     ) -> None:
+        if not (math.isfinite(integrator_gain_per_s) and integrator_gain_per_s >= 0.0):
+            raise ValueError(f"integrator_gain_per_s must be finite and >= 0, "
+                             f"got {integrator_gain_per_s}")
+        if not (math.isfinite(integrator_limit_m) and integrator_limit_m >= 0.0):
+            raise ValueError(f"integrator_limit_m must be finite and >= 0, "
+                             f"got {integrator_limit_m}")
         self.policy = policy if policy is not None else Policy.load()
         self.params = params
         self.noise = noise
         self.rng = rng
+        self._integrator_enabled = bool(integrator_enabled)
+        self.integrator_gain_per_s = float(integrator_gain_per_s)
+        self.integrator_limit_m = float(integrator_limit_m)
         self.reset()
 
+    @property
+    def integrator_enabled(self) -> bool:
+        """Whether the position integrator runs (``RL_INT_EN``); setting it clears it."""
+        return self._integrator_enabled
+
+    @integrator_enabled.setter
+    def integrator_enabled(self, value: bool) -> None:
+        self._integrator_enabled = bool(value)
+        self.integrator_m = np.zeros(3)
+
     def reset(self) -> None:
-        """Forget the last action (back to hover, a = 0)."""
+        """Forget the last action (back to hover, a = 0) and clear the integrator."""
         self.last_action = np.zeros(ACT_DIM)
+        self.integrator_m = np.zeros(3)
+
+    def _update_integrator(self, state: VehicleState, reference: Reference) -> None:
+        err = np.asarray(reference.pos_world_m, dtype=np.float64) - np.asarray(state.pos_world_m)
+        if not self._integrator_enabled or not np.all(np.isfinite(err)):
+            return
+        if float(np.linalg.norm(err)) < INTEGRATOR_ACTIVE_ERR_M:
+            lim = self.integrator_limit_m
+            self.integrator_m = np.clip(
+                self.integrator_m + self.integrator_gain_per_s * err * CONTROL_DT_S, -lim, lim)
 
     def compute(self, state: VehicleState, reference: Reference, t_sim_s: float) -> MotorRpm:
-        """One control tick: state and pose reference → commanded rpm of motors 0..3."""
+        """One control tick: state and reference → commanded rpm of motors 0..3."""
         del t_sim_s  # the policy is time-invariant
-        obs = observation_from_state(state, reference.pos_world_m, reference.yaw_enu_rad,
-                                     self.last_action, noise=self.noise, rng=self.rng)
+        self._update_integrator(state, reference)
+        target = np.asarray(reference.pos_world_m, dtype=np.float64) + self.integrator_m
+        feed_forward: dict[str, Any] = {}
+        if self.policy.observation.tracks:
+            vel = reference.vel_world_m_s
+            feed_forward = {
+                "target_vel_world_m_s": vel if vel is not None else (0.0, 0.0, 0.0),
+                "target_yaw_rate_rad_s": reference.yaw_rate_enu_rad_s or 0.0,
+                "target_acc_world_m_s2": reference.acc_world_m_s2,
+            }
+        obs = observation_from_state(state, target, reference.yaw_enu_rad, self.last_action,
+                                     noise=self.noise, rng=self.rng, **feed_forward)
         action = self.policy.act(obs)
         self.last_action = action
         r0, r1, r2, r3 = (float(v) for v in action_to_rpm(action, self.params))

@@ -22,6 +22,8 @@ HOVER_RMS_M = 0.01
 """Position error RMS while hovering at the target, m, at most."""
 YAW_STEP_EXCURSION_M = 0.05
 """Largest position error during a 180° yaw step in place, m, at most."""
+TRACK_RMSE_M = 0.05
+"""Tracking task: position error RMS to a moving reference (0.5 m/s), m, at most."""
 
 
 def meets_bars(result: Mapping[str, float]) -> bool:

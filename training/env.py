@@ -46,6 +46,16 @@ Episode design (documented bounds, all in :class:`EnvConfig`):
 - observation noise: the paper's table (:data:`onboard.observation.PAPER_NOISE`), drawn by
   the shared observation builder.
 
+``task="track"`` (:class:`EnvConfig`): a share ``track_fraction`` (60 %) of the episodes follows
+a moving reference (:mod:`training.trajectories`: holds, turns in place, orbits, smooth random
+paths; p*, v*, ψ*, ψ̇* per env per step, closed form) and starts near it: position within
+``track_start_radius_m`` (0.2 m) of p*(0), velocity v*(0) plus the start velocity spread above,
+yaw within ±``track_start_yaw_rad`` (45°) of ψ*(0), the tilt and rate spreads above. The other
+episodes are the hover task's. The actor sees the ``track`` observation (velocity and body-rate
+errors to v* and ψ̇*; :mod:`onboard.observation`), and the reward is the paper's on the error
+to the moving reference (position to p*, velocity term on v − v*, attitude to ψ*). The noise,
+the randomisation and the termination are the hover task's.
+
 The critic gets a privileged observation (``info["critic_obs"]``, (N, CRITIC_OBS_DIM)): the
 noise-free 17-vector plus the rotor speeds normalised as actions (``rpm_to_action``).
 """
@@ -78,6 +88,7 @@ from protocol.frames import (
 from protocol.messages import VehicleState
 from sim_bridge.params import PHYSICS_DT_S, PHYSICS_SUBSTEPS
 from training.reward import reward_terms, weighted_sum
+from training.trajectories import Trajectories, sample_trajectories
 
 logger = logging.getLogger(__name__)
 
@@ -256,6 +267,10 @@ class EnvConfig:
         at_target_fraction: Share of the episodes that start at the target position (with
             the attitude, velocity and rate bounds above and a random target yaw: yaw steps
             and disturbance rejection in place).
+        task: ``hover`` (the paper's still target) or ``track`` (moving references).
+        track_fraction: ``track``: share of the episodes with a moving reference.
+        track_start_radius_m: ``track``: largest start distance from p*(0), m.
+        track_start_yaw_rad: ``track``: largest start yaw offset from ψ*(0), rad.
         params: Nominal vehicle parameters.
     """
 
@@ -276,7 +291,20 @@ class EnvConfig:
     obs_noise: ObservationNoise | None = field(default=PAPER_NOISE)
     stagger: bool = True
     at_target_fraction: float = 0.0
+    task: str = "hover"
+    track_fraction: float = 0.6
+    track_start_radius_m: float = 0.2
+    track_start_yaw_rad: float = math.pi / 4.0
     params: VehicleParams = CRAZYFLIE_21
+
+    def __post_init__(self) -> None:
+        """Reject an unknown task."""
+        if self.task not in TASKS:
+            raise ValueError(f"EnvConfig.task must be one of {TASKS}, got {self.task!r}")
+
+
+TASKS = ("hover", "track")
+"""The training tasks: the paper's hover, or tracking moving references."""
 
 
 class HoverVecEnv:
@@ -303,6 +331,12 @@ class HoverVecEnv:
         self.episode_step = np.zeros(n, dtype=np.int64)
         self.episode_return = np.zeros(n)
         self._hover_rpm = c.params.hover_rpm
+        self.tracks = c.task == "track"
+        self.trajectories = Trajectories.still(self.target_pos_world_m, 0.0)
+        self.target_vel_world_m_s = np.zeros((n, 3))
+        self.target_acc_world_m_s2 = np.zeros((n, 3))
+        self.target_yaw_rate_rad_s = np.zeros(n)
+        self.reference_t_s = np.zeros(n)
 
     # ------------------------------------------------------------------ episodes
     def _sample_starts(self, idx: npt.NDArray[np.intp]) -> None:
@@ -342,6 +376,49 @@ class HoverVecEnv:
             self.sim.set_physical(mass_kg=np.full(m, p.mass_kg), kf_scale=np.ones(m),
                                   km_scale=np.ones(m), motor_tau_s=np.full(m, p.motor_tau_s),
                                   index=idx)
+        if self.tracks:
+            self._sample_tracks(idx, quat_xyzw_from_euler_rad(roll, pitch, 0.0))
+
+    def _sample_tracks(self, idx: npt.NDArray[np.intp], tilt_xyzw: FloatArray) -> None:
+        """``track``: give a share of the new episodes a moving reference and a start near it
+        (the others keep the hover start and a still reference at the target)."""
+        c = self.config
+        rng = self.rng
+        self.reference_t_s[idx] = 0.0
+        still = Trajectories.still(np.asarray(c.target_pos_world_m), self.target_yaw_rad[idx])
+        self.trajectories.assign(idx, still)
+        chosen = rng.uniform(0.0, 1.0, idx.size) < c.track_fraction
+        moving = idx[chosen]
+        m = moving.size
+        if m == 0:
+            return
+        self.trajectories.assign(moving, sample_trajectories(rng, c.target_pos_world_m, m))
+        self._update_reference(moving)
+        direction = rng.standard_normal((m, 3))
+        direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+        offset = direction * c.track_start_radius_m * np.cbrt(rng.uniform(0.0, 1.0, (m, 1)))
+        yaw = self.target_yaw_rad[moving] + rng.uniform(-c.track_start_yaw_rad,
+                                                        c.track_start_yaw_rad, m)
+        quat = quat_multiply_xyzw(quat_xyzw_from_euler_rad(0.0, 0.0, yaw),
+                                  tilt_xyzw[chosen])
+        vel = self.target_vel_world_m_s[moving] + rng.uniform(
+            -c.start_speed_max_m_s, c.start_speed_max_m_s, (m, 3))
+        self.sim.reset(pos_world_m=self.target_pos_world_m[moving] + offset,
+                       quat_world_xyzw=quat, vel_world_m_s=vel,
+                       omega_body_rad_s=self.sim.omega_body_rad_s[moving],
+                       motor_rpm=np.full((m, 4), self._hover_rpm), index=moving)
+
+    def _update_reference(self, index: npt.NDArray[np.intp] | slice) -> None:  # slice: all
+        """``track``: p*, v*, ψ*, ψ̇* (and the target attitude) at the episodes' clocks."""
+        traj = self.trajectories
+        sub = traj if isinstance(index, slice) else traj.subset(index)
+        ref = sub.at(self.reference_t_s[index])
+        self.target_pos_world_m[index] = ref.pos_world_m
+        self.target_vel_world_m_s[index] = ref.vel_world_m_s
+        self.target_acc_world_m_s2[index] = ref.acc_world_m_s2
+        self.target_yaw_rad[index] = ref.yaw_rad
+        self.target_yaw_rate_rad_s[index] = ref.yaw_rate_rad_s
+        self.target_quat_world_xyzw[index] = target_quat_from_yaw(ref.yaw_rad)
 
     def observations(
         self, index: npt.NDArray[np.intp] | None = None
@@ -365,6 +442,10 @@ class HoverVecEnv:
             "target_quat_world_xyzw": self.target_quat_world_xyzw[idx],
             "last_action": self.last_action[idx],
         }
+        if self.tracks:
+            common["target_vel_world_m_s"] = self.target_vel_world_m_s[idx]
+            common["target_yaw_rate_rad_s"] = self.target_yaw_rate_rad_s[idx]
+            common["target_acc_world_m_s2"] = self.target_acc_world_m_s2[idx]
         clean = np.atleast_2d(build_observation(**common))
         if self.config.obs_noise is not None:
             obs = np.atleast_2d(
@@ -429,9 +510,14 @@ class HoverVecEnv:
         """
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         self.sim.step(action_to_rpm(a, self.params))
+        if self.tracks:
+            self.reference_t_s += CONTROL_DT_S
+            self._update_reference(slice(None))
         terms = reward_terms(self.sim.pos_world_m, self.sim.vel_world_m_s,
                              self.sim.quat_world_xyzw, self.target_pos_world_m,
-                             self.target_quat_world_xyzw, a, self.last_action)
+                             self.target_quat_world_xyzw, a, self.last_action,
+                             target_vel_world_m_s=self.target_vel_world_m_s
+                             if self.tracks else None)
         rew = weighted_sum(terms)
         self.last_action = a
         self.episode_step += 1

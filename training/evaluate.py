@@ -56,6 +56,7 @@ from protocol.conditions import (
     DEFAULT_CONDITIONS,
     PRESETS,
     ConditionsFileError,
+    FlightConditions,
     load_conditions,
 )
 from protocol.frames import (
@@ -67,8 +68,15 @@ from protocol.frames import (
     yaw_rad_from_quat_xyzw,
 )
 from sim_bridge.physics import SimConfig, VehicleSim
-from training.bars import HOVER_RMS_M, SUCCESS_ATT_DEG, SUCCESS_POS_M, YAW_STEP_EXCURSION_M
-from training.env import EnvConfig, HoverVecEnv
+from training.bars import (
+    HOVER_RMS_M,
+    SUCCESS_ATT_DEG,
+    SUCCESS_POS_M,
+    TRACK_RMSE_M,
+    YAW_STEP_EXCURSION_M,
+)
+from training.env import TASKS, EnvConfig, HoverVecEnv
+from training.trajectories import KINDS, Setpoints, Trajectories, circle, sample_trajectories
 
 logger = logging.getLogger(__name__)
 
@@ -94,6 +102,23 @@ EVAL_KEYS = (
     "starts",
 )
 """The keys of ``eval.json`` (issue 4, item 7)."""
+TRACK_EVAL_KEYS = (
+    "task", "episodes", "track_rmse_m", "track_pos_err_p95_m", "track_yaw_rmse_deg",
+    "success_rate", "crashes", "circle_0p5_rmse_m", "circle_0p5_yaw_rmse_deg", "policy",
+    "observation", "integrator", "noise", "conditions", "trajectory_seed",
+)
+"""The keys of ``eval.json`` of ``--task track``."""
+TRACK_EVAL_SEED_BASE = 1_000_000
+"""The track evaluation draws its trajectories from seed ``TRACK_EVAL_SEED_BASE + seed``
+(held back: training uses the env seeds and 20 000 + seed)."""
+TRACK_EPISODE_S = 10.0
+"""Length of a random-trajectory flight, s."""
+TRACK_CIRCLE_S = 20.0
+"""Length of the 1 m / 0.5 m/s circle, s."""
+TRACK_SETTLE_S = 1.0
+"""Errors count from this time into a tracking flight, s."""
+TRACK_SUCCESS_M = 0.2
+"""A tracking flight succeeds when its position error stays below this after the settle, m."""
 
 
 @dataclasses.dataclass(slots=True)
@@ -127,6 +152,7 @@ def fly(
     start_tilt_rad: tuple[float, float] = (0.0, 0.0),
     start_vel_world_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
     start_omega_body_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    trajectory: Trajectories | None = None,
 ) -> Flight:
     """Fly one test in the PyBullet vehicle from a start with rotors at the nominal hover.
 
@@ -141,37 +167,79 @@ def fly(
         start_tilt_rad: Start (roll, pitch), rad (level by default).
         start_vel_world_m_s: Start velocity, world ENU, m/s.
         start_omega_body_rad_s: Start body rates, FLU, rad/s.
+        trajectory: A moving reference (one trajectory of :mod:`training.trajectories`, its
+            clock starting with the flight) instead of the still target: each tick hands the
+            controller p*, ψ*, v* and ψ̇* at the tick's time, and the errors are the truth
+            after the tick minus the reference at that time.
 
     Returns:
         The time series of the truth; the flight stops early on a crash.
     """
     hover = (CRAZYFLIE_21.hover_rpm,) * 4
-    quat = tuple(float(v) for v in quat_xyzw_from_euler_rad(*start_tilt_rad, start_yaw_rad))
+    qx, qy, qz, qw = (float(v) for v in quat_xyzw_from_euler_rad(*start_tilt_rad, start_yaw_rad))
+    quat = (qx, qy, qz, qw)
     state = sim.reset(start_pos_world_m, quat_world_xyzw=quat, vel_world_m_s=start_vel_world_m_s,
                       omega_body_rad_s=start_omega_body_rad_s, motor_rpm=hover)
     controller.reset()
     reference = Reference(target_pos_world_m, target_yaw_rad)
     target = np.asarray(target_pos_world_m)
     steps = round(duration_s * CONTROL_RATE_HZ)
-    t_s, pos_err, quats = [], [], []
+    t_s, pos_err, quats, yaws = [], [], [], []
     crashed = False
+    t0 = state.t_sim_s
     for _ in range(steps):
+        if trajectory is not None:
+            reference = _reference(trajectory.at(state.t_sim_s - t0))
         state = sim.step(controller.compute(state, reference, state.t_sim_s))
         truth = sim.true_state()
+        if trajectory is not None:
+            now = trajectory.at(truth.t_sim_s - t0)
+            target, target_yaw_rad = now.pos_world_m[0], float(now.yaw_rad[0])
         err = np.asarray(truth.pos_world_m) - target
         q = truth.quat_world_xyzw
         t_s.append(truth.t_sim_s)
         pos_err.append(err)
         quats.append(q)
+        yaws.append(target_yaw_rad)
         body_z_up = 1.0 - 2.0 * (q[0] * q[0] + q[1] * q[1])
         if truth.collision or np.linalg.norm(err) > CRASH_POS_ERR_M or body_z_up < 0.0:
             crashed = True
             break
     q_arr = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
-    yaw_err = wrap_angle_deg(np.degrees(yaw_rad_from_quat_xyzw(q_arr) - target_yaw_rad))
-    att_err = np.degrees(quat_geodesic_angle_rad(q_arr, quat_xyzw_from_yaw_rad(target_yaw_rad)))
+    ref_yaw = np.asarray(yaws, dtype=np.float64)
+    yaw_err = wrap_angle_deg(np.degrees(yaw_rad_from_quat_xyzw(q_arr) - ref_yaw))
+    att_err = np.degrees(quat_geodesic_angle_rad(q_arr, quat_xyzw_from_yaw_rad(ref_yaw)))
     return Flight(np.asarray(t_s), np.asarray(pos_err), np.asarray(yaw_err),
                   np.asarray(att_err).reshape(-1), crashed)
+
+
+def _vec3(row: npt.NDArray[np.float64]) -> tuple[float, float, float]:
+    return (float(row[0]), float(row[1]), float(row[2]))
+
+
+def _reference(ref: Setpoints) -> Reference:
+    """The controller's reference of one trajectory's setpoint (N = 1)."""
+    return Reference(_vec3(ref.pos_world_m[0]), float(ref.yaw_rad[0]),
+                     vel_world_m_s=_vec3(ref.vel_world_m_s[0]),
+                     acc_world_m_s2=_vec3(ref.acc_world_m_s2[0]),
+                     yaw_rate_enu_rad_s=float(ref.yaw_rate_rad_s[0]))
+
+
+def _set_up(
+    policy_path: str | Path, out_dir: str | Path, seed: int, conditions: str | Path,
+    integrator: bool,
+) -> tuple[FlightConditions, Path, RlController, VehicleSim]:
+    """The conditions, the output folder (created), the controller and the PyBullet vehicle of
+    an evaluation."""
+    flight_conditions = load_conditions(conditions)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=None,
+                              integrator_enabled=integrator)
+    sim = VehicleSim(flight_conditions.airframe.apply(CRAZYFLIE_21),
+                     config=SimConfig(noise=flight_conditions.noise, wind=flight_conditions.wind,
+                                      seed=seed + 1))
+    return flight_conditions, out, controller, sim
 
 
 def _rms(squares: list[float]) -> float | None:
@@ -201,6 +269,7 @@ def evaluate(
     *,
     conditions: str | Path = DEFAULT_CONDITIONS,
     starts: str = "perturbed",
+    integrator: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a policy in PyBullet and write ``eval.json``, details and plots to ``out_dir``.
 
@@ -214,20 +283,17 @@ def evaluate(
             only (the controller believes the nominal airframe).
         starts: ``level`` (level and at rest) or ``perturbed`` (also the training
             distribution's tilt, velocity and body rates).
+        integrator: The controller's position integrator on (default) or off
+            (:class:`onboard.policy.RlController`).
 
     Returns:
         The contents of ``eval.json`` (keys :data:`EVAL_KEYS`).
     """
     if starts not in STARTS:
         raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
-    flight_conditions = load_conditions(conditions)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
+                                                      integrator)
     rng = np.random.default_rng(seed)
-    controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=None)
-    sim = VehicleSim(flight_conditions.airframe.apply(CRAZYFLIE_21),
-                     config=SimConfig(noise=flight_conditions.noise, wind=flight_conditions.wind,
-                                      seed=seed + 1))
     bounds = EnvConfig()
     target = np.asarray(TARGET_POS_WORLD_M)
     started = time.perf_counter()
@@ -313,6 +379,7 @@ def evaluate(
     }
     details = {
         "seed": seed,
+        "integrator": integrator,
         "target_pos_world_m": TARGET_POS_WORLD_M,
         "final_att_err_p95_deg": float(np.percentile(finals_att, 95)),
         "random_start_crashes": int(np.sum(crashed)),
@@ -327,6 +394,100 @@ def evaluate(
     (out / "eval_details.json").write_text(json.dumps(details, indent=2) + "\n")
     _plot(steps, np.asarray(finals_pos), np.asarray(finals_yaw), out)
     logger.info("eval of %s: %s", policy_path, result)
+    return result
+
+
+# ================================================================== THE TRACKING TASK
+def evaluate_track(
+    policy_path: str | Path = DEFAULT_POLICY_PATH,
+    episodes: int = 50,
+    out_dir: str | Path = "runs/eval_track",
+    seed: int = 0,
+    *,
+    conditions: str | Path = DEFAULT_CONDITIONS,
+    integrator: bool = True,
+) -> dict[str, Any]:
+    """Fly a policy along moving references in PyBullet and write ``eval.json`` (``--task track``).
+
+    Tests: ``episodes`` random trajectories (:func:`training.trajectories.sample_trajectories`,
+    moving kinds only: turns in place, orbits, smooth paths) drawn from the held-back seed
+    ``TRACK_EVAL_SEED_BASE + seed`` (training draws from the env seeds 0, 1, 2, … and its
+    check from 20 000 + seed), :data:`TRACK_EPISODE_S` each; and one circle of 1 m radius at
+    0.5 m/s (fixed yaw 0) for :data:`TRACK_CIRCLE_S`. Every flight starts on the reference (at
+    p*(0), yaw ψ*(0), velocity v*(0), level, rotors at hover); the controller gets p*, ψ*, v*,
+    ψ̇* each tick (a ``paper`` policy ignores v* and ψ̇*). Errors are the truth minus the
+    reference, pooled over each flight after its first :data:`TRACK_SETTLE_S`.
+
+    Returns:
+        The contents of ``eval.json`` (keys :data:`TRACK_EVAL_KEYS`): ``track_rmse_m`` /
+        ``track_pos_err_p95_m`` / ``track_yaw_rmse_deg`` over the random trajectories,
+        ``success_rate`` (no crash and the position error below :data:`TRACK_SUCCESS_M` after
+        the settle time), ``crashes``, and ``circle_0p5_rmse_m`` / ``circle_0p5_yaw_rmse_deg``.
+    """
+    flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
+                                                      integrator)
+    weights = tuple(0.0 if k == "hold" else 1.0 for k in KINDS)
+    trajectories = sample_trajectories(np.random.default_rng(TRACK_EVAL_SEED_BASE + seed),
+                                       TARGET_POS_WORLD_M, episodes, kind_weights=weights)
+    started = time.perf_counter()
+
+    def fly_along(traj: Trajectories, duration_s: float) -> Flight:
+        ref = traj.at(0.0)
+        return fly(sim, controller, start_pos_world_m=_vec3(ref.pos_world_m[0]),
+                   start_yaw_rad=float(ref.yaw_rad[0]), target_yaw_rad=float(ref.yaw_rad[0]),
+                   duration_s=duration_s, start_vel_world_m_s=_vec3(ref.vel_world_m_s[0]),
+                   trajectory=traj)
+
+    def late(flight: Flight) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        keep = flight.t_s > TRACK_SETTLE_S
+        return np.linalg.norm(flight.pos_err_world_m[keep], axis=1), flight.yaw_err_deg[keep]
+
+    try:
+        errs, yaw_errs, crashed, success = [], [], [], []
+        per_kind: dict[str, list[npt.NDArray[np.float64]]] = {}
+        for k in range(episodes):
+            one = trajectories.one(k)
+            flight = fly_along(one, TRACK_EPISODE_S)
+            err, yaw_err = late(flight)
+            errs.append(err)
+            yaw_errs.append(yaw_err)
+            crashed.append(flight.crashed)
+            success.append(not flight.crashed and err.size > 0
+                           and float(err.max()) < TRACK_SUCCESS_M)
+            per_kind.setdefault(KINDS[int(one.kind[0])], []).append(err)
+        circle_flight = fly_along(circle(TARGET_POS_WORLD_M, 1.0, 0.5), TRACK_CIRCLE_S)
+        circle_err, circle_yaw = late(circle_flight)
+    finally:
+        sim.close()
+    all_err = np.concatenate(errs)
+    all_yaw = np.concatenate(yaw_errs)
+    result: dict[str, Any] = {
+        "task": "track",
+        "episodes": episodes,
+        "track_rmse_m": float(np.sqrt(np.mean(all_err ** 2))),
+        "track_pos_err_p95_m": float(np.percentile(all_err, 95)),
+        "track_yaw_rmse_deg": float(np.sqrt(np.mean(all_yaw ** 2))),
+        "success_rate": float(np.mean(success)),
+        "crashes": int(np.sum(crashed) + circle_flight.crashed),
+        "circle_0p5_rmse_m": float(np.sqrt(np.mean(circle_err ** 2))),
+        "circle_0p5_yaw_rmse_deg": float(np.sqrt(np.mean(circle_yaw ** 2))),
+        "policy": str(policy_path),
+        "observation": controller.policy.observation.to_dict(),
+        "integrator": integrator,
+        "noise": dataclasses.asdict(flight_conditions.noise),
+        "conditions": flight_conditions.to_dict(),
+        "trajectory_seed": TRACK_EVAL_SEED_BASE + seed,
+    }
+    details = {
+        "rmse_by_kind_m": {kind: float(np.sqrt(np.mean(np.concatenate(v) ** 2)))
+                           for kind, v in per_kind.items()},
+        "episodes_by_kind": {kind: len(v) for kind, v in per_kind.items()},
+        "circle_0p5_max_err_m": float(circle_err.max()) if circle_err.size else None,
+        "wall_s": round(time.perf_counter() - started, 2),
+    }
+    (out / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "eval_details.json").write_text(json.dumps(details, indent=2) + "\n")
+    logger.info("track eval of %s: %s", policy_path, result)
     return result
 
 
@@ -417,13 +578,61 @@ def _yaw_step_excursion(actor: nn.Module, episodes: int, seed: int, steps: int =
     return float(np.max(worst))
 
 
+def evaluate_track_batched(
+    actor: nn.Module, episodes: int, seed: int, episode_steps: int = 800, settle_steps: int = 200,
+) -> dict[str, float]:
+    """The tracking task's in-training check: a deterministic ``track`` actor follows random
+    trajectories (:mod:`training.trajectories`, every episode moving) in the batched env
+    (noise on, no randomisation), starting on the reference.
+
+    Returns:
+        ``track_rmse_m`` (position error RMS after ``settle_steps``, alive episodes; NaN if
+        none), ``track_yaw_rmse_deg`` and ``track_terminated_rate``.
+    """
+    cfg = EnvConfig(num_envs=episodes, episode_steps=episode_steps + 1, randomize=False,
+                    stagger=False, task="track", track_fraction=1.0, track_start_radius_m=0.0,
+                    track_start_yaw_rad=0.0, start_tilt_max_rad=0.0, start_speed_max_m_s=0.0,
+                    start_rate_max_rad_s=0.0)
+    env = HoverVecEnv(cfg, seed=seed)
+    obs, _ = env.reset()
+    failed = np.zeros(episodes, dtype=bool)
+    sq_pos = np.zeros(episodes)
+    sq_yaw = np.zeros(episodes)
+    with torch.inference_mode():
+        for step in range(episode_steps):
+            obs, _, terminated, _, _ = env.step(actor(torch.from_numpy(obs)).numpy())
+            failed |= terminated
+            if step >= settle_steps:
+                err = env.sim.pos_world_m - env.target_pos_world_m
+                sq_pos += np.sum(err * err, axis=1)
+                yaw_err = wrap_angle_deg(np.degrees(
+                    yaw_rad_from_quat_xyzw(env.sim.quat_world_xyzw) - env.target_yaw_rad))
+                sq_yaw += yaw_err ** 2
+    alive = ~failed
+    count = episode_steps - settle_steps
+    nan = float("nan")
+    return {
+        "track_rmse_m": float(np.sqrt(np.mean(sq_pos[alive]) / count)) if alive.any() else nan,
+        "track_yaw_rmse_deg": float(np.sqrt(np.mean(sq_yaw[alive]) / count))
+        if alive.any() else nan,
+        "track_terminated_rate": float(failed.mean()),
+    }
+
+
 def eval_score(result: dict[str, float]) -> tuple[float, float]:
     """Rank of a check (higher is better): success rate first, then minus the worst ratio of a
-    precision number to its bar: the hover RMS (:data:`training.bars.HOVER_RMS_M`) and the 180°
-    yaw-step excursion (:data:`training.bars.YAW_STEP_EXCURSION_M`)."""
+    precision number to its bar: the hover RMS (:data:`training.bars.HOVER_RMS_M`), the 180°
+    yaw-step excursion (:data:`training.bars.YAW_STEP_EXCURSION_M`) and, for the tracking
+    task, the tracking RMS (:data:`training.bars.TRACK_RMSE_M`; a crash in the tracking check
+    counts as a failed episode)."""
     ratios = [result["hover_rms_m"] / HOVER_RMS_M]
     if math.isfinite(result.get("yaw180_excursion_m", float("nan"))):
         ratios.append(result["yaw180_excursion_m"] / YAW_STEP_EXCURSION_M)
+    if "track_rmse_m" in result:
+        ratios.append(result["track_rmse_m"] / TRACK_RMSE_M)
+        success = min(result["success_rate"], 1.0 - result["track_terminated_rate"])
+        worst = max(ratios)
+        return (success, -worst if math.isfinite(worst) else -1e9)
     worst = max(ratios)
     return (result["success_rate"], -worst if math.isfinite(worst) else -1e9)
 
@@ -472,15 +681,23 @@ def _plot(steps: dict[str, Flight], finals_pos_m: npt.NDArray[np.float64],
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``canopy eval [--policy FILE] [--episodes N] [--out DIR] [--seed N]``."""
+    """``canopy eval [--task hover|track] [--policy FILE] [--episodes N] [--out DIR] [--seed N]
+    [--conditions NAME|FILE] [--no-integrator]``."""
     parser = argparse.ArgumentParser(prog="canopy eval", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY_PATH)
-    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--episodes", type=int, default=None,
+                        help="random-start episodes (hover, default 200) or random "
+                             "trajectories (track, default 50)")
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--conditions", default=DEFAULT_CONDITIONS, metavar="NAME|FILE.toml",
                         help=f"flight conditions: {', '.join(PRESETS)} or a TOML file "
                              f"(default {DEFAULT_CONDITIONS})")
+    parser.add_argument("--task", choices=TASKS, default="hover",
+                        help="hover: the still-target tests (default); track: random moving "
+                             "references from held-back seeds and a 0.5 m/s circle")
+    parser.add_argument("--no-integrator", dest="integrator", action="store_false",
+                        help="fly without the controller's position integrator")
     parser.add_argument("--starts", choices=STARTS, default="perturbed",
                         help="random starts level and at rest, or perturbed as in training "
                              "(tilt, velocity, body rates; default perturbed)")
@@ -490,8 +707,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         load_conditions(ns.conditions)
     except ConditionsFileError as exc:
         parser.error(str(exc))
-    result = evaluate(ns.policy, ns.episodes, ns.out, ns.seed, conditions=ns.conditions,
-                      starts=ns.starts)
+    if ns.task == "track":
+        result = evaluate_track(ns.policy, ns.episodes or 50, ns.out, ns.seed,
+                                conditions=ns.conditions, integrator=ns.integrator)
+    else:
+        result = evaluate(ns.policy, ns.episodes or 200, ns.out, ns.seed,
+                          conditions=ns.conditions, starts=ns.starts, integrator=ns.integrator)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -49,6 +49,18 @@ that this project measured (see the report of issue 4):
   success rate, then the smallest worst ratio of hover RMS and yaw-step excursion to their
   bars, :mod:`training.bars`).
 
+``--task track`` (:attr:`PpoArgs.task`) trains on moving references (:mod:`training.env`,
+:mod:`training.trajectories`) with the ``track`` observation (:mod:`onboard.observation`),
+and its check adds the batched tracking RMS
+(:func:`training.evaluate.evaluate_track_batched`, bar :data:`training.bars.TRACK_RMSE_M`) to
+the score. By default (``--init-policy auto``) it starts from the shipped ``paper_hover``
+actor, whose observation equals ``track``'s for a still reference: the observation
+normalisation is fixed to the starting actor's statistics and unfolded into its first layer
+(:meth:`ActorCritic.warm_start`), the log std starts at ``warm_log_std``, the actor stays
+frozen for ``actor_warmup_iters`` iterations while the fresh critic learns, there is no
+start-radius curriculum, and the starting actor is checked first, so it competes for the
+best checkpoint.
+
 Sections follow CleanRL's order: arguments (:class:`PpoArgs`, the only place a setting is
 declared; the CLI is generated from its fields), networks, algorithm pieces (GAE, loss,
 rollout, update) as module-level functions, the trim, then the training loop in
@@ -80,11 +92,19 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from onboard.observation import ANG_VEL, LIN_VEL, OBS_DIM, POS_ERR, QUAT_ERR
-from onboard.policy import ActorMlp, save_policy
+from onboard.observation import (
+    ANG_VEL,
+    LIN_VEL,
+    OBS_DIM,
+    PAPER_OBSERVATION,
+    POS_ERR,
+    QUAT_ERR,
+    TRACK_OBSERVATION,
+)
+from onboard.policy import DEFAULT_POLICY_PATH, ActorMlp, load_actor, save_policy
 from protocol.provenance import git_rev
 from training.env import CRITIC_OBS_DIM, EnvConfig, HoverVecEnv
-from training.evaluate import eval_score, evaluate_batched
+from training.evaluate import eval_score, evaluate_batched, evaluate_track_batched
 from training.reward import REWARD_WEIGHTS
 from training.run_log import write_logs
 
@@ -157,6 +177,17 @@ class PpoArgs:
     """torch intra-op threads."""
     progress: bool = True
     """Show the tqdm progress bar."""
+    task: str = "hover"
+    """Training task: hover (the paper's still target) or track (moving references; the
+    actor gets the track observation)."""
+    init_policy: str = "auto"
+    """Actor to start from: a weights file, none (from scratch) or auto (track: the shipped
+    paper_hover, whose observation equals track's for a still reference; hover: none)."""
+    warm_log_std: float = -1.6
+    """Initial log std when starting from a trained actor."""
+    actor_warmup_iters: int = 20
+    """Iterations with the actor frozen (only the fresh critic learns) when starting from a
+    trained actor (which also starts on the full start cylinder: no curriculum)."""
 
 
 _CLI_ALIASES: dict[str, tuple[str, ...]] = {"torch_threads": ("--threads",)}
@@ -288,6 +319,23 @@ class ActorCritic(nn.Module):
         self.log_std = nn.Parameter(torch.full((4,), init_log_std))
         self.obs_norm = RunningNorm(OBS_DIM)
         self.critic_norm = RunningNorm(CRITIC_OBS_DIM)
+        self.obs_norm_frozen = False
+
+    def warm_start(self, actor: ActorMlp, obs: torch.Tensor) -> None:
+        """Start from a trained (exported) actor: fix the observation normalisation to the
+        statistics of ``obs`` (B, OBS_DIM) and unfold it, so that ``mean_action`` equals
+        ``actor`` exactly (the inverse of :meth:`export_actor`); the normalisation stays frozen
+        (updating it would change the function)."""
+        self.obs_norm = RunningNorm(OBS_DIM)
+        self.obs_norm.update(obs)
+        self.obs_norm.var = torch.clamp(self.obs_norm.var, min=1e-4)  # last-action slots at 0
+        self.obs_norm_frozen = True
+        self.actor.load_state_dict(actor.state_dict())
+        layer = self.actor.first_layer
+        with torch.no_grad():
+            mean = self.obs_norm.mean.to(torch.float32)
+            layer.bias.add_(layer.weight @ mean)
+            layer.weight.mul_(self.obs_norm.std)
 
     def value(self, critic_obs: torch.Tensor) -> torch.Tensor:
         """V(s) of (B, CRITIC_OBS_DIM) privileged observations, (B,)."""
@@ -581,7 +629,8 @@ def ppo_update(
             optimizer.step()
     with torch.no_grad():
         agent.log_std.clamp_(min=a.log_std_min)
-    agent.obs_norm.update(buf.obs)  # the next rollout uses the new statistics
+    if not agent.obs_norm_frozen:
+        agent.obs_norm.update(buf.obs)  # the next rollout uses the new statistics
     agent.critic_norm.update(buf.cobs)
     losses = {"policy": float(policy_loss.detach()), "value": float(value_loss.detach()),
               "kl": float(approx_kl.detach())}
@@ -591,15 +640,35 @@ def ppo_update(
 
 
 # ================================================================== TRAINING LOOP
+def _policy_observations(actor: ActorMlp, env: HoverVecEnv, steps: int = 64) -> torch.Tensor:
+    """(steps·N, OBS_DIM) observations of ``actor`` flying ``env`` deterministically (the
+    statistics a warm start fixes its normalisation to)."""
+    obs_np, _ = env.reset()
+    seen = []
+    with torch.inference_mode():
+        for _ in range(steps):
+            seen.append(torch.from_numpy(obs_np))
+            obs_np = env.step(actor(torch.from_numpy(obs_np)).numpy())[0]
+    return torch.cat(seen)
+
+
+
 def run_metadata(
     a: PpoArgs, *, env_steps: int, iterations: int, wall_s: float, best: dict[str, Any],
     eval_rows: Sequence[dict[str, float]], losses: dict[str, float],
 ) -> dict[str, Any]:
     """What ``<out stem>.json`` records of a run: seed, budget used, the best and the final
     check, the trim, the last losses, the git revision, the torch version and every setting."""
+    spec = TRACK_OBSERVATION if a.task == "track" else PAPER_OBSERVATION
+    interface = ("paper: 17 obs (pos err, err quat, lin vel, ang vel, last action) -> 4 rpm"
+                 if a.task != "track" else "track: 17 obs (pos err, err quat, vel err to v*, "
+                 "body-rate err to yaw rate, last action) -> 4 rpm")
     return {
         "policy": Path(a.out).stem,
-        "interface": "paper: 17 obs (pos err, err quat, lin vel, ang vel, last action) -> 4 rpm",
+        "task": a.task,
+        "observation": spec.to_dict(),
+        "init_policy": str(initial_policy(a)) if initial_policy(a) is not None else None,
+        "interface": interface,
         "network": "MLP 17-64-64-4 tanh, observation normalisation folded into layer 1",
         "seed": a.seed,
         "env_steps": env_steps,
@@ -614,6 +683,13 @@ def run_metadata(
         "torch": torch.__version__,
         "settings": {**dataclasses.asdict(a), "out": str(a.out)},
     }
+
+
+def initial_policy(a: PpoArgs) -> Path | None:
+    """The weights file a run starts its actor from (:attr:`PpoArgs.init_policy`), or None."""
+    if a.init_policy == "auto":
+        return DEFAULT_POLICY_PATH if a.task == "track" else None
+    return None if a.init_policy == "none" else Path(a.init_policy)
 
 
 def train(args: PpoArgs | None = None) -> dict[str, Any]:
@@ -639,16 +715,28 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
 
     # ---- env, agent, storage
     env = HoverVecEnv(EnvConfig(num_envs=a.num_envs, randomize=a.randomize,
-                                at_target_fraction=a.at_target_fraction), seed=a.seed)
-    env.start_scale = a.curriculum_start_scale
-    agent = ActorCritic(a.init_log_std)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=a.lr_start, eps=1e-5)
+                                at_target_fraction=a.at_target_fraction, task=a.task),
+                      seed=a.seed)
+    init_path = initial_policy(a)
+    env.start_scale = a.curriculum_start_scale if init_path is None else 1.0
+    agent = ActorCritic(a.init_log_std if init_path is None else a.warm_log_std)
+    actor_params = [*agent.actor.parameters(), agent.log_std]
+    groups: list[dict[str, Any]] = [{"params": actor_params},
+                                    {"params": list(agent.critic.parameters())}]
+    optimizer = torch.optim.Adam(groups, lr=a.lr_start, eps=1e-5)
     buf = RolloutBuffer.zeros(a.rollout_steps, a.num_envs)
     obs_np, info = env.reset()
     obs = torch.from_numpy(obs_np)
     cobs = torch.from_numpy(typing.cast(np.ndarray, info["critic_obs"]))
-    agent.obs_norm.update(obs)
     agent.critic_norm.update(cobs)
+    if init_path is None:
+        agent.obs_norm.update(obs)
+    else:
+        agent.warm_start(load_actor(init_path), _policy_observations(load_actor(init_path), env))
+        obs_np, info = env.reset()
+        obs = torch.from_numpy(obs_np)
+        cobs = torch.from_numpy(typing.cast(np.ndarray, info["critic_obs"]))
+    warmup = a.actor_warmup_iters if init_path is not None else 0
 
     train_rows: list[dict[str, float]] = []
     eval_rows: list[dict[str, float]] = []
@@ -670,6 +758,8 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
         if a.trim:
             exported, trim_facts = trim_actor(exported, seed=a.seed)
         result = evaluate_batched(exported, a.eval_episodes, seed=10_000 + a.seed)
+        if a.task == "track":
+            result.update(evaluate_track_batched(exported, 128, seed=20_000 + a.seed))
         row = {"env_steps": float(env_steps), "wall_s": time.perf_counter() - start,
                "start_scale": env.start_scale, **result,
                "trimmed": float(trim_facts["applied"])}
@@ -682,11 +772,15 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
             best.update(score=score, actor=exported, row=row, trim=trim_facts)
             save_policy(out, exported)  # so an interrupted run still leaves its best
 
+    if init_path is not None:
+        run_check()  # the starting actor competes: a run never returns worse than its start
+        last_eval = time.perf_counter()
     while progress() < 1.0:
         lr = learning_rate(a, progress())
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        env.start_scale = curriculum_scale(a, env_steps)
+        for k, group in enumerate(optimizer.param_groups):
+            group["lr"] = 0.0 if k == 0 and iteration < warmup else lr
+        # a trained actor starts on the full start cylinder (no curriculum to forget it in)
+        env.start_scale = curriculum_scale(a, env_steps) if init_path is None else 1.0
 
         # ---- rollout, advantages, update
         obs, cobs, last_values, stats = collect_rollout(agent, env, buf, obs=obs, cobs=cobs, a=a)

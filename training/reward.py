@@ -77,6 +77,8 @@ def reward_terms(  # noqa: PLR0917 - the positional signature is issue 4's contr
     target_quat_world_xyzw: npt.ArrayLike,
     action: npt.ArrayLike,
     last_action: npt.ArrayLike,
+    *,
+    target_vel_world_m_s: npt.ArrayLike | None = None,
 ) -> dict[str, FloatArray]:
     """The unweighted terms of the paper's reward for a batch of N vehicles (world frame).
 
@@ -88,6 +90,8 @@ def reward_terms(  # noqa: PLR0917 - the positional signature is issue 4's contr
         target_quat_world_xyzw: (N, 4) target attitude, order (x, y, z, w).
         action: (N, 4) this step's action a_t.
         last_action: (N, 4) the previous action a_{t−1}.
+        target_vel_world_m_s: (N, 3) the reference velocity v* of a moving reference (the
+            tracking task): the velocity term then takes ``v − v*``; None: zero (the paper).
 
     Returns:
         ``survival``, ``pos_xy``, ``pos_z``, ``velocity``, ``geodesic``, ``smoothness``: each
@@ -98,6 +102,8 @@ def reward_terms(  # noqa: PLR0917 - the positional signature is issue 4's contr
     p_t = _arr(target_pos_world_m, 3, "target_pos_world_m")
     a = _arr(action, 4, "action")
     a_last = _arr(last_action, 4, "last_action")
+    if target_vel_world_m_s is not None:
+        v = v - _arr(target_vel_world_m_s, 3, "target_vel_world_m_s")
     err = p - p_t
     d_xy_sq = err[:, 0] ** 2 + err[:, 1] ** 2
     d_z_sq = err[:, 2] ** 2

@@ -243,3 +243,80 @@ def test_that_action_to_rpm_is_batched_and_inverts() -> None:
 
 def test_that_action_to_rpm_keeps_nan_visible() -> None:
     assert np.isnan(action_to_rpm([np.nan, 0, 0, 0])[0])
+
+
+# ------------------------------------------------------------------ the track observation
+def _random_states(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
+    quat = rng.standard_normal((n, 4))
+    return {
+        "pos_world_m": rng.uniform(-2.0, 2.0, (n, 3)),
+        "vel_world_m_s": rng.uniform(-1.0, 1.0, (n, 3)),
+        "quat_world_xyzw": quat / np.linalg.norm(quat, axis=1, keepdims=True),
+        "omega_body_rad_s": rng.uniform(-2.0, 2.0, (n, 3)),
+        "target_pos_world_m": rng.uniform(-2.0, 2.0, (n, 3)),
+        "target_quat_world_xyzw": target_quat_from_yaw(rng.uniform(-math.pi, math.pi, n)),
+        "last_action": rng.uniform(-1.0, 1.0, (n, 4)),
+    }
+
+
+def test_that_the_track_observation_equals_the_paper_one_for_a_still_reference() -> None:
+    states = _random_states(np.random.default_rng(0), 64)
+    still = {"target_vel_world_m_s": np.zeros((64, 3)), "target_yaw_rate_rad_s": np.zeros(64),
+             "target_acc_world_m_s2": np.zeros((64, 3))}
+
+    paper = obs_mod.build_observation(**states)
+    track = obs_mod.build_observation(**states, **still)
+    paper_noisy = obs_mod.build_observation(**states, noise=PAPER_NOISE,
+                                            rng=np.random.default_rng(1))
+    track_noisy = obs_mod.build_observation(**states, **still, noise=PAPER_NOISE,
+                                            rng=np.random.default_rng(1))
+
+    np.testing.assert_allclose(track, paper, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(track_noisy, paper_noisy, rtol=0.0, atol=1e-12)
+
+
+def test_that_the_track_slots_are_the_velocity_and_rate_errors_to_the_reference() -> None:
+    yaw = 0.7
+    quat = target_quat_from_yaw(yaw)
+    v_ref, a_ref, yaw_rate = np.array([0.3, -0.2, 0.1]), np.array([0.5, 0.0, -0.4]), 0.6
+
+    sut = obs_mod.build_observation(
+        pos_world_m=(1.0, 2.0, 1.5), vel_world_m_s=(0.5, 0.5, 0.0), quat_world_xyzw=quat,
+        omega_body_rad_s=(0.1, -0.1, 0.8), target_pos_world_m=(1.0, 2.0, 1.5),
+        target_quat_world_xyzw=quat, last_action=np.zeros(4), target_vel_world_m_s=v_ref,
+        target_yaw_rate_rad_s=yaw_rate, target_acc_world_m_s2=a_ref)
+
+    err_world = np.array([0.5, 0.5, 0.0]) - v_ref - obs_mod.TRACK_ACC_LEAD_S * a_ref
+    c, s = math.cos(yaw), math.sin(yaw)
+    err_body = np.array([c * err_world[0] + s * err_world[1],
+                         -s * err_world[0] + c * err_world[1], err_world[2]])
+    np.testing.assert_allclose(sut[LIN_VEL], err_body, atol=1e-12)
+    # level vehicle: the reference rate (0, 0, ψ̇*) is the same in body axes
+    np.testing.assert_allclose(sut[ANG_VEL], [0.1, -0.1, 0.8 - yaw_rate], atol=1e-12)
+
+
+def test_that_the_track_rate_reference_is_world_z_in_body_axes() -> None:
+    quat = target_quat_from_yaw(0.0)
+    tilted = np.array([math.sin(0.25), 0.0, 0.0, math.cos(0.25)])  # roll 0.5 rad
+
+    sut = obs_mod.build_observation(
+        pos_world_m=np.zeros(3), vel_world_m_s=np.zeros(3), quat_world_xyzw=tilted,
+        omega_body_rad_s=np.zeros(3), target_pos_world_m=np.zeros(3),
+        target_quat_world_xyzw=quat, last_action=np.zeros(4),
+        target_vel_world_m_s=np.zeros(3), target_yaw_rate_rad_s=1.0)
+
+    # world z in a body rolled by 0.5 rad: (0, sin 0.5, cos 0.5)
+    np.testing.assert_allclose(sut[ANG_VEL], [0.0, -math.sin(0.5), -math.cos(0.5)], atol=1e-12)
+
+
+def test_that_an_observation_spec_names_only_what_is_built() -> None:
+    assert obs_mod.ObservationSpec.from_metadata({}) == obs_mod.PAPER_OBSERVATION
+    assert obs_mod.ObservationSpec.from_metadata(
+        {"observation": {"kind": "track", "version": 1}}) == obs_mod.TRACK_OBSERVATION
+    assert obs_mod.TRACK_OBSERVATION.to_dict() == {"kind": "track", "version": 1}
+    with pytest.raises(ValueError, match="'track' v2 is not built"):
+        obs_mod.ObservationSpec.from_metadata({"observation": {"kind": "track", "version": 2}})
+    with pytest.raises(ValueError, match="'lidar' v1 is not built"):
+        obs_mod.ObservationSpec("lidar", 1)
+    with pytest.raises(ValueError, match="must be"):
+        obs_mod.ObservationSpec.from_metadata({"observation": "track"})

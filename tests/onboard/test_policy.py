@@ -103,3 +103,65 @@ def test_that_one_inference_takes_well_under_a_millisecond() -> None:
     per_call_s = (time.perf_counter() - start) / 500
 
     assert per_call_s < 1e-3  # the benchmark target is 50 µs; CI machines vary
+
+
+# ------------------------------------------------------------------ observation kinds
+def _save_with_observation(tmp_path: Path, observation: object) -> Path:
+    torch.manual_seed(0)
+    meta = {} if observation is None else {"observation": observation}
+    return save_policy(tmp_path / "p.pt", ActorMlp(), meta)
+
+
+def test_that_a_policy_without_the_observation_field_is_paper_v1(tmp_path: Path) -> None:
+    sut = Policy.load(_save_with_observation(tmp_path, None), single_thread=False)
+
+    assert sut.observation.to_dict() == {"kind": "paper", "version": 1}
+    assert Policy.load(DEFAULT_POLICY_PATH, single_thread=False).observation.kind == "paper"
+
+
+@pytest.mark.parametrize("observation", [{"kind": "track", "version": 7},
+                                         {"kind": "pixels", "version": 1}, "track"])
+def test_that_a_policy_of_an_unbuilt_observation_is_refused(
+    tmp_path: Path, observation: object
+) -> None:
+    path = _save_with_observation(tmp_path, observation)
+
+    with pytest.raises(ValueError, match="refusing policy"):
+        Policy.load(path)
+
+
+def test_that_a_track_policy_sees_the_reference_velocity_and_a_paper_one_does_not(
+    tmp_path: Path,
+) -> None:
+    track = Policy.load(_save_with_observation(tmp_path, {"kind": "track", "version": 1}),
+                        single_thread=False)
+    paper = Policy.load(DEFAULT_POLICY_PATH, single_thread=False)
+    still = Reference((0.1, -0.2, 1.4))
+    moving = Reference((0.1, -0.2, 1.4), vel_world_m_s=(0.5, 0.0, 0.0), yaw_rate_enu_rad_s=0.5)
+
+    def rpm(policy: Policy, reference: Reference) -> tuple[float, ...]:
+        return RlController(policy, integrator_enabled=False).compute(_state(), reference, 0.0)
+
+    assert rpm(track, still) != rpm(track, moving)
+    assert rpm(paper, still) == rpm(paper, moving)
+
+
+# ------------------------------------------------------------------ the integrator
+def test_that_the_integrator_is_on_by_default_clamped_conditional_and_reset() -> None:
+    sut = RlController(integrator_gain_per_s=50.0, integrator_limit_m=0.02)
+    near = Reference((0.1 + 0.05, -0.2, 1.4))  # 5 cm east of the state
+
+    assert sut.integrator_enabled
+    for _ in range(100):
+        sut.compute(_state(), near, 0.0)
+    np.testing.assert_allclose(sut.integrator_m, [0.02, 0.0, 0.0])  # clamped
+    sut.reset()
+    np.testing.assert_array_equal(sut.integrator_m, np.zeros(3))
+    sut.compute(_state(), Reference((2.0, -0.2, 1.4)), 0.0)  # far: no integration
+    np.testing.assert_array_equal(sut.integrator_m, np.zeros(3))
+    sut.compute(_state(), near, 0.0)
+    sut.integrator_enabled = False  # RL_INT_EN = 0: off, and cleared
+    sut.compute(_state(), near, 0.0)
+    np.testing.assert_array_equal(sut.integrator_m, np.zeros(3))
+    with pytest.raises(ValueError, match="integrator_gain_per_s"):
+        RlController(integrator_gain_per_s=-1.0)

@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import torch
 
-from onboard.policy import ActorMlp, save_policy
-from training.evaluate import EVAL_KEYS, evaluate
+from onboard.policy import DEFAULT_POLICY_PATH, ActorMlp, save_policy
+from training.evaluate import (
+    EVAL_KEYS,
+    TRACK_EVAL_KEYS,
+    TRACK_EVAL_SEED_BASE,
+    evaluate,
+    evaluate_track,
+)
 
 
 def test_that_eval_writes_the_issue_keys_and_plots(tmp_path: Path) -> None:
@@ -53,3 +60,16 @@ def test_that_a_mismatched_airframe_is_flown_by_the_simulator_only(tmp_path: Pat
     assert heavy["conditions"]["airframe"]["mass_scale"] == 1.03
     # the policy has no integral action: the heavier, weaker airframe hovers off target
     assert heavy["hover_pos_rms_m"] > 3 * nominal["hover_pos_rms_m"]
+
+
+def test_that_eval_track_writes_its_keys(tmp_path: Path) -> None:
+    result = evaluate_track(DEFAULT_POLICY_PATH, episodes=1, out_dir=tmp_path / "track", seed=0)
+
+    written = json.loads((tmp_path / "track" / "eval.json").read_text())
+    assert tuple(written) == TRACK_EVAL_KEYS
+    assert written["task"] == "track" and written["episodes"] == 1
+    assert written["observation"] == {"kind": "paper", "version": 1}
+    assert written["trajectory_seed"] == TRACK_EVAL_SEED_BASE
+    for key in ("track_rmse_m", "track_pos_err_p95_m", "circle_0p5_rmse_m"):
+        assert math.isfinite(written[key]) and written[key] >= 0.0
+    assert result["integrator"] is True

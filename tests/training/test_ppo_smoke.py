@@ -101,3 +101,19 @@ def test_that_the_trim_removes_a_steady_state_offset() -> None:
     assert facts["applied"] and ok
     assert np.linalg.norm(before[POS_ERR]) > 0.02
     assert np.linalg.norm(after[POS_ERR]) < 0.002
+
+
+def test_that_a_short_track_run_starts_from_the_hover_policy_and_names_its_observation(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "track.pt"
+    args = PpoArgs(seed=0, minutes=None, steps=64 * 16 * 3, out=out, num_envs=64,
+                   rollout_steps=16, minibatch_size=256, epochs=1, eval_every_s=1e9,
+                   eval_episodes=8, progress=False, task="track", actor_warmup_iters=1)
+
+    meta = train(args)
+
+    assert meta["task"] == "track" and meta["observation"] == {"kind": "track", "version": 1}
+    assert meta["init_policy"] == str(DEFAULT_POLICY_PATH)
+    assert math.isfinite(meta["best_eval"]["track_rmse_m"])
+    assert Policy.load(out, single_thread=False).observation.kind == "track"
