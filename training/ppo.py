@@ -56,7 +56,8 @@ and its check adds the batched tracking RMS
 the score. By default (``--init-policy auto``) it starts from the shipped ``paper_hover``
 actor, whose observation equals ``track``'s for a still reference: the observation
 normalisation is fixed to the starting actor's statistics and unfolded into its first layer
-(:meth:`ActorCritic.warm_start`), the log std starts at ``warm_log_std``, the actor stays
+(:meth:`ActorCritic.warm_start`), the log std starts at ``warm_log_std``, the learning rate
+is scaled by ``warm_lr_scale``, the actor stays
 frozen for ``actor_warmup_iters`` iterations while the fresh critic learns, there is no
 start-radius curriculum, and the starting actor is checked first, so it competes for the
 best checkpoint.
@@ -183,9 +184,11 @@ class PpoArgs:
     init_policy: str = "auto"
     """Actor to start from: a weights file, none (from scratch) or auto (track: the shipped
     paper_hover, whose observation equals track's for a still reference; hover: none)."""
-    warm_log_std: float = -1.6
+    warm_log_std: float = -2.3
     """Initial log std when starting from a trained actor."""
-    actor_warmup_iters: int = 20
+    warm_lr_scale: float = 0.2
+    """Factor on the learning-rate schedule when starting from a trained actor."""
+    actor_warmup_iters: int = 60
     """Iterations with the actor frozen (only the fresh critic learns) when starting from a
     trained actor (which also starts on the full start cylinder: no curriculum)."""
 
@@ -776,7 +779,7 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
         run_check()  # the starting actor competes: a run never returns worse than its start
         last_eval = time.perf_counter()
     while progress() < 1.0:
-        lr = learning_rate(a, progress())
+        lr = learning_rate(a, progress()) * (1.0 if init_path is None else a.warm_lr_scale)
         for k, group in enumerate(optimizer.param_groups):
             group["lr"] = 0.0 if k == 0 and iteration < warmup else lr
         # a trained actor starts on the full start cylinder (no curriculum to forget it in)
