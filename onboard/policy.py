@@ -204,6 +204,8 @@ INTEGRATOR_LIMIT_M = 0.1
 """Default clamp of each component of the integrator's reference shift, m (anti-windup)."""
 INTEGRATOR_ACTIVE_ERR_M = 0.1
 """The integrator only runs while the position error is below this, m (no wind-up on steps)."""
+INTEGRATOR_ACTIVE_VEL_ERR_M_S = 0.02
+"""... and the velocity error ``‖v − v*‖`` below this, m/s (no wind-up on an approach)."""
 
 
 class RlController:
@@ -219,8 +221,9 @@ class RlController:
     around the inner (policy) loop. Per tick, in the world frame,
     ``i += k_i·(p* − p)·dt`` (dt = :data:`protocol.airframe.CONTROL_DT_S`), each component
     clamped to ±``integrator_limit_m``, and the policy sees the position reference ``p* + i``.
-    It integrates only while ``‖p* − p‖ <`` :data:`INTEGRATOR_ACTIVE_ERR_M` (conditional
-    integration: a far start or a step does not wind it up) and restarts from zero on
+    It integrates only while ``‖p* − p‖ <`` :data:`INTEGRATOR_ACTIVE_ERR_M` and
+    ``‖v − v*‖ <`` :data:`INTEGRATOR_ACTIVE_VEL_ERR_M_S` (conditional integration: a far start,
+    a step or the end of an approach does not wind it up) and restarts from zero on
     :meth:`reset` (which the autopilot calls on a mode change). The onboard parameter
     table's ``RL_INT_EN`` maps to :attr:`integrator_enabled` (a change takes effect at once and
     clears the integrator).
@@ -280,9 +283,12 @@ class RlController:
 
     def _update_integrator(self, state: VehicleState, reference: Reference) -> None:
         err = np.asarray(reference.pos_world_m, dtype=np.float64) - np.asarray(state.pos_world_m)
+        vel_err = np.asarray(state.vel_world_m_s, dtype=np.float64) - np.asarray(
+            reference.vel_world_m_s if reference.vel_world_m_s is not None else (0.0, 0.0, 0.0))
         if not self._integrator_enabled or not np.all(np.isfinite(err)):
             return
-        if float(np.linalg.norm(err)) < INTEGRATOR_ACTIVE_ERR_M:
+        if (float(np.linalg.norm(err)) < INTEGRATOR_ACTIVE_ERR_M
+                and float(np.linalg.norm(vel_err)) < INTEGRATOR_ACTIVE_VEL_ERR_M_S):
             lim = self.integrator_limit_m
             self.integrator_m = np.clip(
                 self.integrator_m + self.integrator_gain_per_s * err * CONTROL_DT_S, -lim, lim)

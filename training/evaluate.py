@@ -400,10 +400,10 @@ def evaluate(
 # ================================================================== THE TRACKING TASK
 def evaluate_track(
     policy_path: str | Path = DEFAULT_POLICY_PATH,
-    episodes: int = 50,
-    out_dir: str | Path = "runs/eval_track",
-    seed: int = 0,
     *,
+    episodes: int = 50,
+    seed: int = 0,
+    out_dir: str | Path = "runs/eval_track",
     conditions: str | Path = DEFAULT_CONDITIONS,
     integrator: bool = True,
 ) -> dict[str, Any]:
@@ -708,8 +708,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConditionsFileError as exc:
         parser.error(str(exc))
     if ns.task == "track":
-        result = evaluate_track(ns.policy, ns.episodes or 50, ns.out, ns.seed,
-                                conditions=ns.conditions, integrator=ns.integrator)
+        result = evaluate_track(ns.policy, episodes=ns.episodes or 50, seed=ns.seed,
+                                out_dir=ns.out, conditions=ns.conditions,
+                                integrator=ns.integrator)
     else:
         result = evaluate(ns.policy, ns.episodes or 200, ns.out, ns.seed,
                           conditions=ns.conditions, starts=ns.starts, integrator=ns.integrator)
