@@ -380,10 +380,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan(sub)
     _add_forest(sub)
     _add_plot(sub)
-    _add_passthrough(sub, "train", "train the paper's policy with PPO (--seed, --minutes|--steps, "
-                                   "--out)")
+    _add_passthrough(sub, "train", "train the paper's policy with PPO (--task hover|track, "
+                                   "--seed, --minutes|--steps, --out)")
     _add_passthrough(sub, "eval", "fly a policy in the PyBullet vehicle and write eval.json "
-                                  "(--policy, --episodes, --out)")
+                                  "(--task hover|track, --policy, --episodes, --out)")
     _add_bench(sub)
     return parser
 
