@@ -54,6 +54,23 @@ def _add_conditions(p: argparse.ArgumentParser) -> None:
                         f"(default {DEFAULT_CONDITIONS})")
 
 
+def _policy(text: str) -> str:
+    """Validate ``--policy NAME|FILE``: a shipped policy's name or an existing file."""
+    from onboard.policy import policy_path
+
+    try:
+        path = policy_path(text)
+    except FileNotFoundError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text if path.parent.name == "policies" and path.stem == text else str(path.resolve())
+
+
+def _add_policy(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", type=_policy, default=None, metavar="NAME|FILE",
+                   help="the RL policy: paper_hover (default, the paper's), paper_track, or a "
+                        ".pt file; a tracking policy flies without the setpoint lead")
+
+
 def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("up", help="start the three processes and keep them running",
                        description="Start sim_bridge, onboard and ground_station as separate "
@@ -74,6 +91,7 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, choices=CONTROLLERS,
                    help=f"onboard controller (default {DEFAULT_CONTROLLER})")
     _add_conditions(p)
+    _add_policy(p)
     p.add_argument("--no-restart", action="store_true", help="do not restart crashed children")
     p.add_argument("--restart-backoff", type=float, nargs=2, default=(0.5, 8.0),
                    metavar=("FIRST_S", "MAX_S"),
@@ -100,7 +118,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
     config = StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
                          vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
                          controller=args.controller, log_level=args.log_level,
-                         conditions=args.conditions,
+                         conditions=args.conditions, policy=args.policy,
                          restart=not args.no_restart, log_dir=args.log_dir,
                          backoff_initial_s=args.restart_backoff[0],
                          backoff_max_s=args.restart_backoff[1],
@@ -309,6 +327,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="run folder (default runs/<scenario>-<controller>-<time>/)")
     p.add_argument("--seed", type=int, default=0, help="seed of noise, gusts and the planner")
     _add_conditions(p)
+    _add_policy(p)
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
@@ -326,7 +345,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         return 2
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
                seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
-               conditions=args.conditions)
+               conditions=args.conditions, policy=args.policy)
 
 
 def _cmd_scenarios(_args: argparse.Namespace) -> int:

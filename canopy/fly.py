@@ -48,16 +48,15 @@ REPORT_KEYS = (
     "realtime_factor", *METRIC_KEYS, "planning_s", "policy", "git_rev")
 
 
-def policy_info(controller: str) -> dict[str, str] | None:
-    """The shipped policy's file and SHA-256 when the RL controller flies."""
+def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
+    """The flying policy's file and SHA-256 when the RL controller flies."""
     if controller != "rl":
         return None
+    from onboard.policy import DEFAULT_POLICY, policy_path
+
     try:
-        from onboard.policy import DEFAULT_POLICY_PATH
-    except ImportError:
-        return None
-    path = Path(DEFAULT_POLICY_PATH)
-    if not path.is_file():
+        path = policy_path(policy or DEFAULT_POLICY)
+    except FileNotFoundError:
         return None
     return {"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
 
@@ -69,7 +68,8 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
 
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
                  failure: str | None, wall_s: float,
-                 conditions: str = DEFAULT_CONDITIONS) -> dict[str, Any]:
+                 conditions: str = DEFAULT_CONDITIONS,
+                 policy: str | None = None) -> dict[str, Any]:
     """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
     from canopy.metrics import flight_metrics
     from canopy.recorder import read_flight_log
@@ -77,7 +77,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
                   controller=controller, wall_s=round(wall_s, 2),
-                  policy=policy_info(controller), git_rev=git_rev(short=True),
+                  policy=policy_info(controller, policy), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
                   conditions=load_conditions(conditions).to_dict())
@@ -117,7 +117,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
 def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         out_dir: Path | None = None, seed: int = 0, endpoint: str = DEFAULT_ENDPOINT,
         timeout_s: float | None = None, show: bool = True,
-        conditions: str = DEFAULT_CONDITIONS) -> int:
+        conditions: str = DEFAULT_CONDITIONS, policy: str | None = None) -> int:
     """Fly one scenario or mission file; return the exit code."""
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -136,7 +136,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     keys = Keys()
     config = StackConfig(
         endpoint=endpoint, speed=speed, forest=str(mission.forest_path), controller=controller,
-        conditions=conditions,
+        conditions=conditions, policy=policy,
         spawn=(mission.start_xy_m[0], mission.start_xy_m[1],
                math.degrees(mission.start_yaw_enu_rad)),
         log_dir=run_dir / "logs", record_dir=flight_dir, restart=False,
@@ -165,7 +165,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
     report = build_report(mission, run_dir, controller=controller, status=status,
-                          failure=failure, wall_s=wall_s, conditions=conditions)
+                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1))
     try:
         from canopy.figures import plot_flight

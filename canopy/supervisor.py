@@ -46,6 +46,20 @@ scenario; the PID flies best without, its integrator does the work). See
 ``ground_station.executor.DEFAULT_LEAD_S``. To be replaced by feed-forward setpoints."""
 
 
+def _policy_tracks(policy: str) -> bool:
+    """Whether a policy's metadata names the tracking observation (no torch import)."""
+    import json
+
+    from onboard.policy import policy_path
+
+    meta = policy_path(policy).with_suffix(".json")
+    try:
+        spec = json.loads(meta.read_text()).get("observation") or {}
+    except (OSError, ValueError):
+        return False
+    return spec.get("kind") == "track"
+
+
 @dataclass(frozen=True, slots=True)
 class StackConfig:
     """What ``canopy up`` runs.
@@ -57,6 +71,7 @@ class StackConfig:
         speed: Speed factor, or None for ``max``.
         forest: Forest TOML file for the vehicle world (None: no trunks).
         controller: Onboard controller name.
+        policy: The RL policy (a shipped name or a file; None: the default, ``paper_hover``).
         conditions: Flight conditions of the simulator: a preset name or a TOML file's path.
         log_level: Log level of every process.
         restart: Restart children that exit while the stack runs.
@@ -76,6 +91,7 @@ class StackConfig:
     speed: float | None = 1.0
     forest: str | None = None
     controller: str = "rl"
+    policy: str | None = None
     conditions: str = DEFAULT_CONDITIONS
     log_level: str = "info"
     restart: bool = True
@@ -87,6 +103,14 @@ class StackConfig:
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     spawn: tuple[float, float, float] | None = None
     record_dir: Path | None = None
+
+    @property
+    def reference_lead_s(self) -> float:
+        """The setpoint lead for this controller: none for a policy that tracks (its observation
+        takes the reference's velocity), :data:`REFERENCE_LEAD_S` otherwise."""
+        if self.controller == "rl" and self.policy is not None and _policy_tracks(self.policy):
+            return 0.0
+        return REFERENCE_LEAD_S.get(self.controller, 0.0)
 
     @property
     def processes(self) -> tuple[str, ...]:
@@ -107,8 +131,10 @@ class StackConfig:
                 argv += ["--spawn", *(repr(float(v)) for v in self.spawn)]
         elif process == "onboard":
             argv += ["--controller", self.controller]
+            if self.policy is not None:
+                argv += ["--policy", self.policy]
         elif process == "ground_station":
-            argv += ["--reference-lead", repr(REFERENCE_LEAD_S.get(self.controller, 0.0))]
+            argv += ["--reference-lead", repr(self.reference_lead_s)]
         elif process == "canopy.recorder":
             argv += ["--out", str(self.record_dir)]
         argv += list(self.extra_args.get(process, ()))

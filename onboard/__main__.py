@@ -33,21 +33,22 @@ from protocol.session import open_session
 logger = logging.getLogger("onboard")
 
 
-def _pid() -> tuple[Controller, Controller | None]:
+def _rl(policy: str | None = None) -> tuple[Controller, Controller | None]:
+    """An RL policy (default: the shipped one), the classical controller as backup."""
+    from onboard.policy import DEFAULT_POLICY, Policy, RlController, policy_path
+
+    return (RlController(Policy.load(policy_path(policy or DEFAULT_POLICY))),
+            CascadedPidController())
+
+
+def _pid(policy: str | None = None) -> tuple[Controller, Controller | None]:
     """The classical cascaded controller alone (it is its own fallback: faults → LAND)."""
     return CascadedPidController(), None
 
 
-def _rl() -> tuple[Controller, Controller | None]:
-    """The shipped RL policy, with the classical controller as the runtime-assurance backup."""
-    from onboard.policy import RlController
-
-    return RlController(), CascadedPidController()
-
-
-CONTROLLERS: dict[str, Callable[[], tuple[Controller, Controller | None]]] = {
+CONTROLLERS: dict[str, Callable[[str | None], tuple[Controller, Controller | None]]] = {
     "rl": _rl, "pid": _pid}
-"""``--controller`` name → factory of (primary, fallback) controllers."""
+"""``--controller`` name → factory of (primary, fallback) controllers, given ``--policy``."""
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -70,6 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="rl",
         help="onboard controller: rl (the shipped policy, the classical controller as "
         "runtime-assurance backup; default) or pid (the classical cascaded controller)",
+    )
+    parser.add_argument(
+        "--policy",
+        default=None,
+        metavar="NAME|FILE",
+        help="the RL policy: a shipped one by name (paper_hover, paper_track) or a .pt file "
+        "(default paper_hover)",
     )
     parser.add_argument(
         "--answer-delay",
@@ -125,7 +133,11 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             parser.error(f"cannot read --signing-key-file: {exc}")
         config_kw["signing_key"] = signing_key_from_passphrase(passphrase)
-    primary, fallback = CONTROLLERS[args.controller]()
+    try:
+        primary, fallback = CONTROLLERS[args.controller](args.policy)
+    except (FileNotFoundError, ValueError) as exc:
+        logger.error("cannot load the policy: %s", exc)
+        return 2
     autopilot = Autopilot(primary, fallback)
     pids = [c for c in (primary, fallback) if isinstance(c, CascadedPidController)]
     endpoint = MavlinkEndpoint(

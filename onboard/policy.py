@@ -60,6 +60,26 @@ POLICY_DIR = Path(__file__).resolve().parent / "policies"
 DEFAULT_POLICY_PATH = POLICY_DIR / "paper_hover.pt"
 """The shipped policy with the paper's interface (17 inputs, 4 rpm outputs)."""
 
+DEFAULT_POLICY = "paper_hover"
+"""The default flying policy, by name."""
+
+
+def policy_path(name_or_path: str | Path) -> Path:
+    """A shipped policy's file by name (``paper_hover``, ``paper_track``), or a path as given.
+
+    Raises:
+        FileNotFoundError: Neither a shipped policy nor an existing file.
+    """
+    shipped = POLICY_DIR / f"{name_or_path}.pt"
+    if shipped.is_file():
+        return shipped
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    names = ", ".join(sorted(p.stem for p in POLICY_DIR.glob("*.pt")))
+    raise FileNotFoundError(f"no policy {str(name_or_path)!r}: not a shipped policy ({names}) "
+                            "nor a file")
+
 
 class ActorMlp(nn.Module):
     """The paper's actor: ``OBS_DIM → 64 → 64 → ACT_DIM``, tanh hidden, linear output.
