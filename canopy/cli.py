@@ -67,8 +67,8 @@ def _policy(text: str) -> str:
 
 def _add_policy(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", type=_policy, default=None, metavar="NAME|FILE",
-                   help="the RL policy: paper_hover (default, the paper's), paper_track, or a "
-                        ".pt file; a tracking policy flies without the setpoint lead")
+                   help="the RL policy: paper_track (default, trained on moving references), "
+                        "paper_hover (the paper's exact policy) or a .pt file")
 
 
 def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

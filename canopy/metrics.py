@@ -2,8 +2,8 @@
 
 Inputs: the flight log (:func:`canopy.recorder.read_flight_log`) — ``truth`` (the simulator's
 ground truth of every tick, never the noisy odometry the controller flew on), ``reference``
-(the ground station's time-indexed reference p*(t), ψ*(t) *before* any shaping — lead,
-trust-radius clamp — with the segment it belongs to) and ``motors`` (which controller
+(the ground station's time-indexed reference p*(t), ψ*(t) *before* any shaping
+— the trust-radius clamp — with the segment it belongs to) and ``motors`` (which controller
 answered each tick) — plus the mission's ``plan.json`` and forest. World ENU, m; yaw in
 degrees at this edge. The *offboard part* is the span of the reference samples (the ground
 station publishes them only while it streams setpoints); between two samples the reference

@@ -39,27 +39,6 @@ from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
 logger = logging.getLogger(__name__)
 
 
-REFERENCE_LEAD_S = {"rl": 0.5, "pid": 0.0}
-"""Per controller, how far ahead (s) the ground station samples the setpoint position: the
-lead that offsets the controller's position lag on a moving reference (tuned on the circle
-scenario; the PID flies best without, its integrator does the work). See
-``ground_station.executor.DEFAULT_LEAD_S``. To be replaced by feed-forward setpoints."""
-
-
-def _policy_tracks(policy: str) -> bool:
-    """Whether a policy's metadata names the tracking observation (no torch import)."""
-    import json
-
-    from onboard.policy import policy_path
-
-    meta = policy_path(policy).with_suffix(".json")
-    try:
-        spec = json.loads(meta.read_text()).get("observation") or {}
-    except (OSError, ValueError):
-        return False
-    return spec.get("kind") == "track"
-
-
 @dataclass(frozen=True, slots=True)
 class StackConfig:
     """What ``canopy up`` runs.
@@ -71,7 +50,7 @@ class StackConfig:
         speed: Speed factor, or None for ``max``.
         forest: Forest TOML file for the vehicle world (None: no trunks).
         controller: Onboard controller name.
-        policy: The RL policy (a shipped name or a file; None: the default, ``paper_hover``).
+        policy: The RL policy (a shipped name or a file; None: the default, ``paper_track``).
         conditions: Flight conditions of the simulator: a preset name or a TOML file's path.
         log_level: Log level of every process.
         restart: Restart children that exit while the stack runs.
@@ -105,14 +84,6 @@ class StackConfig:
     record_dir: Path | None = None
 
     @property
-    def reference_lead_s(self) -> float:
-        """The setpoint lead for this controller: none for a policy that tracks (its observation
-        takes the reference's velocity), :data:`REFERENCE_LEAD_S` otherwise."""
-        if self.controller == "rl" and self.policy is not None and _policy_tracks(self.policy):
-            return 0.0
-        return REFERENCE_LEAD_S.get(self.controller, 0.0)
-
-    @property
     def processes(self) -> tuple[str, ...]:
         """The children to run: the three stack processes, plus the recorder if asked."""
         return PROCESS_NAMES + (("canopy.recorder",) if self.record_dir is not None else ())
@@ -133,8 +104,6 @@ class StackConfig:
             argv += ["--controller", self.controller]
             if self.policy is not None:
                 argv += ["--policy", self.policy]
-        elif process == "ground_station":
-            argv += ["--reference-lead", repr(self.reference_lead_s)]
         elif process == "canopy.recorder":
             argv += ["--out", str(self.record_dir)]
         argv += list(self.extra_args.get(process, ()))

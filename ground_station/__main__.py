@@ -33,9 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--leg-budget", type=float, default=1.0,
                         help="planning budget per mission leg, s (default 1.0)")
     parser.add_argument("--plan-seed", type=int, default=1, help="planner seed")
-    parser.add_argument("--reference-lead", type=float, default=0.0,
-                        help="sample the streamed setpoint position this many s ahead "
-                             "(lead compensation of the controller's lag; default 0)")
     parser.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                         help="stream position + yaw only (mask 2552) instead of the reference "
                              "with its velocity and acceleration (mask 2048, the default)")
@@ -50,7 +47,6 @@ def main(argv: list[str] | None = None) -> int:
         node = GroundStationNode(session, keys, gateway=gateway,
                                  plan_options={"leg_budget_s": args.leg_budget,
                                                "seed": args.plan_seed},
-                                 reference_lead_s=args.reference_lead,
                                  feedforward=args.feedforward)
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)

@@ -57,10 +57,9 @@ class MissionDaemon:
     """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close()."""
 
     def __init__(self, session: zenoh.Session, keys: Keys,
-                 plan_options: dict[str, Any] | None = None, reference_lead_s: float = 0.0,
+                 plan_options: dict[str, Any] | None = None,
                  feedforward: bool = True) -> None:
         self.keys = keys
-        self.reference_lead_s = reference_lead_s
         self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
@@ -161,7 +160,7 @@ class MissionDaemon:
                 self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
             except OSError as exc:
                 logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
-        self.executor = MissionExecutor(value, lead_s=self.reference_lead_s,
+        self.executor = MissionExecutor(value,
                                         feedforward=self.feedforward)
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))

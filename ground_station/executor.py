@@ -25,8 +25,7 @@ setpoint carries the reference's velocity and acceleration
 SET_POSITION_TARGET_LOCAL_NED with
 :data:`protocol.px4.TYPE_MASK_FULL` (position, velocity, acceleration, yaw and yaw rate),
 stamped with the sim time of the sample; off,
-the frames are position + yaw (:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before. The
-lead shifts only the position.
+the frames are position + yaw (:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before.
 
 Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
 reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
@@ -36,7 +35,6 @@ OFFBOARD if the vehicle left it meanwhile.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -60,18 +58,6 @@ TAKEOFF_SETTLED_M = 0.05
 TAKEOFF_SETTLED_M_S = 0.05
 TAKEOFF_SETTLE_SIM_S = 0.5
 START_TOLERANCE_M = 0.5
-DEFAULT_LEAD_S = 0.0
-"""Position lead of the streamed setpoint, s of reference time (``--reference-lead``).
-
-The supervisor picks it per controller (``canopy.supervisor.REFERENCE_LEAD_S``). Both
-controllers are pose stabilisers without a velocity input: on a moving reference their
-position trails the setpoint by about their closed-loop time constant while the yaw follows
-almost at once, so on an orbit body +x points ahead of the trunk. Measured in-process with
-the RL policy on a 0.5 m, 0.25 m/s circle: 14.9° pointing RMS without lead, 0.8° with a
-0.5 s position lead. The PID flies best without a lead (its position integrator only runs
-within 0.1 m of the setpoint, which a lead keeps it out of). So the position is sampled
-``lead_s`` ahead and the yaw is not; gated holds are never led into."""
-
 ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
                  "landing", "aborting")
 FINAL_PHASES = ("completed", "aborted", "failed")
@@ -105,12 +91,9 @@ class MissionExecutor:
     """Flies one plan. Not thread-safe: call from one loop."""
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
-                 telemetry_timeout_s: float = 1.0, lead_s: float = DEFAULT_LEAD_S,
+                 telemetry_timeout_s: float = 1.0,
                  feedforward: bool = True) -> None:
-        if not 0.0 <= lead_s <= 2.0:
-            raise ValueError(f"lead_s must be in [0, 2] s, got {lead_s}")
         self.plan = plan
-        self.lead_s = lead_s
         self.feedforward = feedforward
         self.client = client if client is not None else VehicleClient()
         self.telemetry_timeout_s = telemetry_timeout_s
@@ -182,7 +165,7 @@ class MissionExecutor:
                                     yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
 
     def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
-        """Queue the planned reference of a new sim time (before the lead and the clamp; its
+        """Queue the planned reference of a new sim time (before the trust-radius clamp; its
         derivatives are the follower's, those of the clock as it ran)."""
         if t_sim_s <= self._reference_t or sample.done:
             return
@@ -354,7 +337,7 @@ class MissionExecutor:
         prog.segment = sample.segment_index
         prog.label = sample.label
         prog.targets_inspected = sum(1 for i in self.follower.released if i in self._gated)
-        out = self._stream(self._lead(sample, tel.pos_world_m), wall_s)
+        out = self._stream(sample, wall_s)
         if sample.done:
             self._event("reference complete")
             if self.plan.land:
@@ -369,30 +352,6 @@ class MissionExecutor:
             self._event("vehicle left offboard; re-entering")
             out.append(self.client.set_mode_offboard())
         return out
-
-    def _lead(self, sample: ReferenceSample, pos_world_m: tuple[float, float, float]
-              ) -> ReferenceSample:
-        """The setpoint with its position ``lead_s`` ahead (see :data:`DEFAULT_LEAD_S`); the
-        yaw and the feed-forward stay those of the sample."""
-        f = self.follower
-        if self.lead_s <= 0.0 or f.done or sample.clamped:
-            return sample
-        index, tau = f.index, f.tau_s + self.lead_s
-        segments = self.segments
-        while True:
-            seg = segments[index]
-            if seg.release is not None and index != f.index:
-                pos = seg.at(0.0)[0]  # stop at the next gated hold
-                break
-            if tau <= seg.duration_s or index == len(segments) - 1 or seg.release is not None:
-                pos = seg.at(tau)[0]
-                break
-            tau -= seg.duration_s
-            index += 1
-        if math.dist(pos, pos_world_m) > f.trust_radius_m:
-            return sample
-        return dataclasses.replace(sample, pos_world_m=(float(pos[0]), float(pos[1]),
-                                                        float(pos[2])), planned_pos_world_m=None)
 
     def _phase_landing(self, wall_s: float) -> list[bytes]:
         tel = self.client.telemetry

@@ -31,11 +31,11 @@ class GroundStationNode:
     def __init__(self, session: zenoh.Session, keys: Keys, *, status_period_s: float = 5.0,
                  gateway: GatewayConfig | None = None,
                  plan_options: dict[str, Any] | None = None,
-                 reference_lead_s: float = 0.0, feedforward: bool = True) -> None:
+                 feedforward: bool = True) -> None:
         self.keys = keys
         self.status_period_s = status_period_s
         self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
-        self.daemon = MissionDaemon(session, keys, plan_options, reference_lead_s, feedforward)
+        self.daemon = MissionDaemon(session, keys, plan_options, feedforward)
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
                                                daemon=True)
         self._daemon_thread.start()

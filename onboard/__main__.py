@@ -76,8 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         default=None,
         metavar="NAME|FILE",
-        help="the RL policy: a shipped one by name (paper_hover, paper_track) or a .pt file "
-        "(default paper_hover)",
+        help="the RL policy: a shipped one by name (paper_track, paper_hover) or a .pt file "
+        "(default paper_track)",
     )
     parser.add_argument(
         "--answer-delay",

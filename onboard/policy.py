@@ -60,8 +60,11 @@ POLICY_DIR = Path(__file__).resolve().parent / "policies"
 DEFAULT_POLICY_PATH = POLICY_DIR / "paper_hover.pt"
 """The shipped policy with the paper's interface (17 inputs, 4 rpm outputs)."""
 
-DEFAULT_POLICY = "paper_hover"
-"""The default flying policy, by name."""
+DEFAULT_POLICY = "paper_track"
+"""The default flying policy, by name: the tracking policy (its observation takes the
+reference's velocity, acceleration and yaw rate; for a still reference it is the paper's).
+``paper_hover`` (:data:`DEFAULT_POLICY_PATH`), the paper's exact policy, stays selectable and
+is the default of ``canopy eval``."""
 
 
 def policy_path(name_or_path: str | Path) -> Path:

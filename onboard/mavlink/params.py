@@ -16,6 +16,7 @@ COM_DL_LOSS_T  ``gcs_loss_timeout_s``         s       ≥ 0 (0 = off)
 COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       ≥ 0
 OFB_TRUST_RAD  ``trust_radius_m``             m       > 0
 GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
+RL_INT_EN      RL controller's integrator     0/1     on (1, default) / off; when the RL policy flies
 ============== ============================== ======= =========================================
 
 (Lower bounds of 0 are checked here; "> 0" is then enforced by ``AutopilotConfig``.)
@@ -142,6 +143,26 @@ class _HasGains(Protocol):
     gains: PidGains
 
 
+class _HasIntegrator(Protocol):
+    integrator_enabled: bool
+
+
+def _integrator_param() -> ParamSpec:
+    """``RL_INT_EN``: the RL controller's integral action on (1) or off (0), PX4 style."""
+
+    def read(t: ParamTable) -> float:
+        return 1.0 if all(c.integrator_enabled for c in t._integrators) else 0.0
+
+    def write(t: ParamTable, value: float) -> None:
+        if value not in (0.0, 1.0):
+            raise ValueError(f"RL_INT_EN must be 0 or 1, got {value}")
+        for c in t._integrators:
+            c.integrator_enabled = bool(value)
+
+    # REAL32 on the wire like every parameter of this endpoint (no bytewise integer encoding).
+    return ParamSpec("RL_INT_EN", read, write, "bool", minimum=0.0, maximum=1.0)
+
+
 class ParamTable:
     """The parameters of one vehicle, by id, in PARAM_VALUE order.
 
@@ -154,7 +175,11 @@ class ParamTable:
     def __init__(self, autopilot: Autopilot, pid_controllers: Sequence[object] = ()) -> None:
         self.autopilot = autopilot
         self._pids = cast(list[_HasGains], [p for p in pid_controllers if hasattr(p, "gains")])
-        specs = (GAIN_PARAMS if self._pids else ()) + AUTOPILOT_PARAMS
+        self._integrators = cast(list[_HasIntegrator], [
+            c for c in (autopilot.primary, autopilot.fallback)
+            if c is not None and hasattr(c, "integrator_enabled")])
+        specs = (GAIN_PARAMS if self._pids else ()) + AUTOPILOT_PARAMS + (
+            (_integrator_param(),) if self._integrators else ())
         self.specs: dict[str, ParamSpec] = {s.name: s for s in specs}
         self.names: list[str] = list(self.specs)
 

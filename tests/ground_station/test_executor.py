@@ -219,14 +219,3 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
         assert (m.y, m.vy, m.afy, -m.yaw_rate) == pytest.approx(
             (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0], r.yaw_rate_enu_rad_s),
             abs=1e-6)
-
-
-def test_that_the_lead_shifts_only_the_position_of_a_feed_forward_setpoint() -> None:
-    sut, vehicle = MissionExecutor(_plan(), lead_s=0.5, feedforward=True), FakeVehicle()
-    _run(sut, vehicle, 400)
-    planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
-    moving = [(m, planned[m.time_boot_ms]) for m in vehicle.setpoint_msgs
-              if m.vy > 0 and m.time_boot_ms in planned]
-    assert moving
-    assert all(m.vy == pytest.approx(r.vel_world_m_s[0], abs=1e-6) for m, r in moving)
-    assert any(m.y > r.pos_world_m[0] + 0.05 for m, r in moving)  # the position is ahead

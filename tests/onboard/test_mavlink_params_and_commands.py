@@ -141,3 +141,20 @@ def test_that_the_handlers_do_their_job() -> None:
     assert _run(host, MavCmd.SET_MESSAGE_INTERVAL, 0, 1e6)[0] == MavResult.ACCEPTED
     assert _run(host, MavCmd.NAV_LAND)[0] == MavResult.DENIED  # disarmed
     assert host.autopilot.mode == Mode.STANDBY
+
+
+def test_that_rl_int_en_switches_the_rl_integrator_and_refuses_other_values() -> None:
+    from onboard.autopilot import Autopilot
+    from onboard.controllers.pid import CascadedPidController
+    from onboard.mavlink.params import ParamTable
+    from onboard.policy import RlController
+
+    rl = RlController()
+    sut = ParamTable(Autopilot(rl, CascadedPidController()))
+    assert sut.get("RL_INT_EN") == 1.0 and rl.integrator_enabled  # on by default
+    sut.set("RL_INT_EN", 0.0)
+    assert not rl.integrator_enabled and sut.get("RL_INT_EN") == 0.0
+    with pytest.raises(ValueError, match="0 or 1"):
+        sut.set("RL_INT_EN", 0.5)
+    assert not rl.integrator_enabled
+    assert "RL_INT_EN" not in ParamTable(Autopilot(CascadedPidController(), None)).names

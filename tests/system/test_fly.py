@@ -49,15 +49,17 @@ def test_that_a_shipped_scenario_flies_and_reports(tmp_path: Path, zenoh_endpoin
     assert report["min_clearance_m"] > 0.05
     assert report["cross_track_rmse_m"] < 0.10
     if scenario == "circle":
-        # The shipped hover policy trails moving references (README, scenario table):
-        # measured ~0.14 m tracking RMSE, ~0.01 m radial, ~1° pointing under `paper`.
-        assert report["tracking_err_rmse_m"] < 0.25
-        assert report["radial_err_rmse_m"] < 0.05
-        assert report["pointing_err_rmse_deg"] < 5.0
+        # The default tracking policy with feed-forward setpoints, no lead (issue 11's circle
+        # targets: radial <= 0.03 m, pointing <= 2 deg); measured 0.013 m / 0.004 m / 0.46 deg.
+        assert report["policy"]["file"] == "paper_track.pt"
+        assert report["tracking_err_rmse_m"] < 0.05
+        assert report["radial_err_rmse_m"] < 0.03
+        assert report["pointing_err_rmse_deg"] < 2.0
         assert report["altitude_err_max_m"] is None
     else:
-        # the classical baseline without feed-forward trails the legs (measured ~0.18 m)
-        assert report["tracking_err_rmse_m"] < 0.30
+        # the classical controller with the velocity/acceleration feed-forward (measured
+        # 0.008 m; 0.18 m before the feed-forward)
+        assert report["tracking_err_rmse_m"] < 0.05
         assert report["altitude_err_max_m"] < 0.05
         assert report["yaw_coverage_deg"] >= 350.0
         assert report["radial_err_rmse_m"] is None
