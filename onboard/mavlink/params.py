@@ -16,7 +16,7 @@ COM_DL_LOSS_T  ``gcs_loss_timeout_s``         s       ≥ 0 (0 = off)
 COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       ≥ 0
 OFB_TRUST_RAD  ``trust_radius_m``             m       > 0
 GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
-RL_INT_EN      RL controller's integrator     0/1     on (1, default) / off; when the RL policy flies
+RL_INT_EN      RL controller's integrator     0/1     1 on (default), 0 off; with the RL policy
 ============== ============================== ======= =========================================
 
 (Lower bounds of 0 are checked here; "> 0" is then enforced by ``AutopilotConfig``.)
