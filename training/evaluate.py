@@ -50,7 +50,7 @@ import torch
 from torch import nn
 
 from onboard.controllers.base import Reference
-from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController
+from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController, policy_path
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
 from protocol.conditions import (
     DEFAULT_CONDITIONS,
@@ -685,7 +685,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``canopy eval [--task hover|track] [--policy FILE] [--episodes N] [--out DIR] [--seed N]
     [--conditions NAME|FILE] [--no-integrator]``."""
     parser = argparse.ArgumentParser(prog="canopy eval", description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", type=Path, default=DEFAULT_POLICY_PATH)
+    parser.add_argument("--policy", default=str(DEFAULT_POLICY_PATH), metavar="NAME|FILE",
+                        help="a shipped policy by name (paper_hover, paper_track) or a .pt file "
+                             "(default paper_hover)")
     parser.add_argument("--episodes", type=int, default=None,
                         help="random-start episodes (hover, default 200) or random "
                              "trajectories (track, default 50)")
@@ -703,6 +705,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="random starts level and at rest, or perturbed as in training "
                              "(tilt, velocity, body rates; default perturbed)")
     ns = parser.parse_args(argv)
+    try:
+        ns.policy = policy_path(ns.policy)
+    except FileNotFoundError as exc:
+        parser.error(str(exc))
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         load_conditions(ns.conditions)
