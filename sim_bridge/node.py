@@ -130,18 +130,22 @@ class SimNode:
 
     # --------------------------------------------------------------- publishing
     def _publish(self, state: VehicleState) -> None:
-        """Publish the odometry, then the truth it was made from (the same tick)."""
+        """Publish the odometry, then the truth it was made from (the same tick).
+
+        Every published state comes from ``sim.state()``, which keeps its truth in
+        ``sim.last_truth``; only the link counters are re-stamped here (the watchdog thread
+        re-publishes without touching PyBullet).
+        """
         truth = self.sim.last_truth
-        if truth is None or truth.step_id != state.step_id:
-            truth = self.sim.true_state()
-        elif truth.stall_count != state.stall_count or (
-                truth.rejected_commands != state.rejected_commands):
+        if truth is not None and (truth.stall_count != state.stall_count
+                                  or truth.rejected_commands != state.rejected_commands):
             truth = dataclasses.replace(truth, stall_count=state.stall_count,
                                         rejected_commands=state.rejected_commands)
         with self._publish_lock:
             self._current = state
             self._state_pub.put(encode(state))
-            self._truth_pub.put(encode(truth))
+            if truth is not None and truth.step_id == state.step_id:
+                self._truth_pub.put(encode(truth))
 
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe; wakes a blocking receive)."""
