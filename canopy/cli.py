@@ -202,6 +202,12 @@ def _add_stack_target(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
 
 
+def _add_cruise_speed(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cruise-speed", type=float, default=None, metavar="M_S",
+                   help="override the mission's cruise_speed_m_s along planned legs, m/s "
+                        "(same bounds as the file's value)")
+
+
 def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("mission", help="send, watch or abort a mission on the running stack")
     ops = p.add_subparsers(dest="op", required=True)
@@ -209,6 +215,7 @@ def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     send.add_argument("file", type=Path, help="mission TOML file")
     send.add_argument("--wait", action="store_true", help="show progress until it ends")
     send.add_argument("--timeout", type=float, default=None, help="give up after N s")
+    _add_cruise_speed(send)
     _add_stack_target(send)
     for name, text in (("status", "print the mission status"), ("abort", "hold, then land")):
         _add_stack_target(ops.add_parser(name, help=text))
@@ -230,7 +237,9 @@ def _cmd_mission(args: argparse.Namespace) -> int:
             if not args.file.is_file():
                 print(f"canopy mission send: no such file: {args.file}", file=sys.stderr)
                 return 2
-            reply = request(args.zenoh_endpoint, keys, "submit", path=str(args.file.resolve()))
+            extra = {} if args.cruise_speed is None else {"cruise_speed_m_s": args.cruise_speed}
+            reply = request(args.zenoh_endpoint, keys, "submit", path=str(args.file.resolve()),
+                            **extra)
             if not reply["ok"]:
                 print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
                 return 2 if "invalid mission" in (reply["error"] or "") else 1
@@ -328,6 +337,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of noise, gusts and the planner")
     _add_conditions(p)
     _add_policy(p)
+    _add_cruise_speed(p)
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
@@ -345,7 +355,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         return 2
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
                seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
-               conditions=args.conditions, policy=args.policy)
+               conditions=args.conditions, policy=args.policy, cruise_speed_m_s=args.cruise_speed)
 
 
 def _cmd_scenarios(_args: argparse.Namespace) -> int:

@@ -45,7 +45,7 @@ REPORT_SCHEMA_VERSION = 2
 REPORT_KEYS = (
     "schema_version", "scenario", "controller", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
-    "realtime_factor", *METRIC_KEYS, "planning_s", "policy", "git_rev")
+    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "policy", "git_rev")
 
 
 def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
@@ -80,6 +80,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
                   policy=policy_info(controller, policy), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
+                  cruise_speed_m_s=mission.cruise_speed_m_s,
                   conditions=load_conditions(conditions).to_dict())
     plan_path = run_dir / "flight" / "plan.json"
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
@@ -117,13 +118,17 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
 def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         out_dir: Path | None = None, seed: int = 0, endpoint: str = DEFAULT_ENDPOINT,
         timeout_s: float | None = None, show: bool = True,
-        conditions: str = DEFAULT_CONDITIONS, policy: str | None = None) -> int:
-    """Fly one scenario or mission file; return the exit code."""
+        conditions: str = DEFAULT_CONDITIONS, policy: str | None = None,
+        cruise_speed_m_s: float | None = None) -> int:
+    """Fly one scenario or mission file; return the exit code.
+
+    ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
+    """
     from canopy.scenarios import SCENARIOS, scenario_path
 
     mission_path = scenario_path(target) if target in SCENARIOS else Path(target)
     try:
-        mission = load_mission(mission_path)
+        mission = load_mission(mission_path, cruise_speed_m_s=cruise_speed_m_s)
     except MissionFileError as exc:
         print(f"canopy fly: {exc}", file=sys.stderr)
         return 2
@@ -152,8 +157,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         if not supervisor.wait_until_alive(60.0):
             failure = "the stack did not come up within 60 s"
         else:
+            extra = {} if cruise_speed_m_s is None else {"cruise_speed_m_s": cruise_speed_m_s}
             reply = request(endpoint, keys, "submit", path=str(mission_path.resolve()),
-                            plan_out=str((flight_dir / "plan.json").resolve()))
+                            plan_out=str((flight_dir / "plan.json").resolve()), **extra)
             if not reply["ok"]:
                 failure = f"mission refused: {reply['error']}"
             else:

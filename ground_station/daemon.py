@@ -111,8 +111,10 @@ class MissionDaemon:
             ok, error = True, None
             if op == "submit":
                 plan_out = request.get("plan_out")
+                speed = request.get("cruise_speed_m_s")
                 ok, error = self._submit(request["path"],
-                                         plan_out if isinstance(plan_out, str) else None)
+                                         plan_out if isinstance(plan_out, str) else None,
+                                         cruise_speed_m_s=None if speed is None else float(speed))
             elif op == "abort":
                 if self.executor is not None and self.executor.progress.phase not in \
                         FINAL_PHASES:
@@ -125,11 +127,12 @@ class MissionDaemon:
                     ok, error = False, "no mission is running"
             query.reply(self.keys.mission, encode_reply(ok, self.status(), error))
 
-    def _submit(self, path: str, plan_out: str | None = None) -> tuple[bool, str | None]:
+    def _submit(self, path: str, plan_out: str | None = None, *,
+                cruise_speed_m_s: float | None = None) -> tuple[bool, str | None]:
         if self._busy():
             return False, "a mission is already running; abort it first"
         try:
-            mission = load_mission(Path(path))
+            mission = load_mission(Path(path), cruise_speed_m_s=cruise_speed_m_s)
         except MissionFileError as exc:
             return False, str(exc)
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None

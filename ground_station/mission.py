@@ -64,6 +64,8 @@ from protocol.forest import Forest, ForestFileError, load_forest
 TRACKING_MARGIN_M = 0.15
 DEFAULT_INFLATION_M = CRAZYFLIE_21.collision_radius_m + TRACKING_MARGIN_M
 DEFAULT_CRUISE_SPEED_M_S = 0.5
+#: Largest cruise speed a mission (or an override) may ask for, m/s.
+MAX_CRUISE_SPEED_M_S = 2.0
 MAX_YAW_RATE_DEG_S = 45.0
 
 
@@ -168,7 +170,8 @@ class _MissionModel(BaseModel):
     name: str = Field(min_length=1)
     forest: str = Field(min_length=1)
     inflation_m: float = Field(default=DEFAULT_INFLATION_M, gt=0.0, le=2.0)
-    cruise_speed_m_s: float = Field(default=DEFAULT_CRUISE_SPEED_M_S, gt=0.0, le=2.0)
+    cruise_speed_m_s: float = Field(default=DEFAULT_CRUISE_SPEED_M_S, gt=0.0,
+                                    le=MAX_CRUISE_SPEED_M_S)
     land: bool = True
     release: Literal["hold", "paper"] = "hold"
     start: _Start
@@ -318,8 +321,12 @@ def _describe(error: dict[str, Any]) -> str:
     return f"{error['msg']}{got}"
 
 
-def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = None) -> Mission:
+def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = None, *,
+                  cruise_speed_m_s: float | None = None) -> Mission:
     """Parse and validate a mission from TOML text; load its forest (relative to ``base_dir``).
+
+    ``cruise_speed_m_s`` (m/s), when given, replaces the file's ``cruise_speed_m_s`` before
+    validation, so an override meets the same bounds and error messages as the file's value.
 
     Raises:
         MissionFileError: the mission or its forest is invalid; the message names the file,
@@ -329,6 +336,8 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MissionFileError(source, [("<toml>", f"not valid TOML: {exc}")]) from None
+    if cruise_speed_m_s is not None:
+        doc["cruise_speed_m_s"] = cruise_speed_m_s
     try:
         model = _MissionModel.model_validate(doc)
     except ValidationError as exc:
@@ -354,14 +363,16 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
     return mission
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file (its forest path is relative to the file)."""
+def load_mission(path: str | Path, *, cruise_speed_m_s: float | None = None) -> Mission:
+    """Read and validate a mission file (its forest path is relative to the file; see
+    :func:`loads_mission` for ``cruise_speed_m_s``)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise MissionFileError(str(path), [("<file>", f"cannot read: {exc}")]) from None
-    return loads_mission(text, source=str(path), base_dir=path.parent)
+    return loads_mission(text, source=str(path), base_dir=path.parent,
+                         cruise_speed_m_s=cruise_speed_m_s)
 
 
 def _vec3(v: list[float]) -> tuple[float, float, float]:

@@ -3,7 +3,9 @@
 A request is a msgpack map ``{"v": 1, "op": OP, ...}``:
 
 - ``{"op": "submit", "path": "/abs/path/mission.toml"}`` — plan, then fly it (optional
-  ``"plan_out": "/abs/path/plan.json"``: where to write the plan once made);
+  ``"plan_out": "/abs/path/plan.json"``: where to write the plan once made; optional
+  ``"cruise_speed_m_s": float``: overrides the mission file's cruise speed, m/s, checked
+  against the same bounds);
 - ``{"op": "status"}`` — the current (or last) mission's progress;
 - ``{"op": "abort"}`` — hold, then land.
 
@@ -16,6 +18,7 @@ holds ``phase`` (``idle``, ``planning``, ``waiting``, ``arming``, ``taking_off``
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -49,6 +52,12 @@ def decode_request(payload: bytes) -> dict[str, Any]:
         raise ProtocolError(f"mission request: op must be one of {OPS}, got {op!r}")
     if op == "submit" and not (isinstance(body.get("path"), str) and body["path"]):
         raise ProtocolError("mission request: submit needs 'path', the mission file")
+    speed = body.get("cruise_speed_m_s")
+    if op == "submit" and speed is not None and (
+            isinstance(speed, bool) or not isinstance(speed, int | float)
+            or not math.isfinite(speed)):
+        raise ProtocolError("mission request: 'cruise_speed_m_s' must be a finite number, "
+                            f"got {speed!r}")
     return body
 
 

@@ -134,3 +134,14 @@ def test_that_the_release_rule_is_chosen_per_mission(folder: Path) -> None:
     inspections = [s for s in segments if s.kind == "hold" and s.release is not None
                    and not s.label.endswith(": arrival")]
     assert inspections and {s.release for s in inspections} == {"paper"}
+
+
+def test_that_a_cruise_speed_override_replaces_the_files_value_within_its_bounds(
+        folder: Path) -> None:
+    (folder / "m.toml").write_text(GOOD)
+    assert load_mission(folder / "m.toml").cruise_speed_m_s == pytest.approx(0.5)
+    assert load_mission(folder / "m.toml", cruise_speed_m_s=1.0).cruise_speed_m_s == 1.0
+    with pytest.raises(MissionFileError) as info:
+        load_mission(folder / "m.toml", cruise_speed_m_s=5.0)
+    assert any(p.startswith("cruise_speed_m_s") and "<= 2.0" in p
+               for p in info.value.problems), str(info.value)

@@ -13,6 +13,8 @@ def test_that_requests_and_replies_round_trip() -> None:
     assert decode_request(encode_request("submit", path="/m.toml")) == {
         "v": 1, "op": "submit", "path": "/m.toml"}
     assert decode_request(encode_request("status"))["op"] == "status"
+    assert decode_request(encode_request("submit", path="/m.toml", cruise_speed_m_s=1.0))[
+        "cruise_speed_m_s"] == 1.0
     reply = decode_reply(encode_reply(False, {"phase": "idle"}, "nope"))
     assert reply == {"v": 1, "ok": False, "error": "nope", "status": {"phase": "idle"}}
 
@@ -22,7 +24,11 @@ def test_that_requests_and_replies_round_trip() -> None:
     [(b"\xc1", "not msgpack"), (msgpack.packb([1]), "expected a msgpack map"),
      (msgpack.packb({"v": 2, "op": "status"}), "version 2"),
      (msgpack.packb({"v": 1, "op": "fly"}), "op must be one of"),
-     (msgpack.packb({"v": 1, "op": "submit"}), "needs 'path'")],
+     (msgpack.packb({"v": 1, "op": "submit"}), "needs 'path'"),
+     (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "cruise_speed_m_s": "fast"}),
+      "'cruise_speed_m_s' must be a finite number"),
+     (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "cruise_speed_m_s": True}),
+      "'cruise_speed_m_s' must be a finite number")],
 )
 def test_that_bad_requests_are_refused_naming_the_problem(payload: bytes, fragment: str) -> None:
     with pytest.raises(ProtocolError, match=fragment):
