@@ -4,7 +4,8 @@
 arms, takes off to 1 m, turns to face north in offboard, flies to a point 1.5 m north of the
 hover point with yaw 90°, measures how well it holds it, stops offboard, lands and waits
 for the disarm. ``... PORT feed-forward`` instead flies each of MAVSDK's offboard setpoint
-kinds in turn after the take-off (:func:`feed_forward`). Either prints one JSON object (the
+kinds in turn after the take-off (:func:`feed_forward`), ``... PORT circle`` flies whole laps
+of a circle with ``set_position_velocity_ned`` (:func:`circle`). Each prints one JSON object (the
 measurements and each step's outcome) as its last stdout line. Running MAVSDK in a child
 keeps the C library's threads and sockets out of the pytest process and lets the test bound
 the whole scenario with a timeout.
@@ -243,6 +244,56 @@ def _feed_forward_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
     offboard.stop()
 
 
+CIRCLE_RADIUS_M = 0.5
+CIRCLE_SPEED_M_S = 0.4
+CIRCLE_LAPS = 2
+"""The circle flown with ``set_position_velocity_ned``: laps after the first are measured."""
+
+
+def _circle_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
+                     step: Step) -> None:
+    """A circle of CIRCLE_RADIUS_M at CIRCLE_SPEED_M_S streamed with set_position_velocity_ned
+    at 20 Hz of wall time; the RMS distance from the setpoint of each moment over the laps after
+    the first, from MAVSDK's own telemetry (``telemetry_rmse_m``). The circle's wall-clock
+    origin (``circle_t0_monotonic_s``, CLOCK_MONOTONIC, shared by every process on the host),
+    centre and rate go into the result, so that the test can measure the truth against it."""
+    _, telemetry, offboard, hover = _take_off(mavsdk, port, result, step)
+    yaw = 90.0  # it faces east: keep it
+    p = hover
+    offboard.set_position_ned(PositionNedYaw(p.north_m, p.east_m, p.down_m, yaw))
+    offboard.start()
+    _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
+    step("offboard start")
+    r, w = CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S / CIRCLE_RADIUS_M
+    cn, ce, cd = p.north_m - r, p.east_m, p.down_m  # it starts on the circle, at angle 0
+    lap_s = 2 * math.pi / w
+    errors: list[float] = []
+    t0 = time.monotonic()
+    next_send = t0
+    while (t := time.monotonic() - t0) < CIRCLE_LAPS * lap_s:
+        c, s = math.cos(w * t), math.sin(w * t)
+        target = (cn + r * c, ce + r * s, cd)
+        offboard.set_position_velocity_ned(PositionNedYaw(*target, yaw),
+                                           VelocityNedYaw(-r * w * s, r * w * c, 0.0, yaw))
+        if t >= lap_s:
+            q = telemetry.position_velocity_ned().position
+            errors.append(math.dist((q.north_m, q.east_m, q.down_m), target))
+        next_send += 0.05  # 20 Hz of wall time, without drift
+        time.sleep(max(0.0, next_send - time.monotonic()))
+    step("set_position_velocity_ned circle")
+    result.update(circle_t0_monotonic_s=t0, circle_centre_ned_m=[cn, ce, cd],
+                  circle_radius_m=r, circle_rate_rad_s=w, circle_lap_s=lap_s,
+                  circle_laps=CIRCLE_LAPS, telemetry_samples=len(errors),
+                  telemetry_rmse_m=math.sqrt(sum(e * e for e in errors) / max(len(errors), 1)))
+    offboard.set_position_ned(PositionNedYaw(cn + r, ce, cd, yaw))
+    offboard.stop()
+
+
+def circle(port: int) -> dict[str, object]:
+    """Fly the set_position_velocity_ned circle; return the measurements."""
+    return _run(port, lambda mavsdk, result, step: _circle_scenario(mavsdk, port, result, step))
+
+
 def feed_forward(port: int) -> dict[str, object]:
     """Fly each MAVSDK offboard setpoint kind in turn; return the measurements."""
     return _run(port, lambda mavsdk, result, step: _feed_forward_scenario(
@@ -250,5 +301,6 @@ def feed_forward(port: int) -> dict[str, object]:
 
 
 if __name__ == "__main__":
-    scenario = feed_forward if sys.argv[2:] == ["feed-forward"] else main
+    scenarios = {"feed-forward": feed_forward, "circle": circle}
+    scenario = scenarios[sys.argv[2]] if sys.argv[2:] else main
     print(json.dumps(scenario(int(sys.argv[1]))), flush=True)
