@@ -347,6 +347,8 @@ class HoverVecEnv:
         # a share of the episodes starts at the target: pure yaw steps and hover disturbances
         at_target = rng.uniform(0.0, 1.0, m) < c.at_target_fraction
         s = np.where(at_target, 0.0, self.start_scale)
+        if self.tracks:  # the previous episode's moving reference must not place this start
+            self.target_pos_world_m[idx] = np.asarray(c.target_pos_world_m, float)
         radius = c.start_radius_m * s * np.sqrt(rng.uniform(0.0, 1.0, m))
         bearing = rng.uniform(-math.pi, math.pi, m)
         dz = rng.uniform(-0.5, 0.5, m) * c.start_height_m * s
@@ -388,6 +390,7 @@ class HoverVecEnv:
         self.reference_t_s[idx] = 0.0
         still = Trajectories.still(np.asarray(c.target_pos_world_m), self.target_yaw_rad[idx])
         self.trajectories.assign(idx, still)
+        self._update_reference(idx)  # v*, a*, ψ̇* of a still episode are 0 from its first step
         chosen = rng.uniform(0.0, 1.0, idx.size) < c.track_fraction
         moving = idx[chosen]
         m = moving.size

@@ -128,3 +128,27 @@ def test_that_a_motor_free_fall_follows_half_g_t_squared() -> None:
     expected_drop = 0.5 * CRAZYFLIE_21.gravity_m_s2 * t * t * (1 + 1 / n)
     assert math.isclose(10.0 - sut.pos_world_m[0, 2], expected_drop, rel_tol=1e-9)
     assert abs(sut.pos_world_m[0, POS_ERR][0]) < 1e-12
+
+
+def test_that_a_still_episode_after_a_moving_one_starts_about_the_still_target() -> None:
+    """track: an episode that gets a still reference must not inherit the previous episode's
+    moving p*, v*, a* or ψ̇* (neither for its start position nor for its first observation)."""
+    cfg = EnvConfig(num_envs=64, task="track", track_fraction=1.0, stagger=False,
+                    episode_steps=50)
+    sut = HoverVecEnv(cfg, seed=1)
+    sut.reset()
+    for _ in range(40):  # the references move away from the centre
+        sut.step(np.zeros((64, 4)))
+    assert np.abs(sut.target_vel_world_m_s).max() > 0.05
+    sut.config = EnvConfig(num_envs=64, task="track", track_fraction=0.0, stagger=False,
+                           episode_steps=50, start_radius_m=0.5, start_height_m=0.4)
+    sut.start_scale = 1.0
+    sut._sample_starts(np.arange(64))  # every new episode is still
+
+    centre = np.asarray(cfg.target_pos_world_m)
+    assert np.allclose(sut.target_pos_world_m, centre)
+    assert np.all(sut.target_vel_world_m_s == 0.0) and np.all(sut.target_acc_world_m_s2 == 0.0)
+    assert np.all(sut.target_yaw_rate_rad_s == 0.0)
+    offsets = sut.sim.pos_world_m - centre
+    assert np.all(np.hypot(offsets[:, 0], offsets[:, 1]) <= 0.5 + 1e-9)
+    assert np.all(np.abs(offsets[:, 2]) <= 0.2 + 1e-9)
