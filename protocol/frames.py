@@ -396,6 +396,7 @@ def quat_wxyz_ned_frd_to_xyzw_enu_flu(q_ned_frd_wxyz: ArrayLike) -> FloatArray:
 # dominates; the tests assert each twin equals its array version.
 
 Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
 
 
 def quat_multiply_xyzw_scalar(a_xyzw: Sequence[float], b_xyzw: Sequence[float]) -> Quat:
@@ -429,6 +430,26 @@ def rotation_matrix_from_quat_xyzw_scalar(q_xyzw: Sequence[float]) -> FloatArray
         [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
         [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
     ])
+
+
+def rotate_vector_inverse_xyzw_scalar(q_xyzw: Sequence[float], vec: Sequence[float]) -> Vec3:
+    """``R(q)ᵀ @ v`` of one (x, y, z, w) quaternion and 3-vector (world → body), as floats."""
+    x, y, z, w = q_xyzw
+    vx, vy, vz = vec
+    return (
+        (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + z * w) * vy
+        + 2.0 * (x * z - y * w) * vz,
+        2.0 * (x * y - z * w) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy
+        + 2.0 * (y * z + x * w) * vz,
+        2.0 * (x * z + y * w) * vx + 2.0 * (y * z - x * w) * vy
+        + (1.0 - 2.0 * (x * x + y * y)) * vz,
+    )
+
+
+def quat_canonical_xyzw_scalar(q_xyzw: Sequence[float]) -> Quat:
+    """The representative with w ≥ 0 of ±q for one (x, y, z, w) quaternion, as floats."""
+    x, y, z, w = q_xyzw
+    return (-x, -y, -z, -w) if w < 0.0 else (x, y, z, w)
 
 
 def quat_geodesic_angle_rad(a_xyzw: ArrayLike, b_xyzw: ArrayLike) -> FloatArray | float:
