@@ -8,9 +8,12 @@ thrust-to-weight 2.25). Motor order and spin directions are those of
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 
+from onboard.controllers.base import MotorRpm
 from protocol.airframe import CRAZYFLIE_21, VehicleParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -36,6 +39,26 @@ def action_to_rpm(action: npt.ArrayLike, params: VehicleParams = CRAZYFLIE_21) -
     if a.shape[-1:] != (4,) or a.ndim > 2:
         raise ValueError(f"action must have shape (4,) or (N, 4), got {a.shape}")
     return params.hover_rpm * (1.0 + np.clip(a, -1.0, 1.0) / 2.0)
+
+
+def action_to_rpm_scalar(action: Sequence[float],
+                         params: VehicleParams = CRAZYFLIE_21) -> MotorRpm:
+    """:func:`action_to_rpm` of one action in plain floats (the flight path; same numbers).
+
+    Args:
+        action: 4 actions, nominally in [−1, 1]; values outside are clipped, NaN stays NaN.
+        params: Vehicle parameters (for ``hover_rpm``).
+
+    Returns:
+        Motor speeds 0..3, rpm.
+    """
+    a0, a1, a2, a3 = action
+    hover = params.hover_rpm
+    # min(max(a, −1), 1) with ``a`` first keeps a NaN (as np.clip does)
+    return (hover * (1.0 + min(max(a0, -1.0), 1.0) / 2.0),
+            hover * (1.0 + min(max(a1, -1.0), 1.0) / 2.0),
+            hover * (1.0 + min(max(a2, -1.0), 1.0) / 2.0),
+            hover * (1.0 + min(max(a3, -1.0), 1.0) / 2.0))
 
 
 def rpm_to_action(motor_rpm: npt.ArrayLike, params: VehicleParams = CRAZYFLIE_21) -> FloatArray:

@@ -66,9 +66,13 @@ import numpy.typing as npt
 
 from protocol.frames import (
     quat_canonical_xyzw,
+    quat_canonical_xyzw_scalar,
     quat_conjugate_xyzw,
     quat_multiply_xyzw,
+    quat_multiply_xyzw_scalar,
     quat_xyzw_from_yaw_rad,
+    quat_xyzw_from_yaw_rad_scalar,
+    rotate_vector_inverse_xyzw_scalar,
     rotation_matrix_from_quat_xyzw,
 )
 from protocol.messages import VehicleState
@@ -379,3 +383,81 @@ def observation_from_state(
         target_yaw_rate_rad_s=target_yaw_rate_rad_s,
         target_acc_world_m_s2=target_acc_world_m_s2,
     )
+
+
+def build_observation_scalar(
+    *,
+    pos_world_m: Sequence[float],
+    vel_world_m_s: Sequence[float],
+    quat_world_xyzw: Sequence[float],
+    omega_body_rad_s: Sequence[float],
+    target_pos_world_m: Sequence[float],
+    target_yaw_enu_rad: float,
+    last_action: Sequence[float],
+    noise: ObservationNoise | None = None,
+    rng: np.random.Generator | None = None,
+    target_vel_world_m_s: Sequence[float] | None = None,
+    target_yaw_rate_rad_s: float | None = None,
+    target_acc_world_m_s2: Sequence[float] | None = None,
+) -> list[float]:
+    """The 17-vector of one vehicle in plain floats: :func:`build_observation`'s flight twin.
+
+    The same numbers for a single vehicle without numpy's per-call overhead. The target
+    attitude is level at ``target_yaw_enu_rad`` (:func:`target_quat_from_yaw`); without
+    ``target_vel_world_m_s`` and ``target_yaw_rate_rad_s`` this is the ``paper`` observation,
+    with them the ``track`` one. Noise, when given, is drawn from ``rng`` exactly as the
+    batched builder draws it for one vehicle.
+
+    Args:
+        pos_world_m: Position, world ENU, m.
+        vel_world_m_s: Linear velocity, world ENU, m/s.
+        quat_world_xyzw: Attitude, body FLU → world ENU, order (x, y, z, w).
+        omega_body_rad_s: Angular velocity, body FLU, rad/s.
+        target_pos_world_m: Target position, world ENU, m.
+        target_yaw_enu_rad: Target yaw, ENU, rad.
+        last_action: The previous action, 4 values in [−1, 1].
+        noise: Gaussian noise to add; None for none.
+        rng: The generator to draw noise from; required when ``noise`` is given.
+        target_vel_world_m_s: ``track``: reference velocity v*, world ENU, m/s.
+        target_yaw_rate_rad_s: ``track``: reference yaw rate ψ̇* about world z, rad/s.
+        target_acc_world_m_s2: ``track``: reference acceleration a*, world ENU, m/s² (None:
+            zero).
+
+    Returns:
+        The OBS_DIM floats in slice order.
+
+    Raises:
+        ValueError: noise without a generator.
+    """
+    qx, qy, qz, qw = quat_xyzw_from_yaw_rad_scalar(target_yaw_enu_rad)
+    px, py, pz = pos_world_m
+    tx, ty, tz = target_pos_world_m
+    vx, vy, vz = vel_world_m_s
+    if target_vel_world_m_s is not None:
+        rx, ry, rz = target_vel_world_m_s
+        vx, vy, vz = vx - rx, vy - ry, vz - rz
+    if target_acc_world_m_s2 is not None:
+        ax, ay, az = target_acc_world_m_s2
+        vx, vy, vz = (vx - TRACK_ACC_LEAD_S * ax, vy - TRACK_ACC_LEAD_S * ay,
+                      vz - TRACK_ACC_LEAD_S * az)
+    wx, wy, wz = omega_body_rad_s
+    if target_yaw_rate_rad_s is not None:
+        # the reference's rate (0, 0, ψ̇*) about world z, in body axes
+        sx, sy, sz = rotate_vector_inverse_xyzw_scalar(
+            quat_world_xyzw, (0.0, 0.0, target_yaw_rate_rad_s))
+        wx, wy, wz = wx - sx, wy - sy, wz - sz
+    obs = [
+        *rotate_vector_inverse_xyzw_scalar(quat_world_xyzw, (px - tx, py - ty, pz - tz)),
+        *quat_canonical_xyzw_scalar(quat_multiply_xyzw_scalar((-qx, -qy, -qz, qw),
+                                                              quat_world_xyzw)),
+        *rotate_vector_inverse_xyzw_scalar(quat_world_xyzw, (vx, vy, vz)),
+        wx, wy, wz,
+        *last_action,
+    ]
+    if len(obs) != OBS_DIM:
+        raise ValueError(f"last_action must have {ACT_DIM} values, got {len(last_action)}")
+    if noise is not None:
+        if rng is None:
+            raise ValueError("observation noise needs an injected numpy Generator (rng)")
+        obs = (np.asarray(obs) + rng.standard_normal(OBS_DIM) * noise.sigma_vector()).tolist()
+    return obs

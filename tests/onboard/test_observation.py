@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from onboard import observation as obs_mod
-from onboard.action import action_to_rpm, rpm_to_action
+from onboard.action import action_to_rpm, action_to_rpm_scalar, rpm_to_action
 from onboard.observation import (
     ANG_VEL,
     LAST_ACT,
@@ -320,3 +320,73 @@ def test_that_an_observation_spec_names_only_what_is_built() -> None:
         obs_mod.ObservationSpec("lidar", 1)
     with pytest.raises(ValueError, match="must be"):
         obs_mod.ObservationSpec.from_metadata({"observation": "track"})
+
+
+# ------------------------------------------------------------------ the scalar (flight) twins
+def _scalar_args(states: dict[str, np.ndarray], yaw: np.ndarray, i: int) -> dict[str, object]:
+    keys = ("pos_world_m", "vel_world_m_s", "quat_world_xyzw", "omega_body_rad_s",
+            "target_pos_world_m", "last_action")
+    return {**{k: tuple(states[k][i].tolist()) for k in keys},
+            "target_yaw_enu_rad": float(yaw[i])}
+
+
+@pytest.mark.parametrize("kind", ["paper", "track"])
+@pytest.mark.parametrize("noisy", [False, True])
+def test_that_the_scalar_builder_equals_the_batched_one_for_random_states(
+    kind: str, noisy: bool
+) -> None:
+    rng = np.random.default_rng(11)
+    n = 200
+    states = _random_states(rng, n)
+    yaw = rng.uniform(-4.0, 4.0, n)  # past ±π too: the builder must not care
+    states["target_quat_world_xyzw"] = target_quat_from_yaw(yaw)
+    track = {"target_vel_world_m_s": rng.uniform(-1.0, 1.0, (n, 3)),
+             "target_yaw_rate_rad_s": rng.uniform(-2.0, 2.0, n),
+             "target_acc_world_m_s2": rng.uniform(-2.0, 2.0, (n, 3))}
+    noise = {"noise": PAPER_NOISE} if noisy else {}
+    rng_batched, rng_scalar = np.random.default_rng(3), np.random.default_rng(3)
+
+    for i in range(n):
+        feed_forward = {k: v[i] for k, v in track.items()} if kind == "track" else {}
+        expected = obs_mod.build_observation(
+            **{k: v[i] for k, v in states.items()}, **feed_forward, **noise, rng=rng_batched)
+        sut = obs_mod.build_observation_scalar(
+            **_scalar_args(states, yaw, i),  # type: ignore[arg-type]
+            **{k: (float(v) if np.ndim(v) == 0 else tuple(v.tolist()))
+               for k, v in feed_forward.items()},  # type: ignore[arg-type]
+            **noise, rng=rng_scalar)
+
+        assert isinstance(sut, list) and len(sut) == OBS_DIM
+        assert all(type(x) is float for x in sut)
+        np.testing.assert_allclose(sut, expected, rtol=0.0, atol=1e-12)
+
+
+def test_that_the_scalar_builder_takes_the_acceleration_lead_alone_and_checks_its_inputs() -> None:
+    states = _random_states(np.random.default_rng(4), 1)
+    yaw = np.array([0.4])
+    states["target_quat_world_xyzw"] = target_quat_from_yaw(yaw)
+    acc = (0.5, -1.0, 2.0)
+
+    sut = obs_mod.build_observation_scalar(**_scalar_args(states, yaw, 0),  # type: ignore[arg-type]
+                                           target_acc_world_m_s2=acc)
+
+    expected = obs_mod.build_observation(**{k: v[0] for k, v in states.items()},
+                                         target_acc_world_m_s2=acc)
+    np.testing.assert_allclose(sut, expected, rtol=0.0, atol=1e-12)
+    with pytest.raises(ValueError, match="Generator"):
+        obs_mod.build_observation_scalar(**_scalar_args(states, yaw, 0),  # type: ignore[arg-type]
+                                         noise=PAPER_NOISE)
+    args = _scalar_args(states, yaw, 0) | {"last_action": (0.0,) * 3}
+    with pytest.raises(ValueError, match="last_action"):
+        obs_mod.build_observation_scalar(**args)  # type: ignore[arg-type]
+
+
+def test_that_the_scalar_action_mapping_equals_the_array_one_nan_included() -> None:
+    actions = np.random.default_rng(2).uniform(-3.0, 3.0, (100, 4))
+    actions[7, 2] = np.nan
+
+    for a in actions:
+        sut = action_to_rpm_scalar(tuple(a.tolist()), CRAZYFLIE_21)
+
+        np.testing.assert_array_equal(sut, action_to_rpm(a, CRAZYFLIE_21))
+    assert math.isnan(action_to_rpm_scalar((0.0, 0.0, np.nan, 0.0))[2])
