@@ -19,8 +19,10 @@ The controller (:class:`RlController`) adds integral action around the policy (o
 a slow world-frame integrator of the position error shifts the position reference the policy
 sees, so an airframe off nominal (mass, kf) hovers on the reference instead of a few cm off.
 
-Inference runs single-threaded under ``torch.inference_mode`` (one 17-vector per 100 Hz tick;
-extra threads only cost synchronisation).
+Flight runs one observation per 100 Hz tick through :class:`SingleForward`, a float64 numpy
+copy of the actor on preallocated buffers (for one 17-vector it is cheaper than any torch call;
+it equals the torch actor up to float32 rounding). Batches (training, tests) go through torch,
+single-threaded under ``torch.inference_mode`` (:meth:`Policy.act`).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +39,7 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
-from onboard.action import action_to_rpm
+from onboard.action import action_to_rpm_scalar
 from onboard.controllers.base import MotorRpm, Reference
 from onboard.observation import (
     ACT_DIM,
@@ -44,7 +47,7 @@ from onboard.observation import (
     PAPER_OBSERVATION,
     ObservationNoise,
     ObservationSpec,
-    observation_from_state,
+    build_observation_scalar,
 )
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from protocol.messages import VehicleState
@@ -164,8 +167,50 @@ def load_metadata(path: str | Path = DEFAULT_POLICY_PATH) -> dict[str, Any]:
     return json.loads(meta.read_text()) if meta.exists() else {}
 
 
+Action = tuple[float, float, float, float]
+"""One action, a value per motor (motor order of :mod:`protocol.airframe`), in [−1, 1]."""
+
+
+class SingleForward:
+    """The actor's forward pass for one observation: float64 numpy on preallocated buffers.
+
+    Each layer's bias is folded into its weight matrix as a last column and each layer's input
+    buffer ends in a constant 1, so a layer is one ``np.dot(..., out=...)`` and, on the hidden
+    layers, one in-place ``np.tanh``. The buffers are reused: one instance serves one caller
+    at a time (not thread-safe).
+
+    Args:
+        actor: The network whose weights are copied (later changes to it are not seen).
+    """
+
+    def __init__(self, actor: ActorMlp) -> None:
+        linears = [m for m in actor.modules() if isinstance(m, nn.Linear)]
+        weights = [np.hstack([m.weight.detach().cpu().double().numpy(),
+                              m.bias.detach().cpu().double().numpy()[:, None]])
+                   for m in linears]
+        # inputs[k] = (input of layer k, 1); layer k writes into inputs[k + 1][:-1]
+        inputs = [np.ones(m.in_features + 1) for m in linears]
+        self._obs = inputs[0][:-1]
+        self._hidden = [(np.ascontiguousarray(w), src, dst[:-1])
+                        for w, src, dst in zip(weights[:-1], inputs[:-1], inputs[1:],
+                                               strict=True)]
+        self._last = (np.ascontiguousarray(weights[-1]), inputs[-1])
+        self._out = np.empty(linears[-1].out_features)
+
+    def __call__(self, obs: Sequence[float]) -> list[float]:
+        """The network's (unclipped) output for one (OBS_DIM,) observation."""
+        self._obs[:] = obs
+        for weight, src, dst in self._hidden:
+            np.dot(weight, src, out=dst)
+            np.tanh(dst, out=dst)
+        weight, src = self._last
+        np.dot(weight, src, out=self._out)
+        out: list[float] = self._out.tolist()
+        return out
+
+
 class Policy:
-    """Deterministic (mean) action of a trained actor, single-threaded torch inference.
+    """Deterministic (mean) action of a trained actor (numpy for one observation, torch for many).
 
     Args:
         actor: The network; or use :meth:`load`.
@@ -180,11 +225,12 @@ class Policy:
             torch.set_num_threads(1)
         self.actor = actor.eval()
         self.observation = observation
-        # The hot path calls torch.addmm / tanh on cached (in, out) weights: no nn.Module call
-        # overhead (about 3× faster for one 17-vector than ``actor(x)``; same numbers).
+        # The batched path calls torch.addmm / tanh on cached (in, out) weights: no nn.Module
+        # call overhead (same numbers as ``actor(x)``).
         linears = [m for m in actor.modules() if isinstance(m, nn.Linear)]
         self._layers = [(m.weight.detach().t().contiguous(), m.bias.detach().clone())
                         for m in linears]
+        self._single = SingleForward(actor)
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_POLICY_PATH, *, single_thread: bool = True) -> Policy:
@@ -220,6 +266,19 @@ class Policy:
             out = np.clip(h.numpy().astype(np.float64), -1.0, 1.0)
         return out[0] if x.ndim == 1 else out
 
+    def act_single(self, obs: Sequence[float]) -> Action:
+        """Mean action of one observation in plain floats, clipped to [−1, 1] (NaN stays NaN).
+
+        The flight path (:class:`SingleForward`); equals :meth:`act` up to float32 rounding.
+
+        Args:
+            obs: (OBS_DIM,) observation, e.g. :func:`onboard.observation.build_observation_scalar`.
+        """
+        a0, a1, a2, a3 = self._single(obs)
+        # min(max(a, −1), 1) with ``a`` first keeps a NaN (as np.clip does)
+        return (min(max(a0, -1.0), 1.0), min(max(a1, -1.0), 1.0),
+                min(max(a2, -1.0), 1.0), min(max(a3, -1.0), 1.0))
+
 
 INTEGRATOR_GAIN_PER_S = 1.0
 """Default gain k_i of the controller's position integrator, 1/s."""
@@ -236,9 +295,11 @@ class RlController:
 
     Each tick builds the policy's observation (:attr:`Policy.observation`: ``paper``, or
     ``track`` with the reference's velocity and yaw-rate feed-forward) from the state, the
-    reference and the last action (:func:`onboard.observation.observation_from_state`), runs
-    the policy and maps the action to rpm (:func:`onboard.action.action_to_rpm`). Non-finite
-    outputs are passed through for the autopilot's runtime-assurance monitor to see.
+    reference and the last action (:func:`onboard.observation.build_observation_scalar`, the
+    one-vehicle twin of the batched builder training uses), runs the policy
+    (:meth:`Policy.act_single`) and maps the action to rpm
+    (:func:`onboard.action.action_to_rpm_scalar`), all in plain floats. Non-finite outputs are
+    passed through for the autopilot's runtime-assurance monitor to see.
 
     Integral action (``integrator_enabled``, on by default): classic integral augmentation
     around the inner (policy) loop. Per tick, in the world frame,
@@ -287,6 +348,8 @@ class RlController:
         self._integrator_enabled = bool(integrator_enabled)
         self.integrator_gain_per_s = float(integrator_gain_per_s)
         self.integrator_limit_m = float(integrator_limit_m)
+        self.last_action: Action = (0.0, 0.0, 0.0, 0.0)  # the previous, clipped action
+        self.integrator_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world ENU shift, m
         self.reset()
 
     @property
@@ -297,41 +360,44 @@ class RlController:
     @integrator_enabled.setter
     def integrator_enabled(self, value: bool) -> None:
         self._integrator_enabled = bool(value)
-        self.integrator_m = np.zeros(3)
+        self.integrator_m = (0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         """Forget the last action (back to hover, a = 0) and clear the integrator."""
-        self.last_action = np.zeros(ACT_DIM)
-        self.integrator_m = np.zeros(3)
+        self.last_action = (0.0, 0.0, 0.0, 0.0)
+        self.integrator_m = (0.0, 0.0, 0.0)
 
     def _update_integrator(self, state: VehicleState, reference: Reference) -> None:
-        err = np.asarray(reference.pos_world_m, dtype=np.float64) - np.asarray(state.pos_world_m)
-        vel_err = np.asarray(state.vel_world_m_s, dtype=np.float64) - np.asarray(
-            reference.vel_world_m_s if reference.vel_world_m_s is not None else (0.0, 0.0, 0.0))
-        if not self._integrator_enabled or not np.all(np.isfinite(err)):
+        if not self._integrator_enabled:
             return
-        if (float(np.linalg.norm(err)) < INTEGRATOR_ACTIVE_ERR_M
-                and float(np.linalg.norm(vel_err)) < INTEGRATOR_ACTIVE_VEL_ERR_M_S):
-            lim = self.integrator_limit_m
-            self.integrator_m = np.clip(
-                self.integrator_m + self.integrator_gain_per_s * err * CONTROL_DT_S, -lim, lim)
+        (rx, ry, rz), (px, py, pz) = reference.pos_world_m, state.pos_world_m
+        ex, ey, ez = rx - px, ry - py, rz - pz
+        if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
+            return
+        vx, vy, vz = state.vel_world_m_s
+        rvx, rvy, rvz = reference.vel_world_m_s or (0.0, 0.0, 0.0)
+        if (math.hypot(ex, ey, ez) < INTEGRATOR_ACTIVE_ERR_M
+                and math.hypot(vx - rvx, vy - rvy, vz - rvz) < INTEGRATOR_ACTIVE_VEL_ERR_M_S):
+            k, lim = self.integrator_gain_per_s, self.integrator_limit_m
+            ix, iy, iz = self.integrator_m
+            self.integrator_m = (min(max(ix + k * ex * CONTROL_DT_S, -lim), lim),
+                                 min(max(iy + k * ey * CONTROL_DT_S, -lim), lim),
+                                 min(max(iz + k * ez * CONTROL_DT_S, -lim), lim))
 
     def compute(self, state: VehicleState, reference: Reference, t_sim_s: float) -> MotorRpm:
         """One control tick: state and reference → commanded rpm of motors 0..3."""
         del t_sim_s  # the policy is time-invariant
         self._update_integrator(state, reference)
-        target = np.asarray(reference.pos_world_m, dtype=np.float64) + self.integrator_m
-        feed_forward: dict[str, Any] = {}
-        if self.policy.observation.tracks:
-            vel = reference.vel_world_m_s
-            feed_forward = {
-                "target_vel_world_m_s": vel if vel is not None else (0.0, 0.0, 0.0),
-                "target_yaw_rate_rad_s": reference.yaw_rate_enu_rad_s or 0.0,
-                "target_acc_world_m_s2": reference.acc_world_m_s2,
-            }
-        obs = observation_from_state(state, target, reference.yaw_enu_rad, self.last_action,
-                                     noise=self.noise, rng=self.rng, **feed_forward)
-        action = self.policy.act(obs)
-        self.last_action = action
-        r0, r1, r2, r3 = (float(v) for v in action_to_rpm(action, self.params))
-        return (r0, r1, r2, r3)
+        (rx, ry, rz), (ix, iy, iz) = reference.pos_world_m, self.integrator_m
+        tracks = self.policy.observation.tracks  # else the feed-forward stays out (None)
+        obs = build_observation_scalar(
+            pos_world_m=state.pos_world_m, vel_world_m_s=state.vel_world_m_s,
+            quat_world_xyzw=state.quat_world_xyzw, omega_body_rad_s=state.omega_body_rad_s,
+            target_pos_world_m=(rx + ix, ry + iy, rz + iz),
+            target_yaw_enu_rad=reference.yaw_enu_rad, last_action=self.last_action,
+            noise=self.noise, rng=self.rng,
+            target_vel_world_m_s=(reference.vel_world_m_s or (0.0, 0.0, 0.0)) if tracks else None,
+            target_yaw_rate_rad_s=(reference.yaw_rate_enu_rad_s or 0.0) if tracks else None,
+            target_acc_world_m_s2=reference.acc_world_m_s2 if tracks else None)
+        self.last_action = self.policy.act_single(obs)
+        return action_to_rpm_scalar(self.last_action, self.params)

@@ -9,18 +9,22 @@ import numpy as np
 import pytest
 import torch
 
+from onboard.action import action_to_rpm
 from onboard.controllers.base import Controller, Reference
-from onboard.observation import OBS_DIM
+from onboard.observation import OBS_DIM, PAPER_NOISE, observation_from_state
 from onboard.policy import (
     DEFAULT_POLICY_PATH,
+    INTEGRATOR_ACTIVE_ERR_M,
+    INTEGRATOR_ACTIVE_VEL_ERR_M_S,
     ActorMlp,
     Policy,
     RlController,
     load_actor,
     load_metadata,
+    policy_path,
     save_policy,
 )
-from protocol.airframe import CRAZYFLIE_21
+from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
 from protocol.messages import VehicleState
 
 
@@ -165,3 +169,100 @@ def test_that_the_integrator_is_on_by_default_clamped_conditional_and_reset() ->
     np.testing.assert_array_equal(sut.integrator_m, np.zeros(3))
     with pytest.raises(ValueError, match="integrator_gain_per_s"):
         RlController(integrator_gain_per_s=-1.0)
+
+
+# ------------------------------------------------------------------ the one-observation path
+def _torch_reference(actor: ActorMlp, obs: np.ndarray) -> np.ndarray:
+    """The torch actor's clipped mean action, float32, the module called as in training."""
+    with torch.no_grad():
+        return np.clip(actor(torch.tensor(obs, dtype=torch.float32)).numpy(), -1.0, 1.0)
+
+
+@pytest.mark.parametrize("weights", ["random", "paper_hover", "paper_track"])
+def test_that_the_single_forward_equals_the_torch_actor(weights: str) -> None:
+    if weights == "random":
+        torch.manual_seed(4)
+        actor = ActorMlp()
+    else:
+        actor = load_actor(policy_path(weights))
+    sut = Policy(actor, single_thread=False)
+    rng = np.random.default_rng(8)
+    # flight-sized observations (cm, small angles) and wide ones (saturating the tanh)
+    obs = np.vstack([rng.normal(scale=0.05, size=(200, OBS_DIM)),
+                     rng.normal(scale=1.0, size=(200, OBS_DIM))])
+
+    actions = np.array([sut.act_single(tuple(o.tolist())) for o in obs])
+
+    np.testing.assert_allclose(actions, _torch_reference(actor, obs), rtol=0.0, atol=1e-6)
+    assert all(type(a) is float for a in sut.act_single(tuple(obs[0].tolist())))
+
+
+def test_that_the_single_forward_passes_a_nan_through_and_checks_the_size() -> None:
+    sut = Policy(ActorMlp(), single_thread=False)
+    obs = [0.0] * OBS_DIM
+    obs[3] = float("nan")
+
+    assert all(np.isnan(sut.act_single(obs)))
+    with pytest.raises(ValueError):
+        sut.act_single([0.0] * (OBS_DIM - 1))
+
+
+def _batched_step(policy: Policy, state: VehicleState, reference: Reference, *,
+                  target_pos_world_m: np.ndarray, last_action: np.ndarray,
+                  rng: np.random.Generator | None) -> np.ndarray:
+    """One RL tick through the batched builder and the torch actor (the training path)."""
+    feed_forward: dict[str, object] = {}
+    if policy.observation.tracks:
+        feed_forward = {"target_vel_world_m_s": reference.vel_world_m_s or (0.0, 0.0, 0.0),
+                        "target_yaw_rate_rad_s": reference.yaw_rate_enu_rad_s or 0.0,
+                        "target_acc_world_m_s2": reference.acc_world_m_s2}
+    obs = observation_from_state(state, target_pos_world_m, reference.yaw_enu_rad, last_action,
+                                 noise=None if rng is None else PAPER_NOISE, rng=rng,
+                                 **feed_forward)  # type: ignore[arg-type]
+    return policy.act(obs)
+
+
+@pytest.mark.parametrize("weights", ["paper_hover", "paper_track"])
+@pytest.mark.parametrize("noisy", [False, True])
+def test_that_the_rl_controller_flies_the_batched_training_path(weights: str, noisy: bool) -> None:
+    policy = Policy.load(policy_path(weights), single_thread=False)
+    rng = np.random.default_rng(21)
+    sut = RlController(policy, noise=PAPER_NOISE if noisy else None,
+                       rng=np.random.default_rng(5) if noisy else None)
+    rng_batched = np.random.default_rng(5) if noisy else None
+    integrated = 0.0
+
+    for tick in range(60):
+        # near the reference (the integrator runs) and now and then far from it (it does not)
+        pos = np.array([0.2, -0.1, 1.2]) + rng.normal(scale=0.3 if tick % 7 == 0 else 0.02,
+                                                       size=3)
+        quat = np.array([0.0, 0.0, 0.0, 1.0]) + rng.normal(scale=0.05, size=4)
+        quat /= np.linalg.norm(quat)
+        state = VehicleState(tick, tick * 0.01, tuple(pos), tuple(rng.normal(scale=0.005, size=3)),
+                             tuple(quat), tuple(rng.normal(scale=0.2, size=3)),
+                             (CRAZYFLIE_21.hover_rpm,) * 4)  # type: ignore[arg-type]
+        reference = Reference((0.2, -0.1, 1.2), float(rng.uniform(-3.0, 3.0)),
+                              vel_world_m_s=tuple(rng.normal(scale=0.003, size=3)),
+                              acc_world_m_s2=tuple(rng.normal(scale=0.5, size=3)),
+                              yaw_rate_enu_rad_s=float(rng.normal(scale=0.5)))  # type: ignore[arg-type]
+        last_action = np.array(sut.last_action)
+        integrator_before = np.array(sut.integrator_m)
+
+        rpm = sut.compute(state, reference, tick * 0.01)
+
+        err = np.asarray(reference.pos_world_m) - pos
+        vel_err = np.asarray(state.vel_world_m_s) - np.asarray(reference.vel_world_m_s)
+        expected_integrator = integrator_before
+        if (np.linalg.norm(err) < INTEGRATOR_ACTIVE_ERR_M
+                and np.linalg.norm(vel_err) < INTEGRATOR_ACTIVE_VEL_ERR_M_S):
+            expected_integrator = np.clip(integrator_before + sut.integrator_gain_per_s * err
+                                          * CONTROL_DT_S, -sut.integrator_limit_m,
+                                          sut.integrator_limit_m)
+        np.testing.assert_array_equal(sut.integrator_m, expected_integrator)
+        target = np.asarray(reference.pos_world_m) + expected_integrator
+        expected = _batched_step(policy, state, reference, target_pos_world_m=target,
+                                 last_action=last_action, rng=rng_batched)
+        np.testing.assert_allclose(sut.last_action, expected, rtol=0.0, atol=1e-6)
+        np.testing.assert_allclose(rpm, action_to_rpm(sut.last_action), rtol=0.0, atol=1e-9)
+        integrated = max(integrated, float(np.max(np.abs(sut.integrator_m))))
+    assert integrated > 0.0  # the shift entered the observation
