@@ -343,18 +343,18 @@ def test_that_the_scalar_builder_equals_the_batched_one_for_random_states(
     track = {"target_vel_world_m_s": rng.uniform(-1.0, 1.0, (n, 3)),
              "target_yaw_rate_rad_s": rng.uniform(-2.0, 2.0, n),
              "target_acc_world_m_s2": rng.uniform(-2.0, 2.0, (n, 3))}
-    noise = {"noise": PAPER_NOISE} if noisy else {}
+    noise = PAPER_NOISE if noisy else None
     rng_batched, rng_scalar = np.random.default_rng(3), np.random.default_rng(3)
 
     for i in range(n):
         feed_forward = {k: v[i] for k, v in track.items()} if kind == "track" else {}
         expected = obs_mod.build_observation(
-            **{k: v[i] for k, v in states.items()}, **feed_forward, **noise, rng=rng_batched)
+            **{k: v[i] for k, v in states.items()}, **feed_forward, noise=noise, rng=rng_batched)
         sut = obs_mod.build_observation_scalar(
             **_scalar_args(states, yaw, i),  # type: ignore[arg-type]
             **{k: (float(v) if np.ndim(v) == 0 else tuple(v.tolist()))
                for k, v in feed_forward.items()},  # type: ignore[arg-type]
-            **noise, rng=rng_scalar)
+            noise=noise, rng=rng_scalar)
 
         assert isinstance(sut, list) and len(sut) == OBS_DIM
         assert all(type(x) is float for x in sut)

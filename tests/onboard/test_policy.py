@@ -238,13 +238,14 @@ def test_that_the_rl_controller_flies_the_batched_training_path(weights: str, no
                                                        size=3)
         quat = np.array([0.0, 0.0, 0.0, 1.0]) + rng.normal(scale=0.05, size=4)
         quat /= np.linalg.norm(quat)
-        state = VehicleState(tick, tick * 0.01, tuple(pos), tuple(rng.normal(scale=0.005, size=3)),
-                             tuple(quat), tuple(rng.normal(scale=0.2, size=3)),
-                             (CRAZYFLIE_21.hover_rpm,) * 4)  # type: ignore[arg-type]
+        state = VehicleState(tick, tick * 0.01, tuple(pos.tolist()),
+                             tuple(rng.normal(scale=0.005, size=3).tolist()), tuple(quat.tolist()),
+                             tuple(rng.normal(scale=0.2, size=3).tolist()),
+                             (CRAZYFLIE_21.hover_rpm,) * 4)
         reference = Reference((0.2, -0.1, 1.2), float(rng.uniform(-3.0, 3.0)),
-                              vel_world_m_s=tuple(rng.normal(scale=0.003, size=3)),
-                              acc_world_m_s2=tuple(rng.normal(scale=0.5, size=3)),
-                              yaw_rate_enu_rad_s=float(rng.normal(scale=0.5)))  # type: ignore[arg-type]
+                              vel_world_m_s=tuple(rng.normal(scale=0.003, size=3).tolist()),
+                              acc_world_m_s2=tuple(rng.normal(scale=0.5, size=3).tolist()),
+                              yaw_rate_enu_rad_s=float(rng.normal(scale=0.5)))
         last_action = np.array(sut.last_action)
         integrator_before = np.array(sut.integrator_m)
 
