@@ -6,6 +6,10 @@ answered by the real onboard process (``python -m onboard``: autopilot and MAVLi
 disarmed, so it answers with motors stopped) over Zenoh on a private loopback port. Both
 report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs
 each (the 2-core box is noisy).
+
+``canopy bench controllers`` (:func:`bench_controllers`): the compute cost per call, median µs,
+of each part of the RL control step (observation, policy forward, action mapping, the whole
+step) and of the PID step, in this process.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -270,39 +275,126 @@ def _agg_cell(cell: dict[str, Any] | None) -> str:
     return f"{_cell(med)} ({_cell(lo)}–{_cell(hi)}){never}"
 
 
-def bench_controllers(steps: int = 20000) -> dict[str, float]:
-    """Per-step compute time (µs) of the onboard controllers, on a hovering vehicle's state."""
-    import math
+CONTROLLER_BENCH_SCHEMA_VERSION = 1
+"""Version of ``controllers.json``'s layout."""
+
+CONTROLLER_PARTS = (
+    ("observation_us", "RL observation (scalar builder, flight)"),
+    ("observation_batched_us", "RL observation (batched builder, one vehicle)"),
+    ("forward_us", "RL policy forward (numpy, flight)"),
+    ("forward_torch_us", "RL policy forward (torch, one observation)"),
+    ("action_map_us", "RL action -> rpm (scalar, flight)"),
+    ("rl_step_us", "RL step (integrator, observation, forward, rpm)"),
+    ("pid_step_us", "PID step (cascaded controller)"),
+)
+"""The rows of ``canopy bench controllers``: (result key, label)."""
+
+
+def median_call_us(fn: Callable[[], object], *, calls: int, block: int) -> float:
+    """Median per-call wall time of ``fn``, µs, over ``calls // block`` timed blocks (≥ 1).
+
+    Each block's time divided by its ``block`` calls is one sample (two clock reads per block,
+    not per call); the median over the blocks resists the other load on the machine. One
+    block of untimed calls warms up first.
+    """
+    block = max(1, min(block, calls))
+    for _ in range(block):
+        fn()
+    samples = []
+    for _ in range(max(1, calls // block)):
+        start = time.perf_counter_ns()
+        for _ in range(block):
+            fn()
+        samples.append((time.perf_counter_ns() - start) / block / 1e3)
+    return float(np.median(samples))
+
+
+def bench_controllers(calls: int = 20000, block: int = 100,
+                      out_dir: Path | None = None) -> dict[str, float]:
+    """Per-call compute time (µs, medians) of each part of the RL step and of the PID step.
+
+    The parts run on one fixed state of a vehicle hovering 2 cm from a slowly moving
+    reference (so the integrator and the ``track`` feed-forward run), with the default flying
+    policy; the batched builder and the torch forward are timed on the same inputs for
+    comparison. Prints a table and, with ``out_dir``, writes ``controllers.json`` there.
+
+    Args:
+        calls: Timed calls of each part.
+        block: Calls per timed block (:func:`median_call_us`).
+        out_dir: Where to write ``controllers.json`` (None: nowhere).
+
+    Returns:
+        ``{key: µs}`` for the keys of :data:`CONTROLLER_PARTS` that ran (no policy: PID only).
+    """
+    import json
 
     from onboard.controllers.base import Reference
     from onboard.controllers.pid import CascadedPidController
+    from protocol.frames import quat_xyzw_from_euler_rad
+    from protocol.messages import VehicleState
+    from protocol.provenance import git_rev
 
-    sim = VehicleSim()
-    state = sim.reset((0.0, 0.0, 1.0), motor_rpm=(CRAZYFLIE_21.hover_rpm,) * 4)
-    reference = Reference(pos_world_m=(0.3, -0.2, 1.1), yaw_enu_rad=math.radians(30.0))
-    results = {}
-    controllers: list[tuple[str, object]] = [("pid", CascadedPidController())]
+    qx, qy, qz, qw = quat_xyzw_from_euler_rad(0.02, -0.04, 0.5).tolist()
+    state = VehicleState(0, 0.0, (0.3, -0.2, 1.08), (0.01, -0.005, 0.0), (qx, qy, qz, qw),
+                         (0.02, -0.01, 0.05), (CRAZYFLIE_21.hover_rpm,) * 4)
+    reference = Reference(pos_world_m=(0.3, -0.2, 1.1), yaw_enu_rad=0.5,
+                          vel_world_m_s=(0.0, 0.0, 0.005), acc_world_m_s2=(0.0, 0.0, 0.02),
+                          yaw_rate_enu_rad_s=0.05)
+    results: dict[str, float] = {}
+    policy_name = None
+
+    def timed(key: str, fn: Callable[[], object]) -> None:
+        results[key] = median_call_us(fn, calls=calls, block=block)
+
     try:
-        from onboard.policy import RlController
+        from onboard.action import action_to_rpm_scalar
+        from onboard.observation import build_observation_scalar, observation_from_state
+        from onboard.policy import DEFAULT_POLICY, Policy, RlController, policy_path
 
-        rl = RlController()
-        controllers.append(("rl", rl))
-        obs = np.zeros(17)
-        start = time.perf_counter()
-        for _ in range(steps):
-            rl.policy.act(obs)
-        results["rl_policy_forward_us"] = (time.perf_counter() - start) / steps * 1e6
+        policy = Policy.load(policy_path(DEFAULT_POLICY))
+        policy_name = DEFAULT_POLICY
     except (ImportError, FileNotFoundError) as exc:
         print(f"(no RL policy: {exc})")
-    for name, controller in controllers:
-        compute = controller.compute  # type: ignore[attr-defined]
-        for _ in range(200):
-            compute(state, reference, 0.0)
-        start = time.perf_counter()
-        for k in range(steps):
-            compute(state, reference, k * 0.01)
-        results[f"{name}_step_us"] = (time.perf_counter() - start) / steps * 1e6
-    sim.close()
-    for key, value in results.items():
-        print(f"{key:<24} {value:8.1f} µs")
+    else:
+        rl = RlController(policy)
+        tracks = policy.observation.tracks
+        feed_forward: dict[str, Any] = {
+            "target_vel_world_m_s": reference.vel_world_m_s,
+            "target_yaw_rate_rad_s": reference.yaw_rate_enu_rad_s,
+            "target_acc_world_m_s2": reference.acc_world_m_s2} if tracks else {}
+        last_action = (0.01, -0.02, 0.03, 0.0)
+        obs = build_observation_scalar(
+            pos_world_m=state.pos_world_m, vel_world_m_s=state.vel_world_m_s,
+            quat_world_xyzw=state.quat_world_xyzw, omega_body_rad_s=state.omega_body_rad_s,
+            target_pos_world_m=reference.pos_world_m, target_yaw_enu_rad=reference.yaw_enu_rad,
+            last_action=last_action, **feed_forward)
+        action = policy.act_single(obs)
+        timed("observation_us", lambda: build_observation_scalar(
+            pos_world_m=state.pos_world_m, vel_world_m_s=state.vel_world_m_s,
+            quat_world_xyzw=state.quat_world_xyzw, omega_body_rad_s=state.omega_body_rad_s,
+            target_pos_world_m=reference.pos_world_m, target_yaw_enu_rad=reference.yaw_enu_rad,
+            last_action=last_action, **feed_forward))
+        timed("observation_batched_us", lambda: observation_from_state(
+            state, reference.pos_world_m, reference.yaw_enu_rad, last_action, **feed_forward))
+        timed("forward_us", lambda: policy.act_single(obs))
+        obs_array = np.asarray(obs)
+        timed("forward_torch_us", lambda: policy.act(obs_array))
+        timed("action_map_us", lambda: action_to_rpm_scalar(action, rl.params))
+        timed("rl_step_us", lambda: rl.compute(state, reference, 0.0))
+    pid = CascadedPidController()
+    timed("pid_step_us", lambda: pid.compute(state, reference, 0.0))
+
+    print(f"canopy bench controllers: median µs per call ({calls} calls in blocks of "
+          f"{block}; policy {policy_name or 'none'})")
+    for key, label in CONTROLLER_PARTS:
+        if key in results:
+            print(f"  {label:<48} {results[key]:8.2f}")
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path = out_dir / "controllers.json"
+        path.write_text(json.dumps(
+            {"schema_version": CONTROLLER_BENCH_SCHEMA_VERSION, "statistic": "median",
+             "unit": "us", "calls": calls, "block": block, "policy": policy_name,
+             "git_rev": git_rev(), "results": results}, indent=1) + "\n")
+        print(f"wrote {path}")
     return results

@@ -146,10 +146,14 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("bench", help="benchmarks: every scenario x controller, or the sim",
+    p = sub.add_parser("bench", help="benchmarks: every scenario x controller, the sim, or "
+                                     "the controllers' per-step cost",
                        description="`canopy bench` flies every scenario with every controller "
                                    "and writes bench.json, bench.md and bench.png; "
-                                   "`canopy bench sim` measures the simulator loop.")
+                                   "`canopy bench sim` measures the simulator loop; "
+                                   "`canopy bench controllers` the per-step compute cost of "
+                                   "the RL and PID controllers (medians, µs; controllers.json "
+                                   "in --out).")
     p.add_argument("what", nargs="?", default="scenarios",
                    choices=["scenarios", "sim", "controllers"])
     p.add_argument("--scenarios", default=None,
@@ -165,6 +169,8 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="comma-separated flight conditions, a table each (default paper)")
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
+    p.add_argument("--calls", type=int, default=20000,
+                   help="controllers: timed calls of each part (default 20000)")
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -176,7 +182,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "controllers":
         from canopy.bench import bench_controllers
 
-        bench_controllers()
+        if args.calls < 1:
+            print("canopy bench: --calls must be >= 1", file=sys.stderr)
+            return 2
+        bench_controllers(calls=args.calls, out_dir=args.out)
         return 0
     from canopy.bench import bench_scenarios
     from canopy.scenarios import SCENARIOS
