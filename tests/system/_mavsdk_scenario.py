@@ -244,15 +244,17 @@ def _feed_forward_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
     offboard.stop()
 
 
-CIRCLE_RADIUS_M = 0.5
-CIRCLE_SPEED_M_S = 0.4
+CIRCLE_RADIUS_M = 0.75
+CIRCLE_SPEED_M_S = 0.3
 CIRCLE_LAPS = 2
-"""The circle flown with ``set_position_velocity_ned``: laps after the first are measured."""
+"""The circle flown with ``set_position_velocity_ned`` by default (``... PORT circle [R V]``
+overrides radius and speed): laps after the first are measured."""
 
 
-def _circle_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
-                     step: Step) -> None:
-    """A circle of CIRCLE_RADIUS_M at CIRCLE_SPEED_M_S streamed with set_position_velocity_ned
+def _circle_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object], step: Step, *,
+                     radius_m: float = CIRCLE_RADIUS_M,
+                     speed_m_s: float = CIRCLE_SPEED_M_S) -> None:
+    """A circle of ``radius_m`` at ``speed_m_s`` streamed with set_position_velocity_ned
     at 20 Hz of wall time; the RMS distance from the setpoint of each moment over the laps after
     the first, from MAVSDK's own telemetry (``telemetry_rmse_m``). The circle's wall-clock
     origin (``circle_t0_monotonic_s``, CLOCK_MONOTONIC, shared by every process on the host),
@@ -264,7 +266,7 @@ def _circle_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
     offboard.start()
     _wait(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 10.0, "mode OFFBOARD")
     step("offboard start")
-    r, w = CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S / CIRCLE_RADIUS_M
+    r, w = radius_m, speed_m_s / radius_m
     cn, ce, cd = p.north_m - r, p.east_m, p.down_m  # it starts on the circle, at angle 0
     lap_s = 2 * math.pi / w
     errors: list[float] = []
@@ -289,9 +291,11 @@ def _circle_scenario(mavsdk: Mavsdk, port: int, result: dict[str, object],
     offboard.stop()
 
 
-def circle(port: int) -> dict[str, object]:
+def circle(port: int, radius_m: float = CIRCLE_RADIUS_M,
+           speed_m_s: float = CIRCLE_SPEED_M_S) -> dict[str, object]:
     """Fly the set_position_velocity_ned circle; return the measurements."""
-    return _run(port, lambda mavsdk, result, step: _circle_scenario(mavsdk, port, result, step))
+    return _run(port, lambda mavsdk, result, step: _circle_scenario(
+        mavsdk, port, result, step, radius_m=radius_m, speed_m_s=speed_m_s))
 
 
 def feed_forward(port: int) -> dict[str, object]:
@@ -301,6 +305,10 @@ def feed_forward(port: int) -> dict[str, object]:
 
 
 if __name__ == "__main__":
-    scenarios = {"feed-forward": feed_forward, "circle": circle}
-    scenario = scenarios[sys.argv[2]] if sys.argv[2:] else main
-    print(json.dumps(scenario(int(sys.argv[1]))), flush=True)
+    port_arg = int(sys.argv[1])
+    if sys.argv[2:3] == ["circle"]:
+        extra = [float(x) for x in sys.argv[3:5]]
+        print(json.dumps(circle(port_arg, *extra)), flush=True)
+    else:
+        scenario = feed_forward if sys.argv[2:] == ["feed-forward"] else main
+        print(json.dumps(scenario(port_arg)), flush=True)

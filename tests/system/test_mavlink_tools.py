@@ -29,6 +29,8 @@ from pymavlink import mavutil
 
 from canopy.supervisor import StackConfig, Supervisor
 from onboard.mavlink import signing_key_from_passphrase
+from protocol.codec import decode_vehicle_state
+from protocol.frames import enu_to_ned
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 
@@ -417,3 +419,47 @@ def test_that_mavsdk_flies_position_velocity_and_feed_forward_setpoints_with_the
         assert math.dist(result["line_end"][:3], result["line_end_target"]) < 0.1
         assert result["circle_rms_m"] < 0.05
         assert sup.children["onboard"].restarts == 0
+
+
+@pytest.mark.parametrize("controller", ["pid", "rl"])
+def test_that_mavsdk_flies_a_set_position_velocity_circle_within_5_cm_with_either_controller(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path, controller: str) -> None:
+    """Issue 11's stock-SDK check: a 0.75 m circle at 0.3 m/s (the scenario's default),
+    set_position_velocity_ned at 20 Hz of wall time, --speed 1, paper conditions; the RMS error
+    over the second lap from MAVSDK's telemetry and, beside it, from the truth on the bus
+    (``CANOPY_TEST_CIRCLE="R V"`` flies another radius, m, and speed, m/s)."""
+    pytest.importorskip("mavsdk")
+    keys = Keys(namespace=namespace)
+    truth: list[tuple[float, np.ndarray]] = []
+    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0, controller=controller) as (
+            sup, api_port, _gcs):
+        session = open_session(ZenohConfig.for_client(zenoh_endpoint))
+        try:
+            def on_truth(sample: object) -> None:
+                state = decode_vehicle_state(sample.payload.to_bytes())  # type: ignore[attr-defined]
+                truth.append((time.monotonic(), enu_to_ned(state.pos_world_m)))
+
+            sub = session.declare_subscriber(keys.vehicle_truth, on_truth)
+            result = _mavsdk_scenario(api_port, "circle", *os.environ.get(
+            "CANOPY_TEST_CIRCLE", "").split(), timeout_s=150)
+            sub.undeclare()
+        finally:
+            session.close()
+        assert sup.children["onboard"].restarts == 0
+    assert result["ok"], result
+    t0, lap_s, r, w = (result[k] for k in ("circle_t0_monotonic_s", "circle_lap_s",
+                                           "circle_radius_m", "circle_rate_rad_s"))
+    centre = np.asarray(result["circle_centre_ned_m"])
+    errors = []
+    for stamp, pos_ned in truth:
+        t = stamp - t0
+        if lap_s <= t <= result["circle_laps"] * lap_s:
+            target = centre + np.array([r * math.cos(w * t), r * math.sin(w * t), 0.0])
+            errors.append(float(np.linalg.norm(pos_ned - target)))
+    truth_rmse_m = math.sqrt(sum(e * e for e in errors) / len(errors))
+    print(f"{controller}: telemetry RMSE {result['telemetry_rmse_m']:.4f} m over "
+          f"{result['telemetry_samples']} samples, truth RMSE {truth_rmse_m:.4f} m over "
+          f"{len(errors)} states")
+    assert len(errors) > 0.8 * lap_s * 100  # the truth of (nearly) every tick of the lap
+    assert result["telemetry_rmse_m"] <= 0.05
+    assert truth_rmse_m <= 0.05
