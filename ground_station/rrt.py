@@ -9,9 +9,11 @@ Python ``MotionValidator`` (one call per edge; its ``GridChecker`` picks candida
 and a point test as the state validity checker.
 
 Pipeline of :func:`plan_path`: direct segment if it is free (see the AORRTC note below)
-→ OMPL planner for ``time_budget_s`` → ``PathSimplifier.simplifyMax`` → every segment
-re-verified with the vectorised exact test and the bounds → each segment split into
-equal parts shorter than ``max_step_m`` (default :data:`MAX_STEP_M`)
+→ OMPL planner until its best cost stops improving (:class:`CostConvergence`, when
+``convergence_checks`` is given) or ``time_budget_s`` is spent
+→ ``PathSimplifier.simplifyMax`` → every segment re-verified with the vectorised exact
+test and the bounds → each segment split into equal parts shorter than ``max_step_m``
+(default :data:`MAX_STEP_M`)
 → yaw along the local path direction, blended into ``goal_yaw_rad`` over the last
 ``yaw_blend_m`` of path.
 
@@ -25,11 +27,13 @@ Planning tables.
 
 OMPL 2.0.1 facts honoured here (planning.md §1.4): ``solve`` takes a float or a
 termination condition; the first-solution time is found by polling ``bestCost()``
-from a Python termination condition; ``RNG.setSeed`` only works before the first
-planner of the process (:func:`seed_ompl`); ``solve`` holds the GIL, so a caller that
-must stay responsive plans in a worker process. Observed here: **AORRTC never returns
-when the straight start-goal segment is free** (its informed set collapses to a line),
-so such queries are answered directly without OMPL.
+from a Python termination condition (the bindings have no
+``CostConvergenceTerminationCondition`` and take no intermediate-solution callback from
+Python, so :class:`CostConvergence` polls ``bestCost()`` too); ``RNG.setSeed`` only works
+before the first planner of the process (:func:`seed_ompl`); ``solve`` holds the GIL, so a
+caller that must stay responsive plans in a worker process. Observed here: **AORRTC never
+returns when the straight start-goal segment is free** (its informed set collapses to a
+line), so such queries are answered directly without OMPL.
 """
 
 from __future__ import annotations
@@ -65,8 +69,8 @@ MAX_STEP_M = 2.5
 #: Largest OMPL edge length allowed for the RRT* family (the paper's range bound), m.
 MAX_RANGE_M = 2.5
 DEFAULT_IRRT_RANGE_M = 1.5
-
-
+#: Why a leg's refinement ended (:attr:`PlannedPath.stop`).
+STOP_REASONS = ("direct", "converged", "cost_target", "iterations", "time", "returned")
 
 
 @dataclass
@@ -106,6 +110,13 @@ class PlannedPath:
             (0 for a direct segment).
         planner: Which planner produced it (``"direct"`` when the segment was free).
         raw_length_m: Length of the planner's path before simplification, m.
+        stop: Why the planner stopped refining, one of :data:`STOP_REASONS`:
+            ``"converged"`` (no improvement over the convergence window),
+            ``"cost_target"`` (``good_enough_ratio`` reached), ``"iterations"``,
+            ``"time"`` (the budget), ``"returned"`` (the planner ended by itself),
+            ``"direct"`` (no planner ran).
+        checks: How many times the planner evaluated its termination condition
+            (about once per planner iteration; 0 for a direct segment).
         query: The leg's name.
     """
 
@@ -116,6 +127,8 @@ class PlannedPath:
     first_solution_s: float
     planner: str
     raw_length_m: float
+    stop: str
+    checks: int
     query: str = "leg"
 
 
@@ -148,7 +161,51 @@ def seed_ompl(seed: int) -> bool:
 
 
 @dataclass
+class CostConvergence:
+    """Stop rule for an anytime planner: its best cost has stopped improving.
+
+    Fed the planner's best cost at every check (:meth:`update`), it reports convergence
+    once a solution exists and the last ``window_checks`` checks brought no improvement
+    larger than ``rel_tol`` of the best cost: a gain of at most that fraction does not
+    restart the window. Counting checks instead of seconds makes the stop a function of the
+    planner's own progress (a seeded run stops at the same iteration however loaded the
+    machine is).
+
+    Attributes:
+        window_checks: Length of the window, in checks (calls of the termination
+            condition; OMPL's planners evaluate it about once per iteration), >= 1.
+        rel_tol: Smallest relative cost decrease that counts as an improvement
+            (dimensionless, >= 0; 0: any decrease counts).
+        checks: Checks seen so far.
+        ref_cost: The cost of the last counted improvement (inf before a solution), in
+            the objective's unit (m for path length).
+        ref_check: The check at which it came.
+    """
+
+    window_checks: int
+    rel_tol: float = 0.0
+    checks: int = 0
+    ref_cost: float = math.inf
+    ref_check: int = 0
+
+    def __post_init__(self) -> None:
+        if self.window_checks < 1:
+            raise ValueError(f"window_checks must be >= 1, got {self.window_checks}")
+        if not self.rel_tol >= 0.0:
+            raise ValueError(f"rel_tol must be >= 0, got {self.rel_tol}")
+
+    def update(self, cost: float) -> bool:
+        """Record one check with best cost ``cost``; True once converged."""
+        self.checks += 1
+        if cost < self.ref_cost * (1.0 - self.rel_tol):
+            self.ref_cost, self.ref_check = cost, self.checks
+        return math.isfinite(self.ref_cost) and self.checks - self.ref_check >= self.window_checks
+
+
+@dataclass
 class _Budget:
+    """The termination condition of one ``solve`` (sticky: once true, it stays true)."""
+
     t0: float
     deadline: float
     first_s: float | None = None
@@ -156,17 +213,29 @@ class _Budget:
     best: Callable[[], float] = field(default=lambda: math.inf)
     max_iterations: int | None = None
     iterations: Callable[[], int] | None = None
+    convergence: CostConvergence | None = None
+    checks: int = 0
+    reason: str | None = None
 
     def stop(self) -> bool:
+        if self.reason is not None:
+            return True
+        self.checks += 1
         now = time.perf_counter()
         cost = self.best()
         if self.first_s is None and math.isfinite(cost):
             self.first_s = now - self.t0
+        converged = self.convergence is not None and self.convergence.update(cost)
         if cost <= self.cost_target:
-            return True
-        if self.max_iterations is not None and self.iterations is not None:
-            return self.iterations() >= self.max_iterations
-        return now >= self.deadline
+            self.reason = "cost_target"
+        elif converged:
+            self.reason = "converged"
+        elif self.max_iterations is not None and self.iterations is not None:
+            if self.iterations() >= self.max_iterations:
+                self.reason = "iterations"
+        elif now >= self.deadline:
+            self.reason = "time"
+        return self.reason is not None
 
 
 def plan_path(
@@ -186,6 +255,8 @@ def plan_path(
     yaw_blend_m: float = 2.0,
     good_enough_ratio: float | None = None,
     max_iterations: int | None = None,
+    convergence_checks: int | None = None,
+    convergence_rel_tol: float = 0.0,
     simplify: bool = True,
     allow_direct: bool = True,
     query: str = "leg",
@@ -198,11 +269,12 @@ def plan_path(
         goal_m: (3,) goal position, world ENU, m.
         inflation_m: Safety margin added to every trunk's radius and height, m.
         time_budget_s: Wall-clock budget of the OMPL ``solve``, s (soft: planners
-            overrun it slightly).
+            overrun it slightly); with ``convergence_checks``, the cap.
         planner: One of :data:`PLANNERS`.
         seed: OMPL RNG seed (>= 1); effective only for the process's first planner
-            (:func:`seed_ompl`). Reproducible runs also need ``max_iterations`` (and a
-            planner that counts iterations: informed_rrtstar or bitstar).
+            (:func:`seed_ompl`). Reproducible runs also need a stop that counts
+            iterations rather than seconds: ``convergence_checks`` (any planner, when it
+            fires before the budget) or ``max_iterations`` (informed_rrtstar, bitstar).
         goal_yaw_rad: Heading wanted at the goal (ENU rad); None: keep the path heading.
         start_yaw_rad: Heading before any horizontal motion (ENU rad).
         range_m: OMPL edge length (RRT* family / AORRTC), m; ≤ 2.5 for
@@ -214,6 +286,12 @@ def plan_path(
         good_enough_ratio: Stop early once the best cost is ≤ ratio × straight line.
         max_iterations: Stop after this many iterations (RRT* family and BIT*; makes
             seeded runs reproducible); ignored by AORRTC.
+        convergence_checks: Stop once the best cost has not improved for this many checks
+            of the termination condition (about one per iteration; :class:`CostConvergence`);
+            None: refine for the whole budget. A seeded run that converges before the
+            budget is reproducible whatever the machine's speed (every planner).
+        convergence_rel_tol: Relative cost decrease below which a gain does not restart
+            the convergence window (dimensionless, >= 0).
         simplify: Run ``PathSimplifier.simplifyMax`` on the solution.
         allow_direct: Return the straight segment without OMPL when it is free
             (always done for AORRTC, which does not return on such a query).
@@ -242,6 +320,10 @@ def plan_path(
         raise PlanningError(query, f"seed must be >= 1 (OMPL seeds are positive), got {seed}")
     if range_m is not None and not range_m > 0:
         raise PlanningError(query, f"range_m must be > 0, got {range_m}")
+    if convergence_checks is not None and convergence_checks < 1:
+        raise PlanningError(query, f"convergence_checks must be >= 1, got {convergence_checks}")
+    if not convergence_rel_tol >= 0.0:
+        raise PlanningError(query, f"convergence_rel_tol must be >= 0, got {convergence_rel_tol}")
     if planner == "informed_rrtstar":
         range_m = DEFAULT_IRRT_RANGE_M if range_m is None else range_m
         if range_m > MAX_RANGE_M:
@@ -283,13 +365,20 @@ def plan_path(
         raw = np.vstack([start, goal])
         first_s, used, raw_len = 0.0, "direct", straight
         simplified = raw
+        stop, checks = "direct", 0
     else:
-        raw, first_s, raw_len, simplified = _solve_ompl(
+        convergence = None if convergence_checks is None else CostConvergence(
+            convergence_checks, convergence_rel_tol)
+        raw, simplified, budget = _solve_ompl(
             checker, start, goal, lows, highs,
             planner=planner, range_m=range_m, seed=seed, time_budget_s=time_budget_s,
             good_enough_ratio=good_enough_ratio, max_iterations=max_iterations,
-            simplify=simplify, query=query,
+            convergence=convergence, simplify=simplify, query=query,
         )  # fmt: skip
+        raw_len = polyline_length(raw)
+        first_s = budget.first_s if budget.first_s is not None else 0.0
+        stop = budget.reason if budget.reason is not None else "returned"
+        checks = budget.checks
         used = planner
 
     # Independent re-verification (vectorised exact test) and bounds.
@@ -307,12 +396,16 @@ def plan_path(
         first_solution_s=first_s,
         planner=used,
         raw_length_m=raw_len,
+        stop=stop,
+        checks=checks,
         query=query,
     )
     logger.info(
-        "%s: %s, %.2f m (straight %.2f m, raw %.2f m), first %.3f s, total %.3f s, %d waypoints",
-        query, used, result.length_m, straight, raw_len, first_s, result.planning_s, len(waypoints),
-    )
+        "%s: %s, %.2f m (straight %.2f m, raw %.2f m), first %.3f s, total %.3f s, "
+        "stopped: %s after %d checks, %d waypoints",
+        query, used, result.length_m, straight, raw_len, first_s, result.planning_s, stop,
+        checks, len(waypoints),
+    )  # fmt: skip
     return result
 
 
@@ -329,10 +422,11 @@ def _solve_ompl(
     time_budget_s: float,
     good_enough_ratio: float | None,
     max_iterations: int | None,
+    convergence: CostConvergence | None,
     simplify: bool,
     query: str,
-) -> tuple[npt.NDArray[np.float64], float, float, npt.NDArray[np.float64]]:
-    """Run OMPL; returns (raw path, first-solution s, raw length, simplified path)."""
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], _Budget]:
+    """Run OMPL; returns (raw path, simplified path, the spent termination condition)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -397,6 +491,7 @@ def _solve_ompl(
         cost_target=-math.inf if good_enough_ratio is None else good_enough_ratio * straight,
         max_iterations=max_iterations,
         iterations=getattr(pl, "numIterations", None),
+        convergence=convergence,
     )
     pl.solve(ob.PlannerTerminationCondition(budget.stop))
     if not pdef.hasExactSolution():
@@ -407,11 +502,11 @@ def _solve_ompl(
         )
     path = og.PathGeometric(pdef.getSolutionPath())
     raw = _states(path)
-    raw_len = polyline_length(raw)
     if simplify:
         og.PathSimplifier(si, pdef.getGoal(), objective).simplifyMax(path)
-    first_s = budget.first_s if budget.first_s is not None else time.perf_counter() - t0
-    return raw, first_s, raw_len, _states(path)
+    if budget.first_s is None:  # solved without the condition seeing a finite cost
+        budget.first_s = time.perf_counter() - t0
+    return raw, _states(path), budget
 
 
 def _states(path: Any) -> npt.NDArray[np.float64]:

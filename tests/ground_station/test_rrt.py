@@ -88,6 +88,68 @@ def test_that_the_paper_forest_corner_to_corner_query_is_short_and_safe(
     assert sut.length_m <= 1.05 * np.linalg.norm(goal - start)  # issue bar 1.03 at 1 s: benchmark
 
 
+def test_that_cost_convergence_waits_for_a_solution_then_for_a_window_without_gain() -> None:
+    sut = rrt.CostConvergence(window_checks=3)
+
+    assert not any(sut.update(math.inf) for _ in range(10))  # no solution yet: never
+    assert sut.update(12.0) is False  # the first solution opens the window
+    assert [sut.update(12.0) for _ in range(3)] == [False, False, True]
+    assert (sut.checks, sut.ref_check, sut.ref_cost) == (14, 11, 12.0)
+
+
+def test_that_an_improvement_restarts_the_convergence_window() -> None:
+    sut = rrt.CostConvergence(window_checks=3)
+    sut.update(10.0)
+    assert [sut.update(10.0) for _ in range(2)] == [False, False]
+
+    assert sut.update(9.0) is False
+    assert [sut.update(9.0) for _ in range(3)] == [False, False, True]
+
+
+def test_that_gains_within_the_tolerance_do_not_restart_the_window() -> None:
+    sut = rrt.CostConvergence(window_checks=3, rel_tol=0.01)
+    sut.update(10.0)
+
+    assert [sut.update(c) for c in (9.95, 9.92, 9.91)] == [False, False, True]  # < 1 % of 10
+    other = rrt.CostConvergence(window_checks=3, rel_tol=0.01)
+    other.update(10.0)
+    gains = [other.update(c) for c in (9.95, 9.8, 9.8, 9.8, 9.8)]  # 2 %: restarts at 9.8
+    assert gains == [False, False, False, False, True]
+
+
+@pytest.mark.parametrize("kwargs", [{"window_checks": 0}, {"window_checks": 5, "rel_tol": -0.1},
+                                    {"window_checks": 5, "rel_tol": math.nan}])
+def test_that_a_bad_convergence_rule_is_refused(kwargs: dict[str, float]) -> None:
+    with pytest.raises(ValueError):
+        rrt.CostConvergence(**kwargs)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("planner", rrt.PLANNERS)
+def test_that_a_leg_stops_refining_once_it_converges_not_at_its_budget(
+        planner: str, segment_clearance: Oracle) -> None:
+    forest = generate_forest(11, 60, 10.0, (0.15, 0.25), 0.9, height_m=2.0, z_max_m=2.5,
+                             clear_xy_m=[(0.5, 0.5), (9.5, 9.5)])
+    start, goal = np.array([0.5, 0.5, 1.0]), np.array([9.5, 9.5, 1.2])
+
+    # A budget far beyond what the window needs: only the convergence rule can end it.
+    sut = plan_path(forest, start, goal, inflation_m=0.3, time_budget_s=120.0, planner=planner,
+                    convergence_checks=500, convergence_rel_tol=1e-3)  # fmt: skip
+
+    assert sut.stop == "converged"
+    assert sut.checks > 500
+    _assert_path_ok(sut, forest, start, goal, 0.3, clearance=segment_clearance)
+
+
+def test_that_without_a_convergence_rule_the_leg_refines_for_its_budget() -> None:
+    forest = generate_forest(11, 60, 10.0, (0.15, 0.25), 0.9, height_m=2.0, z_max_m=2.5,
+                             clear_xy_m=[(0.5, 0.5), (9.5, 9.5)])
+
+    sut = plan_path(forest, (0.5, 0.5, 1.0), (9.5, 9.5, 1.2), inflation_m=0.3,
+                    time_budget_s=0.1)  # fmt: skip
+
+    assert sut.stop == "time"
+
+
 def test_that_a_free_straight_leg_is_answered_directly() -> None:
     forest = Forest(bounds_m=Bounds((0.0, 10.0), (0.0, 10.0), (0.0, 3.0)),
                     trunks=(Trunk(5.0, 8.0, 0.2, 2.0),))  # fmt: skip
@@ -95,6 +157,7 @@ def test_that_a_free_straight_leg_is_answered_directly() -> None:
     sut = plan_path(forest, (1, 1, 1), (9, 1, 1.5), inflation_m=0.3, time_budget_s=1.0)
 
     assert sut.planner == "direct"
+    assert (sut.stop, sut.checks) == ("direct", 0)
     assert sut.planning_s < 0.5
     assert sut.length_m == pytest.approx(math.hypot(8, 0.5))
     assert len(sut.waypoints_m) == 5  # 8.02 m -> 4 parts < 2.5 m
@@ -153,6 +216,8 @@ def test_that_an_impossible_leg_raises_planning_error_naming_the_query() -> None
         ((1, 1, 1), (2, 2, 1), {"time_budget_s": 0.0}, "time_budget_s"),
         ((1, 1, np.nan), (2, 2, 1), {}, "finite"),
         ((1, 1, 1), (2, 2, 1), {"seed": 0}, "seed must be >= 1"),
+        ((1, 1, 1), (2, 2, 1), {"convergence_checks": 0}, "convergence_checks must be >= 1"),
+        ((1, 1, 1), (2, 2, 1), {"convergence_rel_tol": -1e-3}, "convergence_rel_tol must be"),
     ],
 )
 def test_that_bad_queries_raise_planning_error(
