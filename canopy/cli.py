@@ -260,8 +260,12 @@ def _add_plan(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("plan", help="plan a mission only: plan.json and a top-view PNG")
     p.add_argument("file", type=Path, help="mission TOML file")
     p.add_argument("--out", type=Path, default=Path("plan"), help="output folder")
-    p.add_argument("--leg-budget", type=float, default=1.0, help="planning budget per leg, s")
+    p.add_argument("--leg-budget", type=float, default=1.0,
+                   help="cap on the planning of each leg, s")
     p.add_argument("--seed", type=int, default=1, help="planner seed")
+    p.add_argument("--convergence-checks", type=int, default=None, metavar="N",
+                   help="a leg stops refining after N planner iterations without improvement "
+                        "(default: the ground station's; 0: refine for the whole leg budget)")
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
@@ -270,7 +274,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if not args.file.is_file():
         print(f"canopy plan: no such file: {args.file}", file=sys.stderr)
         return 2
-    return plan_to_dir(args.file, args.out, args.leg_budget, args.seed)
+    if args.convergence_checks is not None and args.convergence_checks < 0:
+        print("canopy plan: --convergence-checks must be >= 0", file=sys.stderr)
+        return 2
+    return plan_to_dir(args.file, args.out, args.leg_budget, args.seed, args.convergence_checks)
 
 
 def _add_forest(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -90,8 +90,13 @@ def wait_for_mission(endpoint: str, keys: Keys, timeout_s: float | None = None,
         time.sleep(0.5)
 
 
-def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: int) -> int:
-    """``canopy plan``: plan only; write plan.json and a top-view PNG."""
+def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: int,
+                convergence_checks: int | None = None) -> int:
+    """``canopy plan``: plan only; write plan.json and a top-view PNG.
+
+    ``convergence_checks``: see :func:`ground_station.plan.plan_mission`; None: its
+    default; 0: every leg refines for its whole ``leg_budget_s`` (s).
+    """
     from ground_station.mission import MissionFileError, load_mission
     from ground_station.plan import plan_mission, plan_to_json
     from ground_station.rrt import PlanningError
@@ -102,7 +107,10 @@ def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: in
         print(f"canopy plan: {exc}", file=sys.stderr)
         return 2
     try:
-        plan = plan_mission(mission, leg_budget_s=leg_budget_s, seed=seed)
+        options: dict[str, Any] = {}
+        if convergence_checks is not None:
+            options["convergence_checks"] = convergence_checks if convergence_checks > 0 else None
+        plan = plan_mission(mission, leg_budget_s=leg_budget_s, seed=seed, **options)
     except PlanningError as exc:
         print(f"canopy plan: {exc}", file=sys.stderr)
         return 1

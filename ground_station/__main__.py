@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="UDP port of the API profile (udpout, full rate; default 14540)")
     parser.add_argument("--no-gateway", action="store_true", help="run no MAVLink UDP gateway")
     parser.add_argument("--leg-budget", type=float, default=1.0,
-                        help="planning budget per mission leg, s (default 1.0)")
+                        help="cap on the planning of each mission leg, s (default 1.0)")
     parser.add_argument("--plan-seed", type=int, default=1, help="planner seed")
     parser.add_argument("--no-feedforward", dest="feedforward", action="store_false",
                         help="stream position + yaw only (mask 2552) instead of the reference "

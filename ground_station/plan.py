@@ -3,7 +3,8 @@
 :func:`plan_mission` is pure and picklable end to end (it runs in a worker process because
 OMPL holds the GIL): it resolves every target against the forest, orders ``inspect``
 targets with the TSP solver (:mod:`ground_station.tsp`), plans each leg with OMPL
-(:mod:`ground_station.rrt`) and returns a :class:`MissionPlan` of plain arrays. A leg that
+(:mod:`ground_station.rrt`; a leg refines until its path stops improving, within its
+budget) and returns a :class:`MissionPlan` of plain arrays. A leg that
 cannot be planned raises :class:`~ground_station.rrt.PlanningError` naming it: nothing is
 flown. :func:`build_segments` turns the plan into the time-indexed reference segments of
 :mod:`ground_station.reference` (closures, built in the process that flies them), and
@@ -46,7 +47,12 @@ from protocol.frames import wrap_angle_rad_scalar
 logger = logging.getLogger(__name__)
 
 DEFAULT_TAKEOFF_ALT_M = 1.0
+#: Cap on each leg's planning, s.
 DEFAULT_LEG_BUDGET_S = 1.0
+#: A leg's refinement ends once its best cost has not improved for this many planner
+#: iterations (checks of the termination condition; :class:`ground_station.rrt.CostConvergence`),
+#: or at the budget.
+DEFAULT_CONVERGENCE_CHECKS = 3000
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -155,11 +161,11 @@ def _vec3(v: FloatArray) -> Vec3:
 
 def _leg(forest_mission: Mission, start: FloatArray, goal: FloatArray, *, label: str,
          task: int, goal_yaw: float, start_yaw: float, budget_s: float, planner: str,
-         seed: int, after: Behaviour | None) -> Leg:
+         seed: int, convergence_checks: int | None, after: Behaviour | None) -> Leg:
     path: PlannedPath = plan_path(
         forest_mission.forest, start, goal, inflation_m=forest_mission.inflation_m,
         time_budget_s=budget_s, planner=planner, seed=seed, goal_yaw_rad=goal_yaw,
-        start_yaw_rad=start_yaw, query=label)
+        start_yaw_rad=start_yaw, convergence_checks=convergence_checks, query=label)
     return Leg(task=task, label=label, waypoints_m=np.asarray(path.waypoints_m, dtype=float),
                yaw_rad=np.asarray(path.yaw_rad, dtype=float), length_m=float(path.length_m),
                planning_s=float(path.planning_s), planner=path.planner, after=after)
@@ -167,8 +173,18 @@ def _leg(forest_mission: Mission, start: FloatArray, goal: FloatArray, *, label:
 
 def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT_M,
                  leg_budget_s: float = DEFAULT_LEG_BUDGET_S, planner: str = DEFAULT_PLANNER,
-                 seed: int = 1) -> MissionPlan:
+                 seed: int = 1,
+                 convergence_checks: int | None = DEFAULT_CONVERGENCE_CHECKS) -> MissionPlan:
     """Plan the whole mission (TSP + every leg) before take-off.
+
+    Args:
+        mission: The validated mission.
+        takeoff_alt_m: Height of the take-off hover above the start, m.
+        leg_budget_s: Cap on each leg's planning, s.
+        planner: One of :data:`ground_station.rrt.PLANNERS`.
+        seed: OMPL seed (>= 1; effective for the process's first planner only).
+        convergence_checks: Each leg stops refining once its best cost has not improved
+            for this many planner iterations; None: every leg spends ``leg_budget_s``.
 
     Raises:
         ground_station.rrt.PlanningError: a leg could not be planned (named in the message).
@@ -185,7 +201,7 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
         nonlocal pos, yaw
         legs.append(_leg(mission, pos, goal, label=label, task=task, goal_yaw=goal_yaw,
                          start_yaw=yaw, after=after, budget_s=leg_budget_s, planner=planner,
-                         seed=seed))
+                         seed=seed, convergence_checks=convergence_checks))
         pos, yaw = goal.copy(), goal_yaw
 
     for i, task in enumerate(mission.tasks):

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -101,3 +104,37 @@ def test_that_the_trunk_target_faces_its_trunk(mission_file: Path) -> None:
     pos, yaw = near[0].pos_world_m, near[0].yaw_enu_rad
     bearing_to_trunk = math.atan2(trunk.y_m - pos[1], trunk.x_m - pos[0])
     assert abs(math.remainder(yaw - bearing_to_trunk, 2 * math.pi)) < 1e-9
+
+
+_FOREST_MISSION = Path(__file__).resolve().parents[2] / "canopy" / "scenarios" / "forest.toml"
+#: Per-leg lengths (m) of the forest mission as planned before refinement stopped at
+#: convergence: every leg refined for the whole 1 s budget (AORRTC, seed 1, the same
+#: per-leg result in repeated runs).
+_FOREST_FULL_BUDGET_LENGTHS_M = (9.2229, 6.1499, 6.1832, 6.0902, 6.1303, 6.1162, 6.2334,
+                                 5.6712, 4.6243)
+
+_PLAN_FOREST_SCRIPT = """
+import json, os, sys
+from pathlib import Path
+from ground_station.mission import load_mission
+from ground_station.plan import plan_mission
+plan = plan_mission(load_mission(Path(sys.argv[1])), seed=1)
+sys.stdout.write(json.dumps([leg.waypoints_m.tolist() for leg in plan.legs]))
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_that_forest_mission_legs_converge_reproducibly_near_full_refinement() -> None:
+    # Each run in its own process: OMPL's seed takes effect only before its first planner.
+    command = [sys.executable, "-c", _PLAN_FOREST_SCRIPT, str(_FOREST_MISSION)]
+    runs = [subprocess.run(command, capture_output=True, text=True, timeout=300,
+                           check=True).stdout for _ in range(2)]  # fmt: skip
+
+    assert runs[0] == runs[1]
+    lengths = [float(np.linalg.norm(np.diff(np.array(w), axis=0), axis=1).sum())
+               for w in json.loads(runs[0])]
+    assert len(lengths) == len(_FOREST_FULL_BUDGET_LENGTHS_M)
+    assert sum(lengths) <= 1.01 * sum(_FOREST_FULL_BUDGET_LENGTHS_M)
+    for got, full in zip(lengths, _FOREST_FULL_BUDGET_LENGTHS_M, strict=True):
+        assert got <= 1.02 * full
