@@ -56,7 +56,7 @@ def _add_conditions(p: argparse.ArgumentParser) -> None:
 
 def _policy(text: str) -> str:
     """Validate ``--policy NAME|FILE``: a shipped policy's name or an existing file."""
-    from onboard.policy import policy_path
+    from onboard.policy_files import policy_path
 
     try:
         path = policy_path(text)

@@ -52,7 +52,7 @@ def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | 
     """The flying policy's file and SHA-256 when the RL controller flies."""
     if controller != "rl":
         return None
-    from onboard.policy import DEFAULT_POLICY, policy_path
+    from onboard.policy_files import DEFAULT_POLICY, policy_path
 
     try:
         path = policy_path(policy or DEFAULT_POLICY)
