@@ -44,6 +44,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,7 @@ from protocol.codec import decode_motor_command, decode_planned_reference, decod
 from protocol.errors import ProtocolError
 from protocol.frames import ned_to_enu, yaw_ned_to_enu_rad
 from protocol.keys import Keys
-from protocol.messages import SEGMENT_KINDS, VehicleState
+from protocol.messages import SEGMENT_KINDS, MotorCommand, PlannedReference, VehicleState
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
@@ -83,8 +84,8 @@ DRAIN_LIMIT_S = 2.0
 """At stop: the longest the recorder keeps draining before its final write, s (wall)."""
 
 
-def _state_row(s: VehicleState) -> dict[str, Any]:
-    """One row of the ``states`` / ``truth`` tables."""
+def state_row(s: VehicleState) -> dict[str, Any]:
+    """One row of the ``states`` / ``truth`` tables (world ENU, SI units)."""
     (x, y, z), (vx, vy, vz) = s.pos_world_m, s.vel_world_m_s
     qx, qy, qz, qw = s.quat_world_xyzw
     p, q, r = s.omega_body_rad_s
@@ -96,6 +97,58 @@ def _state_row(s: VehicleState) -> dict[str, Any]:
         "rpm3": r3, "in_contact": s.in_contact, "collision": s.collision,
         "collision_count": s.collision_count, "stall_count": s.stall_count,
         "rejected_commands": s.rejected_commands}
+
+
+def reference_row(r: PlannedReference) -> dict[str, Any]:
+    """One row of the ``reference`` table (world ENU, SI units; the segment kind by name).
+
+    Raises:
+        ProtocolError: ``segment_kind`` is not an index into :data:`SEGMENT_KINDS`.
+    """
+    x, y, z = r.pos_world_m
+    vx, vy, vz = r.vel_world_m_s
+    ax, ay, az = r.acc_world_m_s2
+    if not 0 <= r.segment_kind < len(SEGMENT_KINDS):
+        raise ProtocolError(f"PlannedReference.segment_kind: {r.segment_kind} is not one of "
+                            f"0..{len(SEGMENT_KINDS) - 1}")
+    return {"seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
+            "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "ax_m_s2": ax, "ay_m_s2": ay,
+            "az_m_s2": az, "yaw_rad": r.yaw_enu_rad, "yaw_rate_rad_s": r.yaw_rate_enu_rad_s,
+            "segment_index": r.segment_index,
+            "segment_kind": SEGMENT_KINDS[r.segment_kind], "target_index": r.target_index}
+
+
+def motors_row(m: MotorCommand) -> dict[str, Any]:
+    """One row of the ``motors`` table: the command (rpm) and the reference flown (ENU, m, rad)."""
+    r0, r1, r2, r3 = m.motor_rpm
+    x, y, z = m.ref_pos_world_m
+    return {"step_id": m.step_id, "t_sim_s": m.t_sim_s, "cmd_rpm0": r0, "cmd_rpm1": r1,
+            "cmd_rpm2": r2, "cmd_rpm3": r3, "ref_x_m": x, "ref_y_m": y, "ref_z_m": z,
+            "ref_yaw_rad": m.ref_yaw_enu_rad, "has_reference": m.has_reference,
+            "fallback": m.fallback}
+
+
+def event_row(t_sim_s: float, kind: str, text: str) -> dict[str, Any]:
+    """One row of the ``events`` table: sim time (s), ``statustext``/``mode``/``armed``, text."""
+    return {"t_sim_s": t_sim_s, "kind": kind, "text": text}
+
+
+def write_chunk(folder: Path, chunk: int, rows: Mapping[str, Sequence[dict[str, Any]]]) -> int:
+    """Write each non-empty table of ``rows`` as ``<table>-<chunk>.parquet`` in ``folder``.
+
+    Each file is written to a temporary name and renamed when complete (a reader never sees
+    a partial file). Returns the number of rows written.
+    """
+    written = 0
+    for table, table_rows in rows.items():
+        if not table_rows:
+            continue
+        final = Path(folder) / f"{table}-{chunk:06d}.parquet"
+        tmp = final.with_suffix(".parquet.tmp")
+        pq.write_table(pa.Table.from_pylist(list(table_rows)), tmp)
+        os.replace(tmp, final)
+        written += len(table_rows)
+    return written
 
 
 def last_chunk_index(folder: Path) -> int:
@@ -144,36 +197,16 @@ class FlightRecorder:
     def _on_state(self, payload: bytes) -> None:
         s = decode_vehicle_state(payload)
         self._t_sim_s = s.t_sim_s
-        self._rows["states"].append(_state_row(s))
+        self._rows["states"].append(state_row(s))
 
     def _on_truth(self, payload: bytes) -> None:
-        self._rows["truth"].append(_state_row(decode_vehicle_state(payload)))
+        self._rows["truth"].append(state_row(decode_vehicle_state(payload)))
 
     def _on_reference(self, payload: bytes) -> None:
-        r = decode_planned_reference(payload)
-        x, y, z = r.pos_world_m
-        vx, vy, vz = r.vel_world_m_s
-        ax, ay, az = r.acc_world_m_s2
-        if not 0 <= r.segment_kind < len(SEGMENT_KINDS):
-            raise ProtocolError(f"PlannedReference.segment_kind: {r.segment_kind} is not one of "
-                                f"0..{len(SEGMENT_KINDS) - 1}")
-        self._rows["reference"].append({
-            "seq": r.seq, "t_sim_s": r.t_sim_s, "x_m": x, "y_m": y, "z_m": z,
-            "vx_m_s": vx, "vy_m_s": vy, "vz_m_s": vz, "ax_m_s2": ax, "ay_m_s2": ay,
-            "az_m_s2": az, "yaw_rad": r.yaw_enu_rad, "yaw_rate_rad_s": r.yaw_rate_enu_rad_s,
-            "segment_index": r.segment_index,
-            "segment_kind": SEGMENT_KINDS[r.segment_kind], "target_index": r.target_index})
+        self._rows["reference"].append(reference_row(decode_planned_reference(payload)))
 
     def _on_motors(self, payload: bytes) -> None:
-        m = decode_motor_command(payload)
-        r0, r1, r2, r3 = m.motor_rpm
-        x, y, z = m.ref_pos_world_m
-        self._rows["motors"].append({"step_id": m.step_id, "t_sim_s": m.t_sim_s,
-                                     "cmd_rpm0": r0, "cmd_rpm1": r1, "cmd_rpm2": r2,
-                                     "cmd_rpm3": r3, "ref_x_m": x, "ref_y_m": y, "ref_z_m": z,
-                                     "ref_yaw_rad": m.ref_yaw_enu_rad,
-                                     "has_reference": m.has_reference,
-                                     "fallback": m.fallback})
+        self._rows["motors"].append(motors_row(decode_motor_command(payload)))
 
     def _on_up(self, payload: bytes) -> None:
         for msg in self._parser_up.parse_buffer(payload) or []:
@@ -202,7 +235,7 @@ class FlightRecorder:
                     self._event("armed", "armed" if armed else "disarmed")
 
     def _event(self, kind: str, text: str) -> None:
-        self._rows["events"].append({"t_sim_s": self._t_sim_s, "kind": kind, "text": text})
+        self._rows["events"].append(event_row(self._t_sim_s, kind, text))
 
     # ------------------------------------------------------------------ writing
     def flush(self) -> None:
@@ -210,15 +243,7 @@ class FlightRecorder:
         if not any(self._rows.values()):
             return
         self._chunk += 1
-        for table, rows in list(self._rows.items()):
-            if not rows:
-                continue
-            arrow = pa.Table.from_pylist(rows)
-            final = self.out_dir / f"{table}-{self._chunk:06d}.parquet"
-            tmp = final.with_suffix(".parquet.tmp")
-            pq.write_table(arrow, tmp)
-            os.replace(tmp, final)
-            self.rows_written += len(rows)
+        self.rows_written += write_chunk(self.out_dir, self._chunk, self._rows)
         self._rows.clear()
 
     def run(self) -> None:
