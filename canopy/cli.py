@@ -3,6 +3,7 @@
 Sub-commands: ``fly`` (the main job: one mission end to end, with a report), ``scenarios``,
 ``up`` (run the three-process stack), ``mission send|status|abort`` (talk to the running
 stack's ground station), ``plan`` (plan a mission only), ``forest generate``, ``plot``,
+``export mcap`` (a flight log as one MCAP file for Foxglove),
 ``train`` and ``eval`` (the RL policy) and ``bench``.
 Exit codes: 0 success, 1 failure, 2 bad input.
 """
@@ -381,6 +382,46 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("export", help="export a flight log for other tools (mcap: Foxglove)")
+    ops = p.add_subparsers(dest="op", required=True)
+    mcap = ops.add_parser("mcap", help="write a flight log as one MCAP file with Foxglove's "
+                                       "schemas",
+                          description="Write the flight log as MCAP: /tf, /<vid>/pose, "
+                                      "/<vid>/odom, /<vid>/reference (Foxglove schemas), "
+                                      "/<vid>/motors, /<vid>/errors (JSON), /forest (scene), "
+                                      "/events (log); every timestamp is sim time.")
+    mcap.add_argument("log", type=Path,
+                      help="the flight log folder (a run's flight/, or the run folder)")
+    mcap.add_argument("--out", type=Path, default=None,
+                      help="MCAP file to write (default LOG.mcap, beside the folder)")
+    mcap.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID,
+                      help=f"vehicle id in the topic names (default {DEFAULT_VEHICLE_ID})")
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from canopy.export_mcap import export_mcap
+    from canopy.foxglove import layout_path
+
+    log: Path = args.log
+    if log.is_dir() and not any(log.glob("*.parquet")) and (log / "flight").is_dir():
+        log = log / "flight"  # a run folder was given: its flight log
+    if not log.is_dir():
+        print(f"canopy export mcap: no flight log folder at {args.log}", file=sys.stderr)
+        return 2
+    out = args.out or log.parent / f"{log.resolve().name}.mcap"
+    try:
+        counts = export_mcap(log, out, vehicle_id=args.vehicle_id)
+    except (ValueError, OSError) as exc:
+        print(f"canopy export mcap: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {out}")
+    for topic, count in counts.items():
+        print(f"  {topic:<20} {count:>7} messages")
+    print(f"Foxglove layout (vehicle cf1): {layout_path()}")
+    return 0
+
+
 def _add_passthrough(sub: argparse._SubParsersAction[argparse.ArgumentParser], name: str,
                      text: str) -> None:
     # Listed for `canopy --help`; main() hands these command lines to training/ directly.
@@ -399,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan(sub)
     _add_forest(sub)
     _add_plot(sub)
+    _add_export(sub)
     _add_passthrough(sub, "train", "train the paper's policy with PPO (--task hover|track, "
                                    "--seed, --minutes|--steps, --out)")
     _add_passthrough(sub, "eval", "fly a policy in the PyBullet vehicle and write eval.json "
@@ -427,5 +469,5 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {"fly": _cmd_fly,
                 "scenarios": _cmd_scenarios, "plot": _cmd_plot, "up": _cmd_up,
                 "mission": _cmd_mission, "plan": _cmd_plan,
-                "forest": _cmd_forest, "bench": _cmd_bench}
+                "forest": _cmd_forest, "bench": _cmd_bench, "export": _cmd_export}
     return handlers[args.command](args)

@@ -12,8 +12,8 @@ is whole.
 Why Parquet chunks rather than MCAP: the metrics and figures are column-wise numpy work
 (pyarrow reads a column straight into an array), a chunk file per second makes crash
 safety a rename instead of a recovery step, and pandas/polars/DuckDB read the folder as
-one dataset. (MCAP would open in Foxglove; :func:`read_flight_log` is the one reader the
-project needs.)
+one dataset. (:func:`read_flight_log` is the one reader the project needs; ``canopy export
+mcap`` (:mod:`canopy.export_mcap`) turns a log into one MCAP file for Foxglove.)
 
 Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
 
