@@ -350,7 +350,9 @@ class HoverVecEnv:
         radius = c.start_radius_m * s * np.sqrt(rng.uniform(0.0, 1.0, m))
         bearing = rng.uniform(-math.pi, math.pi, m)
         dz = rng.uniform(-0.5, 0.5, m) * c.start_height_m * s
-        target = self.target_pos_world_m[idx]
+        # Around the configured target (``track``: the moving references start near it too;
+        # the targets of the previous episodes are no reference for the new ones).
+        target = np.broadcast_to(np.asarray(c.target_pos_world_m, dtype=np.float64), (m, 3))
         pos = target + np.stack([radius * np.cos(bearing), radius * np.sin(bearing), dz], axis=1)
         roll = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)
         pitch = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)
@@ -388,6 +390,9 @@ class HoverVecEnv:
         self.reference_t_s[idx] = 0.0
         still = Trajectories.still(np.asarray(c.target_pos_world_m), self.target_yaw_rad[idx])
         self.trajectories.assign(idx, still)
+        # p*, v*, a*, ψ*, ψ̇* of the new episodes at t = 0 (else the still ones would start
+        # with the previous episode's moving reference in their first observation)
+        self._update_reference(idx)
         chosen = rng.uniform(0.0, 1.0, idx.size) < c.track_fraction
         moving = idx[chosen]
         m = moving.size

@@ -128,3 +128,18 @@ def test_that_a_motor_free_fall_follows_half_g_t_squared() -> None:
     expected_drop = 0.5 * CRAZYFLIE_21.gravity_m_s2 * t * t * (1 + 1 / n)
     assert math.isclose(10.0 - sut.pos_world_m[0, 2], expected_drop, rel_tol=1e-9)
     assert abs(sut.pos_world_m[0, POS_ERR][0]) < 1e-12
+
+
+def test_that_a_seeded_track_reset_does_not_depend_on_the_episodes_before_it() -> None:
+    sut = HoverVecEnv(EnvConfig(num_envs=64, task="track", stagger=False), seed=0)
+
+    first, _ = sut.reset(seed=5)
+    start = sut.sim.pos_world_m.copy()
+    sut.reset(seed=6)  # other episodes in between: other moving references, other holds
+    again, _ = sut.reset(seed=5)
+
+    assert np.array_equal(first, again)
+    assert np.array_equal(start, sut.sim.pos_world_m)
+    # the still references of the new episodes hold the target from their first observation
+    still = np.all(sut.target_vel_world_m_s == 0.0, axis=1)
+    assert still.any() and np.all(sut.target_pos_world_m[still] == EnvConfig().target_pos_world_m)
