@@ -13,6 +13,8 @@ Modules:
     bars: the precision bars, defined once.
     run_log: the trainer's CSV logs and reward plot.
     bench: throughput of the batched env beside PyBullet.
+    gym: the gymnasium views: the batched env as a ``VectorEnv``, the single envs registered
+        as ``canopy/CrazyflieHover-v0`` and ``canopy/CrazyflieTrack-v0`` on import.
     sb3_adapter, compare_sb3: Stable-Baselines3 PPO on the same env, against ``ppo``
         (optional extra ``sb3``).
 """

@@ -1,7 +1,10 @@
-"""Stable-Baselines3 ``VecEnv`` view of :class:`training.env.HoverVecEnv` (benchmark only).
+"""Stable-Baselines3 ``VecEnv`` view of :class:`training.env.HoverVecEnv` (the benchmark's).
 
-Needs the optional extra ``sb3`` (``pip install .[sb3]``); nothing else in the project
-imports this module. The batched env already follows SB3's shapes; the adapter only renames:
+SB3 trains on its own ``VecEnv`` type, not on a gymnasium ``VectorEnv``, so this is SB3's view
+of the same batched env whose gymnasium views live in :mod:`training.gym` (the spaces come from
+there; SB3 can also train on the registered single env, ``canopy/CrazyflieHover-v0``).
+Needs the optional extra ``sb3`` (``pip install .[sb3]``); :mod:`training.compare_sb3` uses
+it. The batched env already follows SB3's shapes; the adapter only renames:
 ``done = terminated | truncated``, and per finished environment ``info["terminal_observation"]``
 (from ``final_obs``), ``info["TimeLimit.truncated"]`` and the Monitor-style ``info["episode"]``.
 Rewards are multiplied by ``reward_scale`` (canopy's trainer learns on the paper's reward × 0.1).
@@ -15,11 +18,10 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from onboard.observation import ACT_DIM, OBS_DIM
 from training.env import HoverVecEnv
+from training.gym import action_space, observation_space
 
 
 class HoverSb3VecEnv(VecEnv):
@@ -35,8 +37,8 @@ class HoverSb3VecEnv(VecEnv):
         self.render_mode = None
         super().__init__(
             num_envs=env.num_envs,
-            observation_space=spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
-            action_space=spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32),
+            observation_space=observation_space(),
+            action_space=action_space(),
         )
         self.reward_scale = reward_scale
         self._actions: npt.NDArray[np.float32] | None = None
