@@ -347,12 +347,12 @@ class HoverVecEnv:
         # a share of the episodes starts at the target: pure yaw steps and hover disturbances
         at_target = rng.uniform(0.0, 1.0, m) < c.at_target_fraction
         s = np.where(at_target, 0.0, self.start_scale)
-        if self.tracks:  # the previous episode's moving reference must not place this start
-            self.target_pos_world_m[idx] = np.asarray(c.target_pos_world_m, float)
         radius = c.start_radius_m * s * np.sqrt(rng.uniform(0.0, 1.0, m))
         bearing = rng.uniform(-math.pi, math.pi, m)
         dz = rng.uniform(-0.5, 0.5, m) * c.start_height_m * s
-        target = self.target_pos_world_m[idx]
+        # Around the configured target (``track``: the moving references start near it too;
+        # the targets of the previous episodes are no reference for the new ones).
+        target = np.broadcast_to(np.asarray(c.target_pos_world_m, dtype=np.float64), (m, 3))
         pos = target + np.stack([radius * np.cos(bearing), radius * np.sin(bearing), dz], axis=1)
         roll = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)
         pitch = rng.uniform(-c.start_tilt_max_rad, c.start_tilt_max_rad, m)

@@ -181,6 +181,9 @@ class PpoArgs:
     task: str = "hover"
     """Training task: hover (the paper's still target) or track (moving references; the
     actor gets the track observation)."""
+    track_fraction: float = 0.6
+    """Track task: share of the training episodes with a moving reference (the others are the
+    hover task's)."""
     init_policy: str = "auto"
     """Actor to start from: a weights file, none (from scratch) or auto (track: the shipped
     paper_hover, whose observation equals track's for a still reference; hover: none)."""
@@ -718,7 +721,8 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
 
     # ---- env, agent, storage
     env = HoverVecEnv(EnvConfig(num_envs=a.num_envs, randomize=a.randomize,
-                                at_target_fraction=a.at_target_fraction, task=a.task),
+                                at_target_fraction=a.at_target_fraction, task=a.task,
+                                track_fraction=a.track_fraction),
                       seed=a.seed)
     init_path = initial_policy(a)
     env.start_scale = a.curriculum_start_scale if init_path is None else 1.0

@@ -152,3 +152,18 @@ def test_that_a_still_episode_after_a_moving_one_starts_about_the_still_target()
     offsets = sut.sim.pos_world_m - centre
     assert np.all(np.hypot(offsets[:, 0], offsets[:, 1]) <= 0.5 + 1e-9)
     assert np.all(np.abs(offsets[:, 2]) <= 0.2 + 1e-9)
+
+
+def test_that_a_seeded_track_reset_does_not_depend_on_the_episodes_before_it() -> None:
+    sut = HoverVecEnv(EnvConfig(num_envs=64, task="track", stagger=False), seed=0)
+
+    first, _ = sut.reset(seed=5)
+    start = sut.sim.pos_world_m.copy()
+    sut.reset(seed=6)  # other episodes in between: other moving references, other holds
+    again, _ = sut.reset(seed=5)
+
+    assert np.array_equal(first, again)
+    assert np.array_equal(start, sut.sim.pos_world_m)
+    # the still references of the new episodes hold the target from their first observation
+    still = np.all(sut.target_vel_world_m_s == 0.0, axis=1)
+    assert still.any() and np.all(sut.target_pos_world_m[still] == EnvConfig().target_pos_world_m)
