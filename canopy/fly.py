@@ -45,7 +45,8 @@ REPORT_SCHEMA_VERSION = 2
 REPORT_KEYS = (
     "schema_version", "scenario", "controller", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
-    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "policy", "git_rev")
+    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "end_pos_world_m",
+    "end_on_ground", "policy", "git_rev")
 
 
 def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
@@ -98,6 +99,10 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
         flying = [ti for ti, zi in zip(t, z, strict=True) if zi > 0.05]
         report["duration_sim_s"] = round(flying[-1] - flying[0], 2) if flying else 0.0
         report["realtime_factor"] = round(t[-1] / wall_s, 2) if wall_s > 0 else None
+        last = states.num_rows - 1
+        end = [float(states[f"{axis}_m"][last].as_py()) for axis in ("x", "y", "z")]
+        report["end_pos_world_m"] = end
+        report["end_on_ground"] = end[2] < LANDED_ALT_M
         report.update(flight_metrics(log, plan, mission.forest,
                                      body_radius_m=CRAZYFLIE_21.collision_radius_m,
                                      orbit_centres=_orbit_centres(mission),
@@ -186,6 +191,33 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     return 0 if report["completed"] else 1
 
 
+ABORT_LAND_TIMEOUT_S = 60.0
+"""How long ``canopy fly`` waits, in wall time, for an aborted mission to end with the vehicle
+on the ground before it tears the stack down anyway, s."""
+LANDED_ALT_M = 0.05
+"""Altitude below which the vehicle counts as on the ground at the end of a flight, m."""
+
+
+def _until_landed(endpoint: str, keys: Keys, supervisor: Supervisor,
+                  status: dict[str, Any]) -> dict[str, Any]:
+    """After an abort (hold, then land): wait until the mission has ended and the vehicle is
+    down (bounded by :data:`ABORT_LAND_TIMEOUT_S`), so the stack is never torn down with the
+    vehicle in the air when it can still land; the last mission status."""
+    deadline = time.monotonic() + ABORT_LAND_TIMEOUT_S
+    while time.monotonic() < deadline:
+        try:
+            status = request(endpoint, keys, "status")["status"]
+        except MissionClientError:  # the ground station is gone: nothing more to wait for
+            break
+        state = supervisor.latest_state()
+        down = state is not None and state.pos_world_m[2] < LANDED_ALT_M
+        if status["phase"] in ("completed", "aborted", "failed") and down:
+            return status
+        time.sleep(0.1)
+    logger.warning("the vehicle did not land within %.0f s of the abort", ABORT_LAND_TIMEOUT_S)
+    return status
+
+
 def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
            timeout_s: float | None, show: bool) -> tuple[dict[str, Any], str | None]:
     printed_plan = False
@@ -204,11 +236,13 @@ def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
             return status, status.get("failure") if status["phase"] != "completed" else None
         if supervisor.stop_requested:
             request(endpoint, keys, "abort")
+            status = _until_landed(endpoint, keys, supervisor, status)
             return status, "interrupted by the operator"
         if state is not None and state.collision_count:
             request(endpoint, keys, "abort")
             return status, f"collision at t_sim {state.t_sim_s:.2f} s"
         if timeout_s is not None and wall > timeout_s:
             request(endpoint, keys, "abort")
+            status = _until_landed(endpoint, keys, supervisor, status)
             return status, f"timeout after {timeout_s:.0f} s of wall time"
         time.sleep(0.25)

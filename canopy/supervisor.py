@@ -199,9 +199,12 @@ class Supervisor:
             if child.log_file is None:
                 child.log_file = open(self.config.log_dir / f"{child.name}.log", "ab")  # noqa: SIM115
             stdout = child.log_file
+        # Each child in its own process group: a terminal's Ctrl-C reaches the supervisor
+        # alone, which can then land the vehicle before it stops the children (they still
+        # die with the supervisor: PDEATHSIG).
         child.process = subprocess.Popen(argv, env=env, stdout=stdout,
                                          stderr=subprocess.STDOUT if stdout else None,
-                                         stdin=subprocess.DEVNULL)
+                                         stdin=subprocess.DEVNULL, process_group=0)
         child.started_at = time.monotonic()
         child.next_start_at = None
         logger.info("started %s (pid %d)", child.name, child.process.pid)

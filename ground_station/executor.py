@@ -61,6 +61,8 @@ START_TOLERANCE_M = 0.5
 ACTIVE_PHASES = ("waiting", "arming", "taking_off", "starting_offboard", "following",
                  "landing", "aborting")
 FINAL_PHASES = ("completed", "aborted", "failed")
+ABORT_HOLD_SIM_S = 1.0
+"""An abort holds the vehicle where it is for this long (sim time, s) before it lands."""
 
 
 @dataclass(slots=True)
@@ -105,6 +107,7 @@ class MissionExecutor:
         self.progress = Progress(segments_total=len(self.segments),
                                  targets_total=plan.targets_total)
         self._last_command_wall: float | None = None
+        self._abort_hold_from_sim_s: float | None = None  # sim time the abort's hold began
         self._last_heartbeat_wall: float | None = None
         self._last_heartbeat_sim = 0.0
         self._last_setpoint_wall: float | None = None
@@ -134,6 +137,7 @@ class MissionExecutor:
         self._event(f"abort: {reason}")
         self.progress.phase = "aborting"
         self._last_command_wall = None
+        self._abort_hold_from_sim_s = None
 
     # ------------------------------------------------------------------ helpers
     def _event(self, text: str) -> None:
@@ -370,6 +374,12 @@ class MissionExecutor:
         if not tel.armed:
             self.progress.phase = "aborted"
             return []
-        self.progress.phase = "landing"
-        self._last_command_wall = wall_s
-        return [self.client.set_mode_hold(), self.client.land()]
+        if self._abort_hold_from_sim_s is None:  # first: hold where it is
+            self._abort_hold_from_sim_s = tel.t_sim_s
+            self._last_command_wall = wall_s
+            return [self.client.set_mode_hold()]
+        if tel.t_sim_s - self._abort_hold_from_sim_s >= ABORT_HOLD_SIM_S:  # then land
+            self.progress.phase = "landing"
+            self._last_command_wall = wall_s
+            return [self.client.land()]
+        return []

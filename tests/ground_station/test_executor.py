@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ground_station.executor import MissionExecutor
+from ground_station.executor import ABORT_HOLD_SIM_S, MissionExecutor
 from ground_station.plan import Hold, Leg, MissionPlan
 from protocol.px4 import TYPE_MASK_FULL, TYPE_MASK_POSITION_YAW
 
@@ -41,6 +41,7 @@ class FakeVehicle:
         self.setpoints = 0
         self.setpoint_msgs: list[mavlink2.MAVLink_message] = []
         self.commands: list[int] = []
+        self.command_t: list[float] = []  # vehicle time of each command, s
         self.status = mavlink2.MAV_STATE_ACTIVE
         self.trust_radius_m: float | None = None  # OFB_TRUST_RAD answer (None: silent)
         self.texts: list[str] = []
@@ -52,6 +53,7 @@ class FakeVehicle:
                 kind = msg.get_type()
                 if kind == "COMMAND_LONG":
                     self.commands.append(msg.command)
+                    self.command_t.append(self.t)
                     if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
                         self.armed = msg.param1 == 1
                     elif msg.command == mavlink2.MAV_CMD_NAV_TAKEOFF:
@@ -137,6 +139,7 @@ def test_that_abort_holds_then_lands() -> None:
     assert sut.progress.phase == "aborted"
     assert vehicle.commands[-2:] == [mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_CMD_NAV_LAND]
     assert (vehicle.main, vehicle.sub) == (4, 3)  # the hold came first
+    assert vehicle.command_t[-1] - vehicle.command_t[-2] >= ABORT_HOLD_SIM_S  # and held
     assert not vehicle.armed
 
 

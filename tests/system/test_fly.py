@@ -145,3 +145,36 @@ def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
         # not behaviour (a CI run saw pointing 0.304 vs 0.347 deg).
         floor = 0.1 if key.endswith("_deg") else 0.2 if key.endswith("_s") else 2e-3
         assert abs(a - b) <= 0.10 * max(abs(a), abs(b)) + floor, key
+
+
+def test_that_sigterm_to_canopy_fly_lands_the_vehicle_before_the_stack_stops(
+        tmp_path: Path, zenoh_endpoint: str) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "canopy", "fly", "circle", "--controller", "pid", "--speed", "4",
+         "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "200"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        watcher = open_session(ZenohConfig.for_client(zenoh_endpoint))
+        try:
+            sub = watcher.declare_subscriber(Keys().vehicle_state)
+            while True:  # airborne, on the circle
+                assert time.monotonic() < deadline, "never airborne"
+                sample = sub.recv()
+                state = decode_vehicle_state(sample.payload.to_bytes())
+                if state.pos_world_m[2] > 0.9 and state.t_sim_s > 20.0:
+                    break
+            sub.undeclare()
+        finally:
+            watcher.close()
+        os.kill(proc.pid, signal.SIGTERM)  # the supervisor alone, as a terminal's Ctrl-C is now
+        assert proc.wait(timeout=120) == 1
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    report = json.loads((out / "report.json").read_text())
+    assert report["failure"] == "interrupted by the operator"
+    assert report["collisions"] == 0
+    assert report["end_on_ground"] is True, report["end_pos_world_m"]
+    assert report["end_pos_world_m"][2] < 0.05
