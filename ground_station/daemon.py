@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import os
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -28,6 +29,7 @@ from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_request, encode_reply
+from protocol.process import die_with_parent
 
 logger = logging.getLogger(__name__)
 
@@ -140,7 +142,9 @@ class MissionDaemon:
         self.phase = "planning"
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1,
-                                             mp_context=multiprocessing.get_context("spawn"))
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
         logger.info("mission %r accepted; planning %d task(s)", mission.name, len(mission.tasks))
         return True, None

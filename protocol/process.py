@@ -78,17 +78,28 @@ def die_with_supervisor() -> None:
     The child sets this itself (rather than through ``preexec_fn``, which is unsafe in a
     parent that runs threads, as Zenoh's runtime does). If the supervisor is already gone, exit.
     """
+    import os
+
+    expected = os.environ.get(SUPERVISOR_PID_ENV)
+    if expected:
+        die_with_parent(int(expected))
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Get SIGTERM when the parent process dies (Linux ``PR_SET_PDEATHSIG``); exit at once if
+    ``parent_pid`` is no longer the parent. Used by the supervisor's children and by helper
+    processes such as the ground station's planning worker (a ``ProcessPoolExecutor``
+    initializer), so that a ``kill -9`` orphans nothing."""
     import ctypes
     import os
     import sys
 
-    expected = os.environ.get(SUPERVISOR_PID_ENV)
-    if not expected or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):  # pragma: no cover - no prctl on this platform
         return
-    if str(os.getppid()) != expected:
-        raise SystemExit("supervisor already gone; exiting")
+    if os.getppid() != parent_pid:
+        raise SystemExit("parent process already gone; exiting")

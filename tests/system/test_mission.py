@@ -7,6 +7,7 @@ the flight recorder; the mission goes in through the ground station's queryable 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -114,3 +115,39 @@ def test_that_an_aborted_mission_holds_then_lands(tmp_path: Path, zenoh_endpoint
     assert status["phase"] == "aborted", status
     assert status["targets_inspected"] < 4
     assert state is not None and state.pos_world_m[2] < 0.05 and state.collision_count == 0
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out |= {int(c) for c in (task / "children").read_text().split()}
+    return out
+
+
+def test_that_a_killed_ground_station_leaves_no_planning_worker_behind(
+        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
+    """kill -9 of the ground station after it planned: its planning pool's processes die with it
+    (PR_SET_PDEATHSIG) instead of outliving the stack."""
+    import os
+    import signal
+
+    mission = _write_mission(tmp_path)
+    keys = Keys(namespace=namespace)
+    config = dataclasses.replace(_stack(tmp_path, zenoh_endpoint, namespace), restart=False)
+    with Supervisor(config) as supervisor:
+        assert supervisor.wait_until_alive(30.0)
+        assert request(zenoh_endpoint, keys, "submit", path=str(mission))["ok"]
+        deadline = time.monotonic() + 60
+        while request(zenoh_endpoint, keys, "status")["status"]["phase"] == "planning":
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        gs = supervisor.children["ground_station"].process
+        assert gs is not None
+        helpers = _children(gs.pid)
+        assert helpers, "the planning worker should still be there"
+        os.kill(gs.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 5
+        while any(Path(f"/proc/{p}").exists() and "zombie" not in
+                  Path(f"/proc/{p}/status").read_text().lower() for p in helpers):
+            assert time.monotonic() < deadline, f"orphaned: {helpers}"
+            time.sleep(0.1)
