@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import multiprocessing
 import os
 import threading
@@ -22,9 +23,10 @@ from typing import Any
 
 import zenoh
 
-from ground_station.executor import FINAL_PHASES, MissionExecutor
+from ground_station.executor import FINAL_PHASES, GCS_HEARTBEAT_PERIOD_S, MissionExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
 from ground_station.plan import MissionPlan, plan_mission, plan_to_json
+from ground_station.vehicle_client import VehicleClient
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
@@ -70,6 +72,8 @@ class MissionDaemon:
         self._reference = session.declare_publisher(keys.gs_reference)
         self._stop = threading.Event()
         self._pool: ProcessPoolExecutor | None = None
+        self._idle_client = VehicleClient()  # builds the idle GCS heartbeat
+        self._idle_heartbeat_wall = -math.inf
         self._planning: Future[tuple[str, Any]] | None = None
         self.mission: Mission | None = None
         self.plan: MissionPlan | None = None
@@ -198,6 +202,12 @@ class MissionDaemon:
                     self._up.put(frame)
                 for reference in executor.take_references():
                     self._reference.put(encode(reference))
+            if (executor is None or executor.progress.phase in FINAL_PHASES) and (
+                    now - self._idle_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S):
+                # A GCS says it is there even without a mission (a restarted ground station
+                # too): the vehicle's GCS-loss failsafe judges the link, not the mission.
+                self._idle_heartbeat_wall = now
+                self._up.put(self._idle_client.heartbeat())
             if not busy:
                 time.sleep(LOOP_PERIOD_S)
 

@@ -151,3 +151,42 @@ def test_that_a_killed_ground_station_leaves_no_planning_worker_behind(
                   Path(f"/proc/{p}/status").read_text().lower() for p in helpers):
             assert time.monotonic() < deadline, f"orphaned: {helpers}"
             time.sleep(0.1)
+
+
+def test_that_an_idle_ground_station_sends_gcs_heartbeats(zenoh_endpoint: str,
+                                                           namespace: str) -> None:
+    """Without a mission (e.g. restarted after a kill) the ground station still says it is
+    there, at 1 Hz, so the vehicle's GCS-loss failsafe judges the link, not the mission."""
+    import subprocess
+    import sys
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from protocol.session import ZenohConfig, open_session
+
+    keys = Keys(namespace=namespace)
+    hub = open_session(ZenohConfig(mode="router", listen=(zenoh_endpoint,), connect=()))
+    try:
+        sub = hub.declare_subscriber(keys.mavlink_up)
+        gs = subprocess.Popen([sys.executable, "-m", "ground_station", "--zenoh-endpoint",
+                               zenoh_endpoint, "--namespace", namespace, "--no-gateway",
+                               "--listen", "none", "--log-level", "warning"],
+                              stdin=subprocess.DEVNULL)
+        try:
+            parser = mavlink2.MAVLink(None)
+            parser.robust_parsing = True
+            beats: list[float] = []
+            deadline = time.monotonic() + 30
+            while len(beats) < 3:
+                assert time.monotonic() < deadline, "no GCS heartbeat from an idle ground station"
+                sample = sub.recv()
+                for msg in parser.parse_buffer(sample.payload.to_bytes()) or []:
+                    if msg.get_type() == "HEARTBEAT" and msg.type == mavlink2.MAV_TYPE_GCS:
+                        beats.append(time.monotonic())
+            assert gs.poll() is None
+        finally:
+            gs.terminate()
+            gs.wait(timeout=20)
+    finally:
+        hub.close()
+    assert 0.3 < (beats[-1] - beats[0]) / 2 < 3.0  # about 1 Hz (loose: a loaded machine)
