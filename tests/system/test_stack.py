@@ -180,3 +180,25 @@ def test_that_two_sim_processes_with_the_same_seed_and_commands_stream_identical
             session.close()
     assert max(s.pos_world_m[2] for s in streams[0]) > 0.2  # it flew
     assert streams[0] == streams[1]
+
+
+def test_that_kill_9_of_the_supervisor_leaves_no_child_and_frees_the_port(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "canopy", "up", "--zenoh-endpoint", zenoh_endpoint,
+           "--namespace", namespace, "--speed", "5", "--log-dir", str(tmp_path),
+           "--status-period", "0", "--log-level", "warning"]
+    supervisor = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: len(_children(supervisor.pid)) == 3, 20, "three children")
+        kids = _children(supervisor.pid)
+        os.kill(supervisor.pid, signal.SIGKILL)
+        supervisor.wait(timeout=5)
+        _wait_for(lambda: not any(_alive(p) for p in kids), 2.0, "every child to exit")
+    finally:
+        if supervisor.poll() is None:
+            supervisor.kill()
+            supervisor.wait()
+    # the endpoint is free again: a new router can listen on it
+    hub = open_session(ZenohConfig(mode="router", listen=(zenoh_endpoint,), connect=()))
+    hub.close()
