@@ -36,6 +36,9 @@ from protocol.process import die_with_parent
 logger = logging.getLogger(__name__)
 
 LOOP_PERIOD_S = 0.002
+FIRST_LOOK_AIRBORNE_M = 0.2
+"""A vehicle found armed above this height when the ground station starts is in a flight that
+began before it, m."""
 
 
 def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
@@ -72,8 +75,9 @@ class MissionDaemon:
         self._reference = session.declare_publisher(keys.gs_reference)
         self._stop = threading.Event()
         self._pool: ProcessPoolExecutor | None = None
-        self._idle_client = VehicleClient()  # builds the idle GCS heartbeat
+        self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
         self._idle_heartbeat_wall = -math.inf
+        self._first_look_done = False  # was the vehicle already flying when this process began?
         self._planning: Future[tuple[str, Any]] | None = None
         self.mission: Mission | None = None
         self.plan: MissionPlan | None = None
@@ -191,6 +195,8 @@ class MissionDaemon:
             executor = self.executor
             while (sample := self._down.try_recv()) is not None:
                 busy = True
+                if executor is None and not self._first_look_done:
+                    self._first_look(sample.payload.to_bytes(), now)
                 if executor is not None:
                     executor.on_frame(sample.payload.to_bytes(), now)
                     for frame in executor.tick(now):
@@ -210,6 +216,26 @@ class MissionDaemon:
                 self._up.put(self._idle_client.heartbeat())
             if not busy:
                 time.sleep(LOOP_PERIOD_S)
+
+    def _first_look(self, frame: bytes, wall_s: float) -> None:
+        """The vehicle's first telemetry after this process started: if it is already armed
+        in the air, a ground station (this one, before a restart) was flying a mission that is
+        now lost — say so in the status (``aborted``, with the reason) and land the vehicle.
+        A vehicle that arms later, while this process is idle, is someone else's (MAVSDK,
+        QGroundControl) and is left alone."""
+        client = self._idle_client
+        client.feed(frame, wall_s)
+        tel = client.telemetry
+        if tel.last_heartbeat_wall_s is None or tel.pos_world_m is None:
+            return  # not yet a heartbeat with arming state and a position
+        self._first_look_done = True
+        if tel.armed and tel.pos_world_m[2] > FIRST_LOOK_AIRBORNE_M:
+            self.phase = "aborted"
+            self.failure = ("the ground station restarted during a flight: its mission was "
+                            "lost; the vehicle was told to land")
+            logger.warning("vehicle armed in the air at start-up (z %.2f m): %s",
+                           tel.pos_world_m[2], self.failure)
+            self._up.put(client.land())
 
     def close(self) -> None:
         """Undeclare everything and stop the planning worker."""

@@ -217,6 +217,14 @@ class MissionExecutor:
         if tel.crashed and prog.phase not in ("waiting", "arming"):
             self._fail("the vehicle reported a crash")
             return out
+        if tel.sim_restarts and prog.phase != "waiting":
+            # A new timeline: the vehicle is back on the ground at its spawn point, disarmed by
+            # its autopilot; nothing of the plan's sim-time schedule holds any more.
+            prog.phase = "aborted"
+            prog.failure = ("the simulator restarted: the vehicle is back at its spawn point, "
+                            "disarmed; mission aborted")
+            self._event("aborted: the simulator restarted")
+            return out
         if prog.paused:
             streaming = prog.phase in ("starting_offboard", "following")
             due = wall_s - (self._last_setpoint_wall or 0.0) >= SETPOINT_PERIOD_WALL_S

@@ -43,6 +43,7 @@ from protocol.px4 import (
     Px4Mode,
     decode_px4_custom_mode,
     is_armed,
+    is_booting_status,
     is_crash_status,
     param_id_str,
 )
@@ -68,6 +69,8 @@ class Telemetry:
         landed_state: EXTENDED_SYS_STATE landed_state (MAV_LANDED_STATE).
         last_heartbeat_wall_s: Wall time of the last vehicle heartbeat, s.
         last_rx_wall_s: Wall time of the last frame from the vehicle, s.
+        sim_restarts: Times the vehicle's clock went back by more than
+            :data:`SIM_RESTART_BACKSTEP_S` (its simulator restarted: a new timeline).
         status_texts: STATUSTEXT strings received (newest last), for people.
         params: PARAM_VALUEs received, id → value.
     """
@@ -83,6 +86,7 @@ class Telemetry:
     landed_state: int = mavlink2.MAV_LANDED_STATE_UNDEFINED
     last_heartbeat_wall_s: float | None = None
     last_rx_wall_s: float | None = None
+    sim_restarts: int = 0
     status_texts: list[str] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
 
@@ -90,6 +94,10 @@ class Telemetry:
     def in_offboard(self) -> bool:
         """True while the vehicle reports OFFBOARD."""
         return self.px4_main_mode == Px4Main.OFFBOARD
+
+
+SIM_RESTART_BACKSTEP_S = 1.0
+"""A vehicle clock that goes back by more than this, s, means the simulator restarted."""
 
 
 class VehicleClient:
@@ -131,17 +139,19 @@ class VehicleClient:
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.get_srcComponent() == self.target_component:
             tel.last_heartbeat_wall_s = wall_s
+            if is_booting_status(msg.system_status):
+                return  # alive, but its arming and mode say nothing yet (a restarted autopilot)
             tel.armed = is_armed(msg.base_mode)
             tel.px4_main_mode, tel.px4_sub_mode = decode_px4_custom_mode(msg.custom_mode)
             tel.crashed = is_crash_status(msg.system_status)
         elif kind == "LOCAL_POSITION_NED":
-            tel.t_sim_s = msg.time_boot_ms / 1000.0
+            self._vehicle_time(msg.time_boot_ms / 1000.0, latest=True)
             pos = ned_to_enu((msg.x, msg.y, msg.z))
             vel = ned_to_enu((msg.vx, msg.vy, msg.vz))
             tel.pos_world_m = (float(pos[0]), float(pos[1]), float(pos[2]))
             tel.vel_world_m_s = (float(vel[0]), float(vel[1]), float(vel[2]))
         elif kind == "ATTITUDE":
-            tel.t_sim_s = max(tel.t_sim_s, msg.time_boot_ms / 1000.0)
+            self._vehicle_time(msg.time_boot_ms / 1000.0, latest=False)
             tel.yaw_enu_rad = float(yaw_ned_to_enu_rad(msg.yaw))
         elif kind == "EXTENDED_SYS_STATE":
             tel.landed_state = msg.landed_state
@@ -153,6 +163,19 @@ class VehicleClient:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\0"))
             logger.info("vehicle: %s", text.rstrip("\0"))
+
+    def _vehicle_time(self, t_s: float, *, latest: bool) -> None:
+        """Take a message's vehicle time: a step back of more than
+        :data:`SIM_RESTART_BACKSTEP_S` is a restarted simulator (counted; the new timeline
+        starts); smaller reorderings keep the newest time unless ``latest``."""
+        tel = self.telemetry
+        if t_s < tel.t_sim_s - SIM_RESTART_BACKSTEP_S:
+            tel.sim_restarts += 1
+            logger.warning("vehicle time went back from %.2f to %.2f s: simulator restarted",
+                           tel.t_sim_s, t_s)
+            tel.t_sim_s = t_s
+        else:
+            tel.t_sim_s = t_s if latest else max(tel.t_sim_s, t_s)
 
     # ------------------------------------------------------------------ commands
     def _pack(self, message: mavlink2.MAVLink_message) -> bytes:

@@ -63,6 +63,7 @@ from onboard.failsafe import (
     FailsafeTriggered,
     Geofence,
     ModeChanged,
+    RestartDetected,
     SetpointClamped,
     SetpointRejected,
     Severity,
@@ -324,6 +325,8 @@ class Autopilot:
         self._gcs_failsafe_since_s: float | None = None
         self._use_fallback = False
         self._crashed = False
+        self._last_step_id: int | None = None  # of the last state: a step back = sim restart
+        self.sim_restarts = 0
 
     # ------------------------------------------------------------------ read-outs
     @property
@@ -606,6 +609,10 @@ class Autopilot:
         Returns:
             The tick's motor command, reference, mode and events.
         """
+        if self._last_step_id is not None and state.step_id < self._last_step_id:
+            self._on_sim_restart(state, t_sim_s)
+        first = self._last_step_id is None
+        self._last_step_id = state.step_id
         dt = CONTROL_DT_S if self._last_t_s is None else max(0.0, t_sim_s - self._last_t_s)
         dt = min(dt, 0.1)
         self._last_t_s = t_sim_s
@@ -620,6 +627,11 @@ class Autopilot:
             self._crashed = True
             self._disarm(t_sim_s, "crash")
             return self._tick(_ZERO_RPM, None, "")
+
+        if first and self._gcs_seen:  # a GCS heartbeat before the first state: it came now
+            self._gcs_last_s = t_sim_s
+        if first and not self.armed and self._airborne(state):
+            self._resume_airborne(state, t_sim_s)
 
         self._check_failsafes(t_sim_s)
 
@@ -798,6 +810,51 @@ class Autopilot:
             self._ramp_z_m += direction * step
             self._ramp_v_m_s = direction * v
         return self._ramp_z_m, self._ramp_v_m_s
+
+    # ------------------------------------------------------------------ restarts
+    def _airborne(self, state: VehicleState) -> bool:
+        """Flying: not touching anything, above the touchdown height over the ground (the
+        world's z = 0 plane; home is not known yet) and the rotors at least at half the hover
+        speed (a vehicle that was being flown, not one dropped or parked up high)."""
+        rpm = state.motor_rpm
+        return (not state.in_contact
+                and state.pos_world_m[2] - self._rest_z_m() > self.config.touchdown_height_m
+                and sum(rpm) / len(rpm) > 0.5 * self.params.hover_rpm)
+
+    def _resume_airborne(self, state: VehicleState, t: float) -> None:
+        """This autopilot (re)started with the vehicle in the air (a restarted onboard
+        process, the simulator frozen in lockstep meanwhile): arm and hold where it is
+        instead of cutting the motors. Home is the point below; the GCS may resume the
+        mission (offboard) or the failsafes take over as usual."""
+        x, y, _ = state.pos_world_m
+        self._home = (x, y, self._rest_z_m())
+        self._home_yaw_rad = yaw_of(state.quat_world_xyzw)
+        self.primary.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
+        self._emit(RestartDetected(t, "restarted in the air: holding", Severity.CRITICAL))
+        self._emit(ArmingChanged(t, "armed: restarted in the air", Severity.INFO))
+        self._hold_yaw_rad = self._home_yaw_rad
+        self._enter_hold(t, "restarted in the air")
+
+    def _on_sim_restart(self, state: VehicleState, t: float) -> None:
+        """The simulator restarted (its step counter went back): the vehicle is on the ground
+        at its spawn point and sim time began again. Forget everything that belongs to the old
+        timeline (setpoints, timers, home), disarm and report it; never fly on."""
+        was_armed = self.armed
+        previous = self._last_step_id
+        restarts = self.sim_restarts + 1
+        Autopilot.__init__(self, self.primary, self.fallback, self.config, self.params)
+        self.sim_restarts = restarts
+        self.primary.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
+        self._emit(RestartDetected(
+            t, f"sim restarted (step {previous} -> {state.step_id})", Severity.CRITICAL))
+        if was_armed:
+            self._emit(ArmingChanged(t, "disarmed: simulator restarted", Severity.INFO))
+        logger.warning("simulator restarted (step %s -> %d): disarmed, timeline reset",
+                       previous, state.step_id)
 
     # ------------------------------------------------------------------ helpers
     def _enter_hold(self, t: float, reason: str) -> None:

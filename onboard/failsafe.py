@@ -87,6 +87,12 @@ class CrashDetected(Event):
 
 
 @dataclass(frozen=True, slots=True)
+class RestartDetected(Event):
+    """A process of the vehicle restarted: this autopilot in the air (it holds), or the
+    simulator (its step counter went back; the vehicle is on the ground at its spawn point)."""
+
+
+@dataclass(frozen=True, slots=True)
 class CommandDenied(Event):
     """A command was refused (pre-arm failure, wrong state)."""
 

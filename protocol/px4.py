@@ -343,11 +343,21 @@ def heartbeat_base_mode(armed: bool) -> int:
     return HEARTBEAT_BASE_MODE | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
 
 
-def heartbeat_system_status(armed: bool, crashed: bool) -> int:
-    """HEARTBEAT ``system_status``: EMERGENCY after a crash, else ACTIVE armed, STANDBY not."""
+def heartbeat_system_status(armed: bool, crashed: bool, booting: bool = False) -> int:
+    """HEARTBEAT ``system_status``: BOOT until the autopilot has seen its first vehicle state
+    (``booting``: what it would say of arming and mode means nothing yet), EMERGENCY after a
+    crash, else ACTIVE armed, STANDBY not."""
+    if booting:
+        return mavlink.MAV_STATE_BOOT
     if crashed:
         return MAV_STATE_CRASHED
     return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+
+
+def is_booting_status(system_status: int) -> bool:
+    """True if a HEARTBEAT ``system_status`` says the autopilot is still booting
+    (``MAV_STATE_BOOT`` / ``UNINIT``): its arming and mode fields are not yet meaningful."""
+    return int(system_status) in (mavlink.MAV_STATE_BOOT, mavlink.MAV_STATE_UNINIT)
 
 
 def is_crash_status(system_status: int) -> bool:

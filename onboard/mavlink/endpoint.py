@@ -189,8 +189,14 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             self._last_mode_armed = (tick.mode, tick.armed)
         elif (tick.mode, tick.armed) != self._last_mode_armed:
             # A mode or arming change is announced at once with an extra HEARTBEAT (the 1 Hz
-            # wall-clock one would report it up to ~30 s of sim time late at --speed max).
+            # wall-clock one would report it up to ~30 s of sim time late at --speed max),
+            # after the position of the same tick: a GCS then knows when (in sim time) and
+            # where it happened before it hears of it (after a simulator restart, that the
+            # clock went back before that the vehicle disarmed).
             self._last_mode_armed = (tick.mode, tick.armed)
+            position = self._local_position_ned()
+            if position is not None:
+                self.emit(position, out)
             self.emit(self._heartbeat(), out)
         if t_wall_s >= self._next_any_due_s or state.t_sim_s >= self._next_any_due_sim_s:
             self._stream(t_wall_s, out)

@@ -58,10 +58,12 @@ def decode_do_set_mode(
     return None if wanted is None else MODE_OF_PX4[wanted]
 
 
-def heartbeat_fields(mode: Mode, armed: bool, crashed: bool) -> tuple[int, int, int]:
-    """(base_mode, custom_mode, system_status) of the HEARTBEAT, PX4 encoding."""
+def heartbeat_fields(mode: Mode, armed: bool, crashed: bool,
+                     booting: bool = False) -> tuple[int, int, int]:
+    """(base_mode, custom_mode, system_status) of the HEARTBEAT, PX4 encoding (``booting``:
+    no vehicle state seen yet, system_status BOOT)."""
     return (
         px4.heartbeat_base_mode(armed),
         px4_custom_mode(mode),
-        px4.heartbeat_system_status(armed, crashed),
+        px4.heartbeat_system_status(armed, crashed, booting),
     )

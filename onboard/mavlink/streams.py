@@ -147,7 +147,8 @@ class StreamsMixin:
     # ------------------------------------------------------------------ message builders
     def _heartbeat(self) -> MavMessage:
         ap = self.autopilot
-        base_mode, custom_mode, status = heartbeat_fields(ap.mode, ap.armed, ap.crashed)
+        base_mode, custom_mode, status = heartbeat_fields(ap.mode, ap.armed, ap.crashed,
+                                                          booting=self._state is None)
         return self._mav.heartbeat_encode(
             MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode, custom_mode, status
         )

@@ -222,3 +222,14 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
         assert (m.y, m.vy, m.afy, -m.yaw_rate) == pytest.approx(
             (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0], r.yaw_rate_enu_rad_s),
             abs=1e-6)
+
+
+def test_that_a_restarted_simulator_aborts_the_mission_with_that_reason() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = _run(sut, vehicle, 45)
+    assert sut.progress.phase == "following"
+    vehicle.t, vehicle.armed, vehicle.pos = 0.0, False, [0.0, 0.0, 0.0]  # a new sim, at spawn
+    _run(sut, vehicle, 5, wall0=wall)
+    assert sut.progress.phase == "aborted"
+    assert "simulator restarted" in (sut.progress.failure or "")
+    assert sut.client.telemetry.sim_restarts == 1

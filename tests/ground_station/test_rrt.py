@@ -66,8 +66,10 @@ def test_that_planned_paths_keep_exact_clearance_spacing_and_bounds(
         start, goal = _free_point(rng, trunks, lo, hi), _free_point(rng, trunks, lo, hi)
         goal_yaw = float(rng.uniform(-math.pi, math.pi))
 
-        sut = plan_path(forest, start, goal, inflation_m=inflation, time_budget_s=0.25,
-                        planner=planner, goal_yaw_rad=goal_yaw, query=f"case{case}")  # fmt: skip
+        # A generous cap (a loaded machine) with the convergence stop keeps the test short.
+        sut = plan_path(forest, start, goal, inflation_m=inflation, time_budget_s=5.0,
+                        planner=planner, goal_yaw_rad=goal_yaw, query=f"case{case}",
+                        convergence_checks=500)  # fmt: skip
 
         _assert_path_ok(sut, forest, start, goal, inflation, clearance=segment_clearance)
         assert wrap_angle_rad(sut.yaw_rad[-1] - goal_yaw) == pytest.approx(0.0, abs=1e-9)

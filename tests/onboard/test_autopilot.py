@@ -33,6 +33,7 @@ from onboard.failsafe import (
     FailsafeTriggered,
     Geofence,
     ModeChanged,
+    RestartDetected,
     SetpointClamped,
     SetpointRejected,
     clamp_to_trust_radius,
@@ -682,3 +683,37 @@ def test_that_the_trust_radius_clamps_the_position_part_and_keeps_the_feed_forwa
     assert "geofence" in sut.on_offboard_setpoint(outside, clock.t).reason
     bad = OffboardSetpoint((0.0, 0.0, 1.0), (math.nan, 0.0, 0.0))
     assert not sut.on_offboard_setpoint(bad, clock.t).accepted
+
+
+# ----------------------------------------------------------------------------- restarts
+
+
+def test_that_an_autopilot_started_in_the_air_holds_instead_of_cutting_the_motors() -> None:
+    sut = Autopilot(FakeController())
+    airborne = dataclasses.replace(make_state(30.0, pos=(2.0, 3.0, 1.2)),
+                                   motor_rpm=(CRAZYFLIE_21.hover_rpm,) * 4)
+    tick = sut.update(airborne, 30.0)
+    assert sut.armed and sut.mode == Mode.LOITER
+    assert not tick.motors_off
+    assert tick.reference is not None and tick.reference.pos_world_m == (2.0, 3.0, 1.2)
+    assert [e.text for e in tick.events if isinstance(e, RestartDetected)] == [
+        "restarted in the air: holding"]
+    assert sut.home_world_m is not None and sut.home_world_m[:2] == (2.0, 3.0)
+    # a parked vehicle up high with its rotors stopped is not "flying": nothing arms
+    parked = Autopilot(FakeController())
+    parked.update(make_state(30.0, pos=(2.0, 3.0, 1.2)), 30.0)
+    assert not parked.armed
+
+
+def test_that_a_simulator_restart_disarms_and_forgets_the_old_timeline() -> None:
+    sut, clock, _ = hovering_autopilot()
+    ticks = stream(sut, clock, (0.5, 0.0, 1.0), 0.0, 1.0)
+    assert sut.armed
+    assert ticks[-1].reference is not None
+    restarted = make_state(0.0)  # step 0, on the ground at the spawn point
+    tick = sut.update(restarted, 0.0)
+    assert not sut.armed and sut.mode == Mode.STANDBY and tick.motors_off
+    assert sut.sim_restarts == 1
+    texts = [e.text for e in tick.events if isinstance(e, RestartDetected)]
+    assert texts and texts[0].startswith("sim restarted (step ")
+    assert sut.update(make_state(0.01), 0.01).motors_off  # and stays down

@@ -7,8 +7,8 @@ the flight recorder; the mission goes in through the ground station's queryable 
 
 from __future__ import annotations
 
-import dataclasses
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -16,51 +16,17 @@ import pytest
 from canopy.mission_cli import request, wait_for_mission
 from canopy.recorder import read_flight_log
 from canopy.supervisor import StackConfig, Supervisor
-from ground_station.forest_gen import generate_forest
-from protocol.forest import dump_forest
 from protocol.keys import Keys
 
 pytestmark = pytest.mark.system
 
-TARGETS = [(8.0, 2.0, 1.0, 0.0), (8.0, 8.0, 1.2, 90.0), (2.0, 8.0, 0.8, 180.0)]
-
-
-def _write_mission(folder: Path) -> Path:
-    clear = [(1.0, 1.0)] + [(x, y) for x, y, _z, _yaw in TARGETS]
-    forest = generate_forest(3, 50, 10.0, (0.15, 0.25), 1.0, clear_xy_m=clear,
-                             clear_radius_m=0.9)
-    (folder / "forest.toml").write_text(dump_forest(forest))
-    targets = ",\n  ".join(f"{{ position_m = [{x}, {y}, {z}], yaw_deg = {yaw} }}"
-                           for x, y, z, yaw in TARGETS)
-    (folder / "mission.toml").write_text(f"""
-name = "four-targets"
-forest = "forest.toml"
-[start]
-position_m = [1.0, 1.0]
-[[task]]
-kind = "inspect"
-dwell_s = 1.0
-targets = [
-  {targets},
-  {{ trunk = 0, altitude_m = 1.0 }},
-]
-""")
-    return folder / "mission.toml"
-
-
-def _stack(tmp_path: Path, endpoint: str, namespace: str) -> StackConfig:
-    return StackConfig(endpoint=endpoint, namespace=namespace, speed=None,
-                       forest=str(tmp_path / "forest.toml"), controller="pid",
-                       spawn=(1.0, 1.0, 0.0), log_dir=tmp_path / "logs", log_level="info",
-                       record_dir=tmp_path / "flight",
-                       extra_args={"ground_station": ("--leg-budget", "0.3", "--no-gateway")})
-
 
 def test_that_a_four_target_inspection_completes_without_collision(
-        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
-    mission = _write_mission(tmp_path)
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    mission = forest_mission
     keys = Keys(namespace=namespace)
-    with Supervisor(_stack(tmp_path, zenoh_endpoint, namespace)) as supervisor:
+    with Supervisor(mission_stack()) as supervisor:
         assert supervisor.wait_until_alive(30.0)
         reply = request(zenoh_endpoint, keys, "submit", path=str(mission))
         assert reply["ok"], reply
@@ -80,12 +46,13 @@ def test_that_a_four_target_inspection_completes_without_collision(
 
 
 def test_that_a_bad_mission_file_is_refused_and_nothing_flies(
-        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
-    mission = _write_mission(tmp_path)
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    mission = forest_mission
     bad = tmp_path / "bad.toml"
     bad.write_text(mission.read_text().replace('kind = "inspect"', 'kind = "inspekt"'))
     keys = Keys(namespace=namespace)
-    config = _stack(tmp_path, zenoh_endpoint, namespace)
+    config = mission_stack()
     with Supervisor(config) as supervisor:
         assert supervisor.wait_until_alive(30.0)
         reply = request(zenoh_endpoint, keys, "submit", path=str(bad))
@@ -98,11 +65,12 @@ def test_that_a_bad_mission_file_is_refused_and_nothing_flies(
         assert state is not None and state.pos_world_m[2] < 0.05
 
 
-def test_that_an_aborted_mission_holds_then_lands(tmp_path: Path, zenoh_endpoint: str,
-                                                  namespace: str) -> None:
-    mission = _write_mission(tmp_path)
+def test_that_an_aborted_mission_holds_then_lands(
+        forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    mission = forest_mission
     keys = Keys(namespace=namespace)
-    with Supervisor(_stack(tmp_path, zenoh_endpoint, namespace)) as supervisor:
+    with Supervisor(mission_stack()) as supervisor:
         assert supervisor.wait_until_alive(30.0)
         assert request(zenoh_endpoint, keys, "submit", path=str(mission))["ok"]
         deadline = time.monotonic() + 120
@@ -125,15 +93,16 @@ def _children(pid: int) -> set[int]:
 
 
 def test_that_a_killed_ground_station_leaves_no_planning_worker_behind(
-        tmp_path: Path, zenoh_endpoint: str, namespace: str) -> None:
+        forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
     """kill -9 of the ground station after it planned: its planning pool's processes die with it
     (PR_SET_PDEATHSIG) instead of outliving the stack."""
     import os
     import signal
 
-    mission = _write_mission(tmp_path)
+    mission = forest_mission
     keys = Keys(namespace=namespace)
-    config = dataclasses.replace(_stack(tmp_path, zenoh_endpoint, namespace), restart=False)
+    config = mission_stack(restart=False)
     with Supervisor(config) as supervisor:
         assert supervisor.wait_until_alive(30.0)
         assert request(zenoh_endpoint, keys, "submit", path=str(mission))["ok"]

@@ -1,0 +1,105 @@
+"""The fault matrix in flight: a process of the stack killed (-9) mid-leg of a forest mission.
+
+`canopy up` (the Supervisor, in this process, restarting children) with the RL controller,
+the 50-trunk forest of test_mission.py and the flight recorder; each test kills one process
+once the vehicle follows its first leg above 0.8 m and checks what ARCHITECTURE.md's
+"Failure behaviour" promises: no collision, no uncontrolled fall in the truth the simulator
+published, and the mission either completes or ends aborted with the vehicle on the ground.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canopy.mission_cli import MissionClientError, request
+from canopy.recorder import read_flight_log
+from canopy.supervisor import StackConfig, Supervisor
+from protocol.keys import Keys
+
+pytestmark = pytest.mark.system
+
+FREE_FALL_M_S = 1.0
+"""A descent faster than this, m/s, counts as an uncontrolled fall (landing is ≤ 0.3 m/s)."""
+
+
+def _kill_mid_leg(mission: Path, config: StackConfig, endpoint: str, namespace: str,
+                  victim: str) -> tuple[dict, Supervisor]:
+    keys = Keys(namespace=namespace)
+    supervisor = Supervisor(config)
+    with supervisor:
+        assert supervisor.wait_until_alive(30.0)
+        assert request(endpoint, keys, "submit", path=str(mission))["ok"]
+        deadline = time.monotonic() + 120
+        while True:
+            status = request(endpoint, keys, "status")["status"]
+            state = supervisor.latest_state()
+            if status["phase"] == "following" and state is not None and \
+                    state.pos_world_m[2] > 0.8 and status["t_sim_s"] > 15.0:
+                break
+            assert time.monotonic() < deadline, "never reached the first leg"
+            time.sleep(0.05)
+        process = supervisor.children[victim].process
+        assert process is not None
+        os.kill(process.pid, signal.SIGKILL)
+        deadline = time.monotonic() + 240
+        while True:  # the supervisor's own loop restarts the child; the test plays it here
+            supervisor.poll()
+            try:
+                status = request(endpoint, keys, "status", timeout_s=1.0)["status"]
+            except MissionClientError:  # the ground station itself is being restarted
+                status = {"phase": "unknown"}
+            if status["phase"] in ("completed", "aborted", "failed"):
+                break
+            assert time.monotonic() < deadline, f"the mission never ended: {status}"
+            time.sleep(0.1)
+        time.sleep(1.0)  # the recorder's last chunk
+        assert supervisor.children[victim].restarts >= 1
+    return status, supervisor
+
+
+def _truth(tmp_path: Path) -> dict[str, np.ndarray]:
+    log = read_flight_log(tmp_path / "flight")
+    truth = log["truth"]
+    return {name: np.asarray(truth[name].to_pylist(), dtype=float)
+            for name in ("t_sim_s", "step_id", "z_m", "vz_m_s", "collision_count", "x_m", "y_m")}
+
+
+def test_that_a_killed_onboard_comes_back_holding_in_the_air_and_the_mission_goes_on(
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    status, _ = _kill_mid_leg(forest_mission, mission_stack(controller="rl",
+                                                            backoff_initial_s=0.2),
+                              zenoh_endpoint, namespace, "onboard")
+    truth = _truth(tmp_path)
+    assert truth["collision_count"].max() == 0
+    assert truth["vz_m_s"].min() > -FREE_FALL_M_S, "an uncontrolled fall"
+    assert status["phase"] in ("completed", "aborted"), status
+    if status["phase"] == "completed":
+        assert status["targets_inspected"] == status["targets_total"]
+    assert truth["z_m"][-1] < 0.05  # on the ground at the end either way
+
+
+def test_that_a_killed_simulator_puts_the_vehicle_back_on_the_ground_and_aborts(
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    status, _ = _kill_mid_leg(forest_mission, mission_stack(controller="rl",
+                                                            backoff_initial_s=0.2),
+                              zenoh_endpoint, namespace, "sim_bridge")
+    assert status["phase"] == "aborted", status
+    assert "simulator restarted" in (status["failure"] or ""), status
+    truth = _truth(tmp_path)
+    assert np.hypot(truth["x_m"][-1] - 1.0, truth["y_m"][-1] - 1.0) < 0.05  # at the spawn
+    restart = int(np.flatnonzero(np.diff(truth["step_id"]) < 0)[0]) + 1
+    before, after = slice(0, restart), slice(restart, None)
+    assert truth["collision_count"][before].max() == 0
+    assert truth["collision_count"][after].max() == 0
+    assert truth["vz_m_s"][before].min() > -FREE_FALL_M_S
+    assert truth["z_m"][after].max() < 0.05, "the restarted simulator's vehicle flew"
+
