@@ -7,6 +7,10 @@ loopback port of its own, so peers learn of each other by gossip and exchange th
 lockstep traffic directly (no slower than two peers linked by hand). An outside
 tool opens a ``client`` session on the same endpoint to watch ``canopy/cf1/vehicle/state``.
 
+With a :class:`~protocol.security.Security` (``canopy up --secure``) every link is mutual TLS
+(``tls/…`` endpoints only, plain TCP refused) and a router or peer session enforces the stack's
+access control on what comes in over its links (see :mod:`protocol.security`).
+
 Multicast scouting is off by default (it would let unrelated runs on one host find each
 other); tests use their own loopback ports. The link lease is shortened to 1 s so a hung
 process is noticed within about a second (the Zenoh default is 10 s).
@@ -14,6 +18,7 @@ process is noticed within about a second (the Zenoh default is 10 s).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import socket
@@ -21,6 +26,8 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import zenoh
+
+from protocol.security import RELAY_COMMON_NAME, Security, access_control, secure_endpoint
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
@@ -43,6 +50,10 @@ class ZenohConfig:
         gossip_scouting: Learn peers' endpoints through already-open links (on by default).
         lease_ms: Link lease, ms: how long a silent link lives before it is closed.
         retry_period_ms: Initial and maximum reconnect periods, ms.
+        connect_timeout_ms: How long a client tries to reach its endpoint before opening
+            fails, ms (clients only: a peer keeps retrying in the background).
+        security: Mutual TLS and access control (None: the open loopback bus); every
+            endpoint must then be ``tls/…``.
     """
 
     mode: Mode = "peer"
@@ -52,6 +63,8 @@ class ZenohConfig:
     gossip_scouting: bool = True
     lease_ms: int = 1000
     retry_period_ms: tuple[int, int] = field(default=(50, 200))
+    connect_timeout_ms: int = 5000
+    security: Security | None = None
 
     def __post_init__(self) -> None:
         """Validate the endpoint syntax and the numbers."""
@@ -61,8 +74,22 @@ class ZenohConfig:
                 raise ValueError(f"zenoh endpoint {endpoint!r} is not '<proto>/<address>'")
         if self.lease_ms <= 0:
             raise ValueError(f"lease_ms must be > 0, got {self.lease_ms}")
+        if self.connect_timeout_ms <= 0:
+            raise ValueError(f"connect_timeout_ms must be > 0, got {self.connect_timeout_ms}")
         if self.mode not in ("peer", "client", "router"):
             raise ValueError(f"mode must be peer, client or router, got {self.mode!r}")
+        if self.security is not None:
+            plain = [e for e in (*self.listen, *self.connect) if not e.startswith("tls/")]
+            if plain:
+                raise ValueError(f"a secure session needs tls/ endpoints, got {plain}")
+
+    def secured(self, security: Security | None) -> ZenohConfig:
+        """This configuration with ``security`` (its endpoints turned ``tls/``); None: as is."""
+        if security is None:
+            return self
+        return dataclasses.replace(
+            self, listen=tuple(secure_endpoint(e) for e in self.listen),
+            connect=tuple(secure_endpoint(e) for e in self.connect), security=security)
 
     @classmethod
     def for_stack(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
@@ -93,7 +120,14 @@ class ZenohConfig:
         retry = {"period_init_ms": init_ms, "period_max_ms": max_ms, "period_increase_factor": 2}
         cfg.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "client":
-            cfg.insert_json5("connect/timeout_ms", json.dumps(5000))
+            cfg.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
+        if self.security is not None:
+            cfg.insert_json5("transport/link/tls", json.dumps(self.security.identity.tls_config()))
+            cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+            if self.mode != "client":  # a client links to the router only, which checks it
+                relays = (RELAY_COMMON_NAME,) if self.mode == "peer" else ()
+                acl = access_control(self.security.namespace, self.security.vehicle_ids, relays)
+                cfg.insert_json5("access_control", json.dumps(acl))
         return cfg
 
 
@@ -112,6 +146,7 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
 
     A process with callback subscribers hangs at exit unless its session is closed.
     """
-    logger.debug("opening zenoh %s session: listen=%s connect=%s", config.mode, config.listen,
-                 config.connect)
+    logger.debug("opening zenoh %s session: listen=%s connect=%s%s", config.mode, config.listen,
+                 config.connect, "" if config.security is None
+                 else f" (mutual TLS as {config.security.identity.cert.stem})")
     return zenoh.open(config.to_zenoh())
