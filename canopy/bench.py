@@ -5,7 +5,10 @@ command; (b) the real :class:`~sim_bridge.node.SimNode` loop in this process at 
 answered by the real onboard process (``python -m onboard``: autopilot and MAVLink endpoint,
 disarmed, so it answers with motors stopped) over Zenoh on a private loopback port. Both
 report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs
-each (the 2-core box is noisy).
+each (the 2-core box is noisy). With ``--secure`` (c) the same loop over the secure bus — mutual
+TLS on the link and both sessions enforcing the stack's access control (certificates made in a
+temporary folder) — measured in the same repeats, interleaved with (b), so (c)/(b) compares
+like with like.
 
 ``canopy bench controllers`` (:func:`bench_controllers`): the compute cost per call, median µs,
 of each part of the RL control step (observation, policy forward, action mapping, the whole
@@ -17,6 +20,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +32,7 @@ from tqdm import tqdm
 
 from protocol.airframe import CRAZYFLIE_21
 from protocol.keys import Keys
+from protocol.security import ROLE_SIM, Security, TlsIdentity
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
 from sim_bridge.physics import VehicleSim
@@ -46,18 +51,31 @@ def measure_in_process(steps: int) -> float:
     return steps / elapsed
 
 
-def measure_lockstep(steps: int, timeout_s: float = 120.0) -> float:
-    """Control steps/s of the SimNode loop answered by a separate onboard process."""
+def measure_lockstep(steps: int, timeout_s: float = 120.0,
+                     certs_dir: Path | None = None) -> float:
+    """Control steps/s of the SimNode loop answered by a separate onboard process.
+
+    ``certs_dir``: run the link over the secure bus with the certificates there (made by
+    :func:`canopy.certs.init_certs`); None: the open bus. ``timeout_s``: limit, s.
+    """
     port = free_loopback_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     keys = Keys(namespace=f"bench{os.getpid()}")
-    session = open_session(ZenohConfig(mode="peer", listen=(endpoint,), connect=()))
+    security = None
+    certs_args: list[str] = []
+    if certs_dir is not None:
+        security = Security(TlsIdentity.from_dir(certs_dir, ROLE_SIM), keys.namespace,
+                            (keys.vehicle_id,))
+        certs_args = ["--certs", str(certs_dir)]
+    config = ZenohConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), connect=())
+    config = config.secured(security)
+    session = open_session(config)
     sim = VehicleSim()
     node = SimNode(sim, session, keys, SimNodeConfig(speed=None, free_wheel=False,
                                                      max_steps=steps + 100))
     child = subprocess.Popen(
-        [sys.executable, "-m", "onboard", "--zenoh-endpoint", endpoint, "--listen", "none",
-         "--namespace", keys.namespace, "--log-level", "warning"],
+        [sys.executable, "-m", "onboard", "--zenoh-endpoint", config.listen[0],
+         "--listen", "none", "--namespace", keys.namespace, "--log-level", "warning",
+         *certs_args],
         stdin=subprocess.DEVNULL)
     marks: dict[str, float] = {}
 
@@ -85,21 +103,41 @@ def measure_lockstep(steps: int, timeout_s: float = 120.0) -> float:
     return (marks["end_step"] - marks["start_step"]) / (marks["end"] - marks["start"])
 
 
-def bench_sim(steps: int = 5000, repeats: int = 3) -> dict[str, float]:
-    """Run both measurements, print a table, return the numbers."""
+def bench_sim(steps: int = 5000, repeats: int = 3, secure: bool = False) -> dict[str, float]:
+    """Run the measurements, print a table, return the numbers (control steps/s).
+
+    ``secure``: also (c), the lockstep over the secure bus, interleaved with (b).
+    """
+    from canopy.certs import init_certs
+
     in_process = []
     lockstep = []
-    for _ in tqdm(range(repeats), desc="bench sim", unit="repeat"):
-        in_process.append(measure_in_process(steps))
-        lockstep.append(measure_lockstep(steps))
+    secured: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="canopy-bench-certs-") as tmp:
+        certs_dir = Path(tmp)
+        if secure:
+            init_certs(certs_dir)
+        for _ in tqdm(range(repeats), desc="bench sim", unit="repeat"):
+            in_process.append(measure_in_process(steps))
+            lockstep.append(measure_lockstep(steps))
+            if secure:
+                secured.append(measure_lockstep(steps, certs_dir=certs_dir))
     a, b = max(in_process), max(lockstep)
     print(f"(a) PyBullet in-process, constant command : {a:9.0f} control steps/s "
           f"({a / 100:.0f}x real time)")
     print(f"(b) lockstep sim_bridge <-> onboard, Zenoh: {b:9.0f} control steps/s "
           f"({b / 100:.0f}x real time)")
+    result = {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}
+    if secure:
+        c = max(secured)
+        print(f"(c) the same over mutual TLS + ACL        : {c:9.0f} control steps/s "
+              f"({c / 100:.0f}x real time)")
+        print(f"ratio (c)/(b): {c / b:.3f}   (secure vs open bus; all runs c: "
+              f"{[round(x) for x in secured]})")
+        result.update(secure_lockstep_steps_s=c, secure_ratio=c / b)
     print(f"ratio (b)/(a): {b / a:.3f}   (best of {repeats} x {steps} steps; "
           f"all runs a: {[round(x) for x in in_process]}, b: {[round(x) for x in lockstep]})")
-    return {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}
+    return result
 
 
 HEADLINE = (("completed", "done"), ("collisions", "coll."), ("fallback_engaged", "fallback"),

@@ -2,7 +2,8 @@
 
 Sub-commands: ``fly`` (the main job: one mission end to end, with a report), ``scenarios``,
 ``up`` (run the three-process stack), ``mission send|status|abort`` (talk to the running
-stack's ground station), ``plan`` (plan a mission only), ``forest generate``, ``plot``,
+stack's ground station), ``certs init|issue`` (certificates of the secure bus),
+``plan`` (plan a mission only), ``forest generate``, ``plot``,
 ``export mcap`` (a flight log as one MCAP file for Foxglove),
 ``train`` and ``eval`` (the RL policy) and ``bench``.
 Exit codes: 0 success, 1 failure, 2 bad input.
@@ -72,6 +73,18 @@ def _add_policy(p: argparse.ArgumentParser) -> None:
                         "paper_hover (the paper's exact policy) or a .pt file")
 
 
+def _add_secure(p: argparse.ArgumentParser) -> None:
+    from protocol.security import default_certs_dir
+
+    p.add_argument("--secure", action="store_true",
+                   help="run every Zenoh link over mutual TLS with access control by "
+                        "certificate role; the endpoint becomes tls/<host>:<port> (on "
+                        "automatically when the endpoint is not loopback)")
+    p.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                   help=f"certificates of the secure bus, made on first use (default "
+                        f"{default_certs_dir()})")
+
+
 def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("up", help="start the three processes and keep them running",
                        description="Start sim_bridge, onboard and ground_station as separate "
@@ -101,6 +114,7 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="log the health lines every N s (0: only at the end)")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="write each process's output to DIR/<process>.log")
+    _add_secure(p)
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
@@ -124,7 +138,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
                          backoff_initial_s=args.restart_backoff[0],
                          backoff_max_s=args.restart_backoff[1],
                          spawn=tuple(args.spawn) if args.spawn else None,
-                         record_dir=args.record)
+                         record_dir=args.record, secure=args.secure or args.certs is not None,
+                         certs_dir=args.certs)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:
@@ -170,6 +185,8 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="comma-separated flight conditions, a table each (default paper)")
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
+    p.add_argument("--secure", action="store_true",
+                   help="sim: also measure the lockstep over mutual TLS with access control")
     p.add_argument("--calls", type=int, default=20000,
                    help="controllers: timed calls of each part (default 20000)")
 
@@ -178,7 +195,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "sim":
         from canopy.bench import bench_sim
 
-        bench_sim(steps=args.steps, repeats=args.repeats)
+        bench_sim(steps=args.steps, repeats=args.repeats, secure=args.secure)
         return 0
     if args.what == "controllers":
         from canopy.bench import bench_controllers
@@ -206,10 +223,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _add_stack_target(p: argparse.ArgumentParser) -> None:
+    from protocol.process import add_certs_arguments
+    from protocol.security import ROLE_SUPERVISOR
+
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--namespace", default=DEFAULT_NAMESPACE)
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
+    add_certs_arguments(p, f"the client certificate in DIR: DIR/NAME.pem and DIR/NAME.key, "
+                           f"e.g. one from `canopy certs issue NAME --role operator` (default "
+                           f"{ROLE_SUPERVISOR}: the local stack's own)")
 
 
 def _add_cruise_speed(p: argparse.ArgumentParser) -> None:
@@ -240,27 +263,35 @@ def _cmd_mission(args: argparse.Namespace) -> int:
         wait_for_mission,
     )
     from protocol.keys import Keys
+    from protocol.process import security_from_args
+    from protocol.security import ROLE_SUPERVISOR, secure_endpoint
 
     keys = Keys(namespace=args.namespace, vehicle_id=args.vehicle_id)
+    try:
+        security = security_from_args(args, ROLE_SUPERVISOR)
+    except FileNotFoundError as exc:
+        print(f"canopy mission {args.op}: {exc}", file=sys.stderr)
+        return 2
+    endpoint = args.zenoh_endpoint if security is None else secure_endpoint(args.zenoh_endpoint)
     try:
         if args.op == "send":
             if not args.file.is_file():
                 print(f"canopy mission send: no such file: {args.file}", file=sys.stderr)
                 return 2
             extra = {} if args.cruise_speed is None else {"cruise_speed_m_s": args.cruise_speed}
-            reply = request(args.zenoh_endpoint, keys, "submit", path=str(args.file.resolve()),
-                            **extra)
+            reply = request(endpoint, keys, "submit", path=str(args.file.resolve()),
+                            security=security, **extra)
             if not reply["ok"]:
                 print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
                 return 2 if "invalid mission" in (reply["error"] or "") else 1
             print(f"mission {reply['status']['mission']!r} accepted; planning")
             if not args.wait:
                 return 0
-            status = wait_for_mission(args.zenoh_endpoint, keys, timeout_s=args.timeout)
+            status = wait_for_mission(endpoint, keys, timeout_s=args.timeout, security=security)
             if status["failure"]:
                 print(f"mission failed: {status['failure']}")
             return 0 if status["phase"] == "completed" else 1
-        reply = request(args.zenoh_endpoint, keys, args.op)
+        reply = request(endpoint, keys, args.op, security=security)
     except MissionClientError as exc:
         print(f"canopy mission {args.op}: {exc}", file=sys.stderr)
         return 1
@@ -273,6 +304,56 @@ def _cmd_mission(args: argparse.Namespace) -> int:
         return 0
     print("abort sent" if reply["ok"] else f"canopy mission abort: {reply['error']}")
     return 0 if reply["ok"] else 1
+
+
+def _add_certs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from protocol.security import CLIENT_ROLES
+
+    p = sub.add_parser("certs", help="certificates of the secure bus (canopy up --secure)")
+    ops = p.add_subparsers(dest="op", required=True)
+    init = ops.add_parser("init", help="create a CA and one certificate per stack process",
+                          description="Create DIR/ca.pem and DIR/ca.key, and DIR/<cn>.pem and "
+                                      "DIR/<cn>.key for sim, onboard.<vid> (one per vehicle), "
+                                      "ground, recorder and supervisor. An existing CA is kept "
+                                      "and only missing certificates are added.")
+    init.add_argument("dir", type=Path, help="certificate folder")
+    init.add_argument("--vehicle-ids", default=DEFAULT_VEHICLE_ID,
+                      help=f"comma-separated vehicle ids (default {DEFAULT_VEHICLE_ID})")
+    init.add_argument("--force", action="store_true",
+                      help="replace the CA (every certificate it signed stops working)")
+    issue = ops.add_parser("issue", help="sign a certificate for an outside client",
+                           description="Write OUT/NAME.pem, OUT/NAME.key and OUT/ca.pem; use "
+                                       "them with --certs OUT --cert NAME.")
+    issue.add_argument("name", help="file name of the certificate (the client's name)")
+    issue.add_argument("--role", required=True, choices=CLIENT_ROLES,
+                       help="observer: may only subscribe; operator: may also send mission "
+                            "requests and MAVLink uplink")
+    issue.add_argument("--certs", type=Path, required=True, metavar="DIR",
+                       help="the folder made by `canopy certs init` (holds the CA)")
+    issue.add_argument("--out", type=Path, required=True, help="output folder")
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from canopy.certs import CertsError, init_certs, issue_client
+    from protocol.keys import Keys
+
+    try:
+        if args.op == "init":
+            vehicle_ids = [Keys(vehicle_id=v).vehicle_id for v in args.vehicle_ids.split(",")]
+            written = init_certs(args.dir, vehicle_ids, force=args.force)
+        else:
+            written = issue_client(args.name, args.role, args.certs, args.out)
+    except ValueError as exc:
+        print(f"canopy certs {args.op}: {exc}", file=sys.stderr)
+        return 2
+    except (CertsError, OSError) as exc:
+        print(f"canopy certs {args.op}: {exc}", file=sys.stderr)
+        return 1
+    for path in written:
+        print(f"wrote {path}")
+    if not written:
+        print(f"{args.dir}: every certificate is already there")
+    return 0
 
 
 def _add_plan(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -358,6 +439,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    _add_secure(p)
     p.add_argument("--log-level", default="warning",
                    choices=["debug", "info", "warning", "error"])
 
@@ -372,7 +454,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         return 2
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
                seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
-               conditions=args.conditions, policy=args.policy, cruise_speed_m_s=args.cruise_speed)
+               conditions=args.conditions, policy=args.policy, cruise_speed_m_s=args.cruise_speed,
+               secure=args.secure or args.certs is not None, certs_dir=args.certs)
 
 
 def _cmd_scenarios(_args: argparse.Namespace) -> int:
@@ -463,6 +546,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("scenarios", help="list the shipped scenarios")
     _add_up(sub)
     _add_mission(sub)
+    _add_certs(sub)
     _add_plan(sub)
     _add_forest(sub)
     _add_plot(sub)
@@ -494,6 +578,6 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)-7s [canopy] %(name)s: %(message)s")
     handlers = {"fly": _cmd_fly,
                 "scenarios": _cmd_scenarios, "plot": _cmd_plot, "up": _cmd_up,
-                "mission": _cmd_mission, "plan": _cmd_plan,
+                "mission": _cmd_mission, "certs": _cmd_certs, "plan": _cmd_plan,
                 "forest": _cmd_forest, "bench": _cmd_bench, "export": _cmd_export}
     return handlers[args.command](args)

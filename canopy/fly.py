@@ -16,6 +16,7 @@ import math
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from protocol.airframe import CRAZYFLIE_21
 from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
 from protocol.keys import Keys
 from protocol.provenance import git_rev
+from protocol.security import Security
 from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
@@ -119,10 +121,12 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         out_dir: Path | None = None, seed: int = 0, endpoint: str = DEFAULT_ENDPOINT,
         timeout_s: float | None = None, show: bool = True,
         conditions: str = DEFAULT_CONDITIONS, policy: str | None = None,
-        cruise_speed_m_s: float | None = None) -> int:
+        cruise_speed_m_s: float | None = None, secure: bool = False,
+        certs_dir: Path | None = None) -> int:
     """Fly one scenario or mission file; return the exit code.
 
     ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
+    ``secure``/``certs_dir``: the secure bus (see :class:`canopy.supervisor.StackConfig`).
     """
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -146,7 +150,8 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
                math.degrees(mission.start_yaw_enu_rad)),
         log_dir=run_dir / "logs", record_dir=flight_dir, restart=False,
         extra_args={"sim_bridge": ("--seed", str(seed)),
-                    "ground_station": ("--plan-seed", str(seed + 1))})
+                    "ground_station": ("--plan-seed", str(seed + 1))},
+        secure=secure, certs_dir=certs_dir)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     started = time.monotonic()
@@ -157,14 +162,15 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         if not supervisor.wait_until_alive(60.0):
             failure = "the stack did not come up within 60 s"
         else:
+            stack = _StackTarget(config.bus_endpoint, keys, config.security())
             extra = {} if cruise_speed_m_s is None else {"cruise_speed_m_s": cruise_speed_m_s}
-            reply = request(endpoint, keys, "submit", path=str(mission_path.resolve()),
-                            plan_out=str((flight_dir / "plan.json").resolve()), **extra)
+            reply = stack.request("submit", path=str(mission_path.resolve()),
+                                  plan_out=str((flight_dir / "plan.json").resolve()), **extra)
             if not reply["ok"]:
                 failure = f"mission refused: {reply['error']}"
             else:
-                status, failure = _watch(endpoint, keys, supervisor, started,
-                                           timeout_s=timeout_s, show=show)
+                status, failure = _watch(stack, supervisor, started, timeout_s=timeout_s,
+                                         show=show)
     except MissionClientError as exc:
         failure = str(exc)
     finally:
@@ -186,11 +192,24 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     return 0 if report["completed"] else 1
 
 
-def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
+@dataclass(frozen=True, slots=True)
+class _StackTarget:
+    """Where the supervisor's own mission requests go: endpoint, keys, its identity."""
+
+    endpoint: str
+    keys: Keys
+    security: Security | None
+
+    def request(self, op: str, **fields: Any) -> dict[str, Any]:
+        """One mission request (see :func:`canopy.mission_cli.request`); its reply map."""
+        return request(self.endpoint, self.keys, op, security=self.security, **fields)
+
+
+def _watch(stack: _StackTarget, supervisor: Supervisor, started: float, *,
            timeout_s: float | None, show: bool) -> tuple[dict[str, Any], str | None]:
     printed_plan = False
     while True:
-        status = request(endpoint, keys, "status")["status"]
+        status = stack.request("status")["status"]
         state = supervisor.latest_state()
         if show and not printed_plan and status.get("plan"):
             print_plan_summary(status)
@@ -203,12 +222,12 @@ def _watch(endpoint: str, keys: Keys, supervisor: Supervisor, started: float, *,
         if status["phase"] in ("completed", "aborted", "failed"):
             return status, status.get("failure") if status["phase"] != "completed" else None
         if supervisor.stop_requested:
-            request(endpoint, keys, "abort")
+            stack.request("abort")
             return status, "interrupted by the operator"
         if state is not None and state.collision_count:
-            request(endpoint, keys, "abort")
+            stack.request("abort")
             return status, f"collision at t_sim {state.t_sim_s:.2f} s"
         if timeout_s is not None and wall > timeout_s:
-            request(endpoint, keys, "abort")
+            stack.request("abort")
             return status, f"timeout after {timeout_s:.0f} s of wall time"
         time.sleep(0.25)

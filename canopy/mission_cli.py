@@ -11,6 +11,7 @@ from typing import Any
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_reply, encode_request
+from protocol.security import Security
 from protocol.session import ZenohConfig, open_session
 
 
@@ -19,10 +20,14 @@ class MissionClientError(RuntimeError):
 
 
 def request(endpoint: str, keys: Keys, op: str, timeout_s: float = 5.0,
-            **fields: Any) -> dict[str, Any]:
-    """Send one mission request to the ground station and return its reply map."""
+            security: Security | None = None, **fields: Any) -> dict[str, Any]:
+    """Send one mission request to the ground station and return its reply map.
+
+    ``security``: the client's certificate on the secure bus (the endpoint becomes
+    ``tls/…``); None: the open bus. ``timeout_s``: how long to wait for an answer, s.
+    """
     try:
-        session = open_session(ZenohConfig.for_client(endpoint))
+        session = open_session(ZenohConfig.for_client(endpoint).secured(security))
     except Exception as exc:
         raise MissionClientError(f"cannot reach the stack at {endpoint}: {exc}") from None
     try:
@@ -67,12 +72,15 @@ def progress_line(status: dict[str, Any]) -> str:
 
 
 def wait_for_mission(endpoint: str, keys: Keys, timeout_s: float | None = None,
-                     show: bool = True) -> dict[str, Any]:
-    """Poll status until the mission ends; print a live line; return the final status."""
+                     show: bool = True, security: Security | None = None) -> dict[str, Any]:
+    """Poll status until the mission ends; print a live line; return the final status.
+
+    ``timeout_s``: give up after this long, s (None: never); ``security``: as :func:`request`.
+    """
     start = time.monotonic()
     printed_plan = False
     while True:
-        status = request(endpoint, keys, "status")["status"]
+        status = request(endpoint, keys, "status", security=security)["status"]
         if show and not printed_plan and status.get("plan"):
             print_plan_summary(status)
             printed_plan = True

@@ -316,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "recorder")
     die_with_supervisor()
-    session = open_session(zenoh_config_from_args(args))
+    session = open_session(zenoh_config_from_args(args, "recorder"))
     try:
         recorder = FlightRecorder(session, keys_from_args(args), args.out, args.flush_period)
         install_stop_handlers(recorder.stop)

@@ -7,6 +7,11 @@
   liveliness token (``<ns>/<vid>/alive/<process>``) tells the supervisor it is up; a child
   that exits while the stack runs is restarted with exponential back-off (configurable, on
   by default); the back-off resets after the child stayed up ``healthy_after_s``.
+- Secure mode (``canopy up --secure``, or an endpoint that is not loopback): the hub listens
+  on ``tls/…`` (same host and port), every child gets ``--certs DIR`` and its role's
+  certificate, the hub and every child enforce the access control of
+  :mod:`protocol.security`; missing certificates are made on first use
+  (:func:`canopy.certs.init_certs`).
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
   any still alive after ``stop_timeout_s``; children also get SIGTERM from the kernel if the
   supervisor itself dies (see :func:`protocol.process.die_with_supervisor`).
@@ -34,6 +39,15 @@ from protocol.errors import ProtocolError
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
 from protocol.process import SUPERVISOR_PID_ENV
+from protocol.security import (
+    ROLE_SUPERVISOR,
+    Security,
+    TlsIdentity,
+    default_certs_dir,
+    needs_security,
+    process_common_name,
+    secure_endpoint,
+)
 from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
 
 logger = logging.getLogger(__name__)
@@ -62,6 +76,9 @@ class StackConfig:
         extra_args: Extra command-line arguments per process name.
         spawn: Start pose on the ground (x_m, y_m, yaw_deg), ENU (None: the origin).
         record_dir: Run the flight recorder into this folder (None: no recorder).
+        secure: Mutual TLS and access control on every link (also on, whatever this says,
+            when the endpoint is not loopback).
+        certs_dir: The certificates of the secure bus (None: ``$XDG_STATE_HOME/canopy/certs``).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -82,6 +99,33 @@ class StackConfig:
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     spawn: tuple[float, float, float] | None = None
     record_dir: Path | None = None
+    secure: bool = False
+    certs_dir: Path | None = None
+
+    @property
+    def is_secure(self) -> bool:
+        """True when the bus runs over mutual TLS with access control."""
+        return self.secure or needs_security([self.endpoint])
+
+    @property
+    def bus_endpoint(self) -> str:
+        """The hub's endpoint as used: ``tls/…`` in secure mode (same host and port)."""
+        return secure_endpoint(self.endpoint) if self.is_secure else self.endpoint
+
+    @property
+    def certs(self) -> Path:
+        """The certificate folder of the secure bus."""
+        return self.certs_dir if self.certs_dir is not None else default_certs_dir()
+
+    def security(self, cert_name: str = ROLE_SUPERVISOR) -> Security | None:
+        """A session identity from the stack's certificates (None on the open bus).
+
+        The default, ``supervisor``, is the hub's and the supervisor's own requests'.
+        """
+        if not self.is_secure:
+            return None
+        return Security(TlsIdentity.from_dir(self.certs, cert_name), namespace=self.namespace,
+                        vehicle_ids=(self.vehicle_id,))
 
     @property
     def processes(self) -> tuple[str, ...]:
@@ -90,9 +134,12 @@ class StackConfig:
 
     def child_argv(self, process: str) -> list[str]:
         """The command line of one child process."""
-        argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.endpoint,
+        argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.bus_endpoint,
                 "--namespace", self.namespace, "--vehicle-id", self.vehicle_id,
                 "--log-level", self.log_level]
+        if self.is_secure:
+            argv += ["--certs", str(self.certs),
+                     "--cert", process_common_name(process, self.vehicle_id)]
         if process == "sim_bridge":
             argv += ["--speed", "max" if self.speed is None else repr(self.speed),
                      "--conditions", self.conditions]
@@ -157,7 +204,16 @@ class Supervisor:
     def start(self) -> None:
         """Open the hub session and start every child."""
         self.started_wall = time.monotonic()
-        self._session = open_session(ZenohConfig.for_hub(self.config.endpoint))
+        if self.config.is_secure:
+            from canopy.certs import init_certs
+
+            made = init_certs(self.config.certs, [self.config.vehicle_id])
+            if made:
+                logger.info("made %d certificate files in %s", len(made), self.config.certs)
+            logger.info("secure bus: mutual TLS on %s, access control by certificate role",
+                        self.config.bus_endpoint)
+        hub = ZenohConfig.for_hub(self.config.bus_endpoint)
+        self._session = open_session(hub.secured(self.config.security()))
         liveliness = self._session.liveliness()
         self._entities.append(liveliness.declare_subscriber(
             self.keys.alive_all, self._on_liveliness, history=True))

@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
     keys = keys_from_args(args)
-    session = open_session(zenoh_config_from_args(args))
+    session = open_session(zenoh_config_from_args(args, "ground_station"))
     try:
         gateway = None if args.no_gateway else GatewayConfig(gcs_port=args.gcs_port,
                                                              api_port=args.api_port)

@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             endpoint.set_param(name, value)
         except (KeyError, ValueError) as exc:
             parser.error(f"--param {name}={value}: {exc}")
-    session = open_session(zenoh_config_from_args(args))
+    session = open_session(zenoh_config_from_args(args, "onboard"))
     try:
         node = OnboardNode(
             session,

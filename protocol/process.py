@@ -1,8 +1,8 @@
 """What every stack process shares at its command line: the common options, logging, stop signals.
 
 The supervisor starts each process as ``python -m <package> --zenoh-endpoint ... --namespace ...
---vehicle-id ... --log-level ...``; these options are defined once here so the supervisor and
-the three process shells cannot drift apart.
+--vehicle-id ... --log-level ...`` (and ``--certs DIR --cert NAME`` on the secure bus); these
+options are defined once here so the supervisor and the process shells cannot drift apart.
 """
 
 from __future__ import annotations
@@ -11,16 +11,24 @@ import argparse
 import logging
 import signal
 from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID, Keys
+from protocol.security import (
+    Security,
+    TlsIdentity,
+    default_certs_dir,
+    needs_security,
+    process_common_name,
+)
 from protocol.session import DEFAULT_ENDPOINT, LOOPBACK_ANY_PORT, ZenohConfig
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add --zenoh-endpoint, --listen, --namespace, --vehicle-id and --log-level."""
+    """Add --zenoh-endpoint, --listen, --namespace, --vehicle-id, --certs, --cert, --log-level."""
     parser.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                         help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     parser.add_argument("--listen", default=LOOPBACK_ANY_PORT,
@@ -30,13 +38,55 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID, help="vehicle id")
     parser.add_argument("--log-level", default="info",
                         choices=["debug", "info", "warning", "error"], help="log level")
+    add_certs_arguments(parser, "this process's certificate name in DIR (default: its role's, "
+                                "e.g. sim or onboard.<vid>)")
 
 
-def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
-    """The peer session configuration the common options describe."""
+def add_certs_arguments(parser: argparse.ArgumentParser, cert_help: str) -> None:
+    """Add --certs DIR and --cert NAME (the secure bus: mutual TLS and access control)."""
+    parser.add_argument("--certs", type=Path, default=None, metavar="DIR",
+                        help="run the Zenoh links over mutual TLS with the certificates in DIR "
+                             "(made by `canopy certs init`); on by default, with "
+                             f"{default_certs_dir()}, when an endpoint is not loopback")
+    parser.add_argument("--cert", default=None, metavar="NAME", help=cert_help)
+
+
+def security_from_args(args: argparse.Namespace, default_cert: str) -> Security | None:
+    """The session's :class:`Security` from --certs/--cert, or None for the open bus.
+
+    Secure when --certs is given, or when --zenoh-endpoint or --listen is not loopback (or
+    already ``tls/``): then with the default folder. ``default_cert``: the certificate name
+    used without --cert.
+
+    Raises:
+        FileNotFoundError: a certificate file is missing.
+    """
+    endpoints = [args.zenoh_endpoint, getattr(args, "listen", "none")]
+    certs = args.certs
+    if certs is None and needs_security(endpoints):
+        certs = default_certs_dir()
+    if certs is None:
+        return None
+    return Security(TlsIdentity.from_dir(certs, args.cert or default_cert),
+                    namespace=args.namespace, vehicle_ids=(args.vehicle_id,))
+
+
+def zenoh_config_from_args(args: argparse.Namespace, process: str) -> ZenohConfig:
+    """The peer session configuration the common options describe, for one stack process.
+
+    ``process``: ``sim_bridge``, ``onboard``, ``ground_station`` or ``recorder`` (names its
+    certificate when --cert is not given).
+
+    Raises:
+        SystemExit: a certificate file is missing (the message names it).
+    """
     listen = () if args.listen == "none" else (args.listen,)
     connect = () if args.zenoh_endpoint == "none" else (args.zenoh_endpoint,)
-    return ZenohConfig(mode="peer", listen=listen, connect=connect)
+    try:
+        security = security_from_args(args, process_common_name(process, args.vehicle_id))
+    except FileNotFoundError as exc:
+        raise SystemExit(f"{process}: {exc}") from None
+    return ZenohConfig(mode="peer", listen=listen, connect=connect).secured(security)
 
 
 def keys_from_args(args: argparse.Namespace) -> Keys:

@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     config = SimNodeConfig(speed=args.speed, stall_timeout_s=args.stall_timeout,
                            free_wheel=not args.no_free_wheel, max_steps=args.max_steps)
     keys = keys_from_args(args)
-    session = open_session(zenoh_config_from_args(args))
+    session = open_session(zenoh_config_from_args(args, "sim_bridge"))
     try:
         node = SimNode(sim, session, keys, config, world_map=world_map)
         install_stop_handlers(node.stop)

@@ -107,7 +107,10 @@ class SimNode:
         self._truth_pub = session.declare_publisher(
             keys.vehicle_truth, congestion_control=zenoh.CongestionControl.BLOCK)
         self._motor_sub = session.declare_subscriber(keys.vehicle_motors)
-        self._wake_pub = session.declare_publisher(keys.vehicle_motors)
+        # The wake-up only unblocks this process's own receive: it never leaves the session
+        # (on the secure bus only the autopilot may put on vehicle/motors).
+        self._wake_pub = session.declare_publisher(keys.vehicle_motors,
+                                                   allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._world_map = world_map
         self._world_queryable = session.declare_queryable(keys.world, self._on_world_query)
         self._token = session.liveliness().declare_token(keys.alive("sim_bridge"))

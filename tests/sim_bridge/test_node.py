@@ -216,3 +216,30 @@ def test_that_the_world_queryable_serves_the_forest(zenoh_endpoint: str,
             assert forest_from_map(unpack_map(replies[0].payload.to_bytes(), "world")) == forest
         finally:
             session.close()
+
+
+def test_that_the_wake_up_stays_in_the_sims_session_and_still_stops_it(
+        zenoh_endpoint: str, namespace: str) -> None:
+    """The secure bus lets only the autopilot put on vehicle/motors: the sim's wake-up must not
+    travel there (it would be refused), yet it must still end a blocking receive."""
+    keys = Keys(namespace=namespace)
+    watcher = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    seen = watcher.declare_subscriber(keys.vehicle_all)  # linked to the sim only
+    try:
+        with running_sim(zenoh_endpoint, keys, SimNodeConfig(speed=None, free_wheel=False)):
+            controller = Controller(zenoh_endpoint, keys)
+            try:
+                fly(controller, 3)
+            finally:
+                controller.close()
+            time.sleep(0.2)
+        # running_sim asserted the loop ended: the wake-up reached the sim's own receive.
+        time.sleep(0.3)
+        keys_seen = []
+        while (sample := seen.try_recv()) is not None:
+            keys_seen.append(str(sample.key_expr))
+        assert keys.vehicle_state in keys_seen  # what the sim publishes does reach the watcher
+        assert keys.vehicle_motors not in keys_seen  # the wake-up does not
+    finally:
+        seen.undeclare()
+        watcher.close()
