@@ -1,0 +1,70 @@
+"""How ``canopy up`` and the process shells decide on the secure bus and pass it on."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from canopy.certs import init_certs
+from canopy.cli import build_parser
+from canopy.supervisor import StackConfig
+from protocol.process import add_common_arguments, zenoh_config_from_args
+
+
+def test_that_a_secure_stack_gives_every_child_the_tls_endpoint_and_its_own_certificate(
+        tmp_path: Path) -> None:
+    sut = StackConfig(endpoint="tcp/127.0.0.1:7447", secure=True, certs_dir=tmp_path,
+                      record_dir=tmp_path / "flight")
+
+    argvs = {p: sut.child_argv(p) for p in sut.processes}
+
+    assert sut.bus_endpoint == "tls/127.0.0.1:7447"
+    expected = {"sim_bridge": "sim", "onboard": "onboard.cf1", "ground_station": "ground",
+                "canopy.recorder": "recorder"}
+    for process, argv in argvs.items():
+        assert argv[argv.index("--zenoh-endpoint") + 1] == "tls/127.0.0.1:7447"
+        assert argv[argv.index("--certs") + 1] == str(tmp_path)
+        assert argv[argv.index("--cert") + 1] == expected[process]
+
+
+def test_that_the_open_stack_stays_open_on_loopback_and_goes_secure_elsewhere() -> None:
+    open_stack = StackConfig(endpoint="tcp/127.0.0.1:7447")
+    remote = StackConfig(endpoint="tcp/192.168.1.20:7447")
+
+    assert not open_stack.is_secure and "--certs" not in open_stack.child_argv("onboard")
+    assert open_stack.security() is None
+    assert remote.is_secure and remote.bus_endpoint == "tls/192.168.1.20:7447"
+    assert "--certs" in remote.child_argv("onboard")
+
+
+def test_that_up_parses_secure_and_certs(tmp_path: Path) -> None:
+    args = build_parser().parse_args(["up", "--secure", "--certs", str(tmp_path)])
+    assert args.secure and args.certs == tmp_path
+    send = build_parser().parse_args(["mission", "status", "--certs", str(tmp_path),
+                                      "--cert", "alice"])
+    assert send.certs == tmp_path and send.cert == "alice"
+
+
+def _shell_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_common_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_that_a_process_shell_picks_its_roles_certificate_and_names_a_missing_one(
+        tmp_path: Path) -> None:
+    init_certs(tmp_path)
+
+    onboard = zenoh_config_from_args(_shell_args("--certs", str(tmp_path)), "onboard")
+    open_sim = zenoh_config_from_args(_shell_args(), "sim_bridge")
+
+    assert onboard.security is not None
+    assert onboard.security.identity.cert == tmp_path / "onboard.cf1.pem"
+    assert onboard.connect == ("tls/127.0.0.1:7447",)
+    assert onboard.listen == ("tls/127.0.0.1:0",)
+    assert open_sim.security is None and open_sim.connect == ("tcp/127.0.0.1:7447",)
+    with pytest.raises(SystemExit, match=r"onboard\.cf2\.pem"):
+        zenoh_config_from_args(_shell_args("--certs", str(tmp_path), "--vehicle-id", "cf2"),
+                               "onboard")
