@@ -92,7 +92,7 @@ def test_that_the_acl_denies_by_default_and_names_every_subject_by_certificate()
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("certs")
-    init_certs(folder, ["cf1", "cf2"])
+    init_certs(folder, ["cf1", "cf2", "cf3"])
     for role in ("observer", "operator"):
         issue_client(role, role, folder, folder)
     return folder
@@ -137,7 +137,11 @@ def _wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
 
 
 class Bus:
-    """The hub and a simulator peer on private TLS ports, and helpers to join them."""
+    """The hub and a simulator peer on private TLS ports, and helpers to join them.
+
+    The stack has two vehicles, ``cf1`` and ``cf2`` (so ``onboard.cf2`` is a role of it);
+    ``onboard.cf3``'s certificate is signed by the same CA but names no vehicle of this stack.
+    """
 
     def __init__(self, certs: Path, namespace: str) -> None:
         self.certs = certs
@@ -154,7 +158,7 @@ class Bus:
 
     def security(self, name: str) -> Security:
         return Security(TlsIdentity.from_dir(self.certs, name), self.keys.namespace,
-                        (self.keys.vehicle_id,))
+                        ("cf1", "cf2"))
 
     def _open(self, config: ZenohConfig, name: str) -> zenoh.Session:
         session = open_session(config.secured(self.security(name)))
@@ -219,18 +223,22 @@ def test_that_a_plain_tcp_client_and_a_client_without_certificate_are_refused(
 
 def test_that_only_the_vehicles_autopilot_reaches_the_sims_motor_subscriber(bus: Bus) -> None:
     key = bus.keys.vehicle_motors
-    senders = {"observer via hub": bus.client("observer"),
-               "operator via hub": bus.client("operator"),
-               "cf2's autopilot via hub": bus.client("onboard.cf2"),
-               "observer linked to the sim": bus.direct_peer("observer"),
-               "cf2's autopilot linked to the sim": bus.direct_peer("onboard.cf2")}
+    denied = {"observer via hub": bus.client("observer"),
+              "operator via hub": bus.client("operator"),
+              "cf2's autopilot via hub": bus.client("onboard.cf2"),
+              "observer linked to the sim": bus.direct_peer("observer"),
+              "cf2's autopilot linked to the sim": bus.direct_peer("onboard.cf2")}
     allowed = {"cf1's autopilot via hub": bus.client("onboard.cf1"),
                "cf1's autopilot linked to the sim": bus.direct_peer("onboard.cf1")}
-    time.sleep(0.3)  # declarations settle
+    publishers = {label: session.declare_publisher(key)
+                  for label, session in {**denied, **allowed}.items()}
+    stranger = bus.direct_peer("onboard.cf3").declare_publisher(key)
+    # Every sender sees the sim's subscriber, so each one really sends its commands.
+    assert _wait_for(lambda: all(p.matching_status.matching for p in publishers.values()))
 
-    for label, session in {**senders, **allowed}.items():
+    for label, publisher in publishers.items():
         for _ in range(5):
-            session.put(key, label.encode())
+            publisher.put(label.encode())
     arrived = _wait_for(lambda: len(bus.motors) >= 10)
     time.sleep(0.3)
 
@@ -238,6 +246,7 @@ def test_that_only_the_vehicles_autopilot_reaches_the_sims_motor_subscriber(bus:
     assert arrived, got
     assert got == set(allowed), got
     assert len(bus.motors) == 10
+    assert not stranger.matching_status.matching  # a role the stack does not know learns nothing
 
 
 def test_that_an_observer_receives_state_and_can_do_nothing_else(bus: Bus) -> None:

@@ -57,6 +57,10 @@ def _drive(session: zenoh.Session, keys: Keys, duration_s: float) -> list[Vehicl
     """Answer every state seen for ``duration_s`` with a forged climb command; return them."""
     sub = session.declare_subscriber(keys.vehicle_state)
     pub = session.declare_publisher(keys.vehicle_motors)
+    deadline = time.monotonic() + 5.0
+    while not pub.matching_status.matching:  # the sim's subscriber is known: puts are sent
+        assert time.monotonic() < deadline, "the sim's motor subscriber is not visible"
+        time.sleep(0.02)
     seen: list[VehicleState] = []
     end = time.monotonic() + duration_s
     try:
