@@ -11,7 +11,8 @@ matches.
 What rustls (inside Zenoh) accepts, checked on this machine: a CA separate from the leaves
 (a self-signed certificate used as a server certificate is rejected), EC P-256 keys, SHA-256
 signatures, SAN ``DNS:localhost`` and ``IP:127.0.0.1`` (a TLS endpoint's host is checked
-against it), a Common Name on every leaf, and both server and client authentication in the
+against it; ``init --host`` adds the names a hub on another address is reached by), a
+Common Name on every leaf, and both server and client authentication in the
 extended key usage (every process is a TLS server for its listener and a client for the
 links it opens). Private keys are written with mode 0600.
 """
@@ -105,12 +106,27 @@ def create_authority(common_name: str = "canopy CA") -> Authority:
     return Authority(cert, key)
 
 
+def subject_alternative_names(hosts: Iterable[str] = ()) -> list[x509.GeneralName]:
+    """``DNS:localhost``, ``IP:127.0.0.1`` and each extra host (an IP address or a DNS name)."""
+    names: list[x509.GeneralName] = [x509.DNSName("localhost"),
+                                     x509.IPAddress(ipaddress.IPv4Address("127.0.0.1"))]
+    for host in hosts:
+        try:
+            name: x509.GeneralName = x509.IPAddress(ipaddress.ip_address(host))
+        except ValueError:
+            name = x509.DNSName(host)
+        if name not in names:
+            names.append(name)
+    return names
+
+
 def issue_leaf(authority: Authority, common_name: str, unit: str | None = None,
-               valid_days: int = LEAF_VALID_DAYS) -> tuple[x509.Certificate,
-                                                           ec.EllipticCurvePrivateKey]:
+               valid_days: int = LEAF_VALID_DAYS, hosts: Iterable[str] = ()
+               ) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
     """A leaf certificate for ``common_name`` signed by ``authority``, and its new key.
 
-    SAN ``DNS:localhost`` and ``IP:127.0.0.1``; extended key usage server and client auth;
+    SAN ``DNS:localhost``, ``IP:127.0.0.1`` and ``hosts`` (the names a TLS listener is reached
+    by: a link's host is checked against them); extended key usage server and client auth;
     ``unit`` (the Organizational Unit) names a client; ``valid_days``: lifetime, days.
     """
     key = ec.generate_private_key(ec.SECP256R1())
@@ -135,9 +151,8 @@ def issue_leaf(authority: Authority, common_name: str, unit: str | None = None,
             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
                                                   ExtendedKeyUsageOID.CLIENT_AUTH]),
                            critical=False)
-            .add_extension(x509.SubjectAlternativeName([
-                x509.DNSName("localhost"), x509.IPAddress(ipaddress.IPv4Address("127.0.0.1"))]),
-                critical=False)
+            .add_extension(x509.SubjectAlternativeName(subject_alternative_names(hosts)),
+                           critical=False)
             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(
                 ca_ski.value), critical=False)
             .sign(authority.key, hashes.SHA256()))
@@ -161,26 +176,37 @@ def load_authority(certs_dir: Path) -> Authority:
 
 
 def write_leaf(authority: Authority, common_name: str, out_dir: Path,
-               name: str | None = None) -> Path:
+               name: str | None = None, hosts: Iterable[str] = ()) -> Path:
     """Issue a leaf for ``common_name`` into ``out_dir/<name>.pem|.key``; return the .pem path.
 
-    A ``name`` other than the Common Name is kept in the certificate as its unit.
+    A ``name`` other than the Common Name is kept in the certificate as its unit; ``hosts``:
+    extra SANs (see :func:`issue_leaf`).
     """
     name = check_cert_name(name or common_name)
-    cert, key = issue_leaf(authority, common_name, unit=None if name == common_name else name)
+    cert, key = issue_leaf(authority, common_name, unit=None if name == common_name else name,
+                           hosts=hosts)
     out_dir.mkdir(parents=True, exist_ok=True)
     _write_key(out_dir / f"{name}.key", key)
     _write_cert(out_dir / f"{name}.pem", cert)
     return out_dir / f"{name}.pem"
 
 
+def _covers(cert_path: Path, hosts: Iterable[str]) -> bool:
+    """True when the certificate's SANs include every host."""
+    cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    return all(name in san for name in subject_alternative_names(hosts))
+
+
 def init_certs(certs_dir: Path, vehicle_ids: Iterable[str] = ("cf1",),
-               force: bool = False) -> list[Path]:
+               force: bool = False, hosts: Iterable[str] = ()) -> list[Path]:
     """Create the CA and every stack process's leaf in ``certs_dir``; return the files written.
 
     An existing CA is kept (``force``: replaced, which invalidates every certificate it
-    signed); leaves missing for the given vehicles are added.
+    signed); leaves missing for the given vehicles are added, and a leaf whose SANs lack one
+    of ``hosts`` (names the hub is reached by besides localhost/127.0.0.1) is re-issued.
     """
+    hosts = list(hosts)
     certs_dir.mkdir(parents=True, exist_ok=True)
     os.chmod(certs_dir, 0o700)
     written: list[Path] = []
@@ -194,8 +220,9 @@ def init_certs(certs_dir: Path, vehicle_ids: Iterable[str] = ("cf1",),
     else:
         authority = load_authority(certs_dir)
     for cn in stack_common_names(vehicle_ids):
-        if force or not (certs_dir / f"{cn}.pem").is_file():
-            written.append(write_leaf(authority, cn, certs_dir))
+        pem = certs_dir / f"{cn}.pem"
+        if force or not pem.is_file() or not _covers(pem, hosts):
+            written.append(write_leaf(authority, cn, certs_dir, hosts=hosts))
     return written
 
 

@@ -321,6 +321,9 @@ def _add_certs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                       help=f"comma-separated vehicle ids (default {DEFAULT_VEHICLE_ID})")
     init.add_argument("--force", action="store_true",
                       help="replace the CA (every certificate it signed stops working)")
+    init.add_argument("--host", action="append", default=[], metavar="HOST",
+                      help="another name or address the hub is reached by, added to the "
+                           "certificates' SANs besides localhost and 127.0.0.1 (repeatable)")
     issue = ops.add_parser("issue", help="sign a certificate for an outside client",
                            description="Write OUT/NAME.pem, OUT/NAME.key and OUT/ca.pem; use "
                                        "them with --certs OUT --cert NAME.")
@@ -340,7 +343,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     try:
         if args.op == "init":
             vehicle_ids = [Keys(vehicle_id=v).vehicle_id for v in args.vehicle_ids.split(",")]
-            written = init_certs(args.dir, vehicle_ids, force=args.force)
+            written = init_certs(args.dir, vehicle_ids, force=args.force, hosts=args.host)
         else:
             written = issue_client(args.name, args.role, args.certs, args.out)
     except ValueError as exc:

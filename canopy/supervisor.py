@@ -44,6 +44,7 @@ from protocol.security import (
     Security,
     TlsIdentity,
     default_certs_dir,
+    endpoint_host,
     needs_security,
     process_common_name,
     secure_endpoint,
@@ -116,6 +117,16 @@ class StackConfig:
     def certs(self) -> Path:
         """The certificate folder of the secure bus."""
         return self.certs_dir if self.certs_dir is not None else default_certs_dir()
+
+    @property
+    def cert_hosts(self) -> tuple[str, ...]:
+        """Names the hub is reached by that the certificates must carry besides
+        ``localhost`` and ``127.0.0.1``: the endpoint's host, unless it is one of those or
+        an unspecified address (``0.0.0.0``, ``::``), which no one connects to."""
+        host = endpoint_host(self.endpoint)
+        if host in ("localhost", "127.0.0.1", "0.0.0.0", "::"):
+            return ()
+        return (host,)
 
     def security(self, cert_name: str = ROLE_SUPERVISOR) -> Security | None:
         """A session identity from the stack's certificates (None on the open bus).
@@ -207,7 +218,8 @@ class Supervisor:
         if self.config.is_secure:
             from canopy.certs import init_certs
 
-            made = init_certs(self.config.certs, [self.config.vehicle_id])
+            made = init_certs(self.config.certs, [self.config.vehicle_id],
+                              hosts=self.config.cert_hosts)
             if made:
                 logger.info("made %d certificate files in %s", len(made), self.config.certs)
             logger.info("secure bus: mutual TLS on %s, access control by certificate role",

@@ -132,3 +132,19 @@ def test_that_the_default_folder_follows_xdg_state_home(tmp_path: Path,
     assert default_certs_dir() == tmp_path / "canopy" / "certs"
     monkeypatch.delenv("XDG_STATE_HOME")
     assert default_certs_dir() == Path.home() / ".local" / "state" / "canopy" / "certs"
+
+
+def test_that_init_adds_the_hubs_other_names_and_reissues_leaves_that_lack_them(
+        tmp_path: Path) -> None:
+    init_certs(tmp_path)
+
+    written = init_certs(tmp_path, hosts=["10.0.0.5", "drone.example"])
+    again = init_certs(tmp_path, hosts=["10.0.0.5"])
+
+    assert {p.name for p in written} == {f"{cn}.pem" for cn in STACK}
+    assert again == []
+    san = _load(tmp_path / "sim.pem").extensions.get_extension_for_class(
+        x509.SubjectAlternativeName).value
+    assert san.get_values_for_type(x509.DNSName) == ["localhost", "drone.example"]
+    assert san.get_values_for_type(x509.IPAddress) == [ipaddress.ip_address("127.0.0.1"),
+                                                       ipaddress.ip_address("10.0.0.5")]

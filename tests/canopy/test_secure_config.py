@@ -39,6 +39,16 @@ def test_that_the_open_stack_stays_open_on_loopback_and_goes_secure_elsewhere() 
     assert "--certs" in remote.child_argv("onboard")
 
 
+@pytest.mark.parametrize(("endpoint", "hosts"), [
+    ("tcp/127.0.0.1:7447", ()), ("tcp/localhost:7447", ()), ("tcp/0.0.0.0:7447", ()),
+    ("tcp/[::]:7447", ()), ("tcp/10.0.0.5:7447", ("10.0.0.5",)),
+    ("tls/127.0.0.2:7447", ("127.0.0.2",)), ("tcp/drone.example:7447", ("drone.example",)),
+])
+def test_that_the_certificates_carry_the_name_the_hub_is_reached_by(
+        endpoint: str, hosts: tuple[str, ...]) -> None:
+    assert StackConfig(endpoint=endpoint).cert_hosts == hosts
+
+
 def test_that_up_parses_secure_and_certs(tmp_path: Path) -> None:
     args = build_parser().parse_args(["up", "--secure", "--certs", str(tmp_path)])
     assert args.secure and args.certs == tmp_path

@@ -221,6 +221,27 @@ def test_that_a_plain_tcp_client_and_a_client_without_certificate_are_refused(
     assert not _refused(ZenohConfig.for_client(bus.hub_endpoint).secured(bus.security("observer")))
 
 
+def test_that_a_hub_on_another_address_needs_that_name_in_its_certificate(
+        tmp_path: Path, namespace: str) -> None:
+    endpoint = f"tls/127.0.0.2:{free_loopback_port()}"  # loopback, but not 127.0.0.1
+    init_certs(tmp_path)
+
+    def joins() -> bool:
+        hub = open_session(ZenohConfig.for_hub(endpoint).secured(
+            Security(TlsIdentity.from_dir(tmp_path, "supervisor"), namespace)))
+        try:
+            client = ZenohConfig(mode="client", listen=(), connect=(endpoint,),
+                                 connect_timeout_ms=1000)
+            return not _refused(client.secured(
+                Security(TlsIdentity.from_dir(tmp_path, "recorder"), namespace)))
+        finally:
+            hub.close()
+
+    without = joins()
+    init_certs(tmp_path, hosts=["127.0.0.2"])
+    assert (without, joins()) == (False, True)
+
+
 def test_that_only_the_vehicles_autopilot_reaches_the_sims_motor_subscriber(bus: Bus) -> None:
     key = bus.keys.vehicle_motors
     denied = {"observer via hub": bus.client("observer"),
