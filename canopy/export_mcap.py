@@ -49,10 +49,8 @@ from __future__ import annotations
 import heapq
 import json
 import logging
-import math
 import os
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -62,16 +60,26 @@ import pyarrow as pa
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from canopy.foxglove.messages import (
+    frame_transform,
+    log_message,
+    plan_entities,
+    pose_in_frame,
+    scene_update,
+    trunk_entities,
+    xyz,
+)
+from canopy.foxglove.messages import stamp as _stamp
 from canopy.foxglove.schemas import (
     FOXGLOVE_SCHEMAS,
     FRAME_TRANSFORM,
     LOG,
-    LOG_LEVELS,
     POSE_IN_FRAME,
     SCENE_UPDATE,
     Schema,
     schema_bytes,
 )
+from canopy.views import NS_PER_S, WORLD_FRAME, Topics, vehicle_frame
 from protocol.frames import quat_xyzw_from_yaw_rad, wrap_angle_deg, yaw_rad_from_quat_xyzw
 from protocol.keys import DEFAULT_VEHICLE_ID
 
@@ -79,46 +87,10 @@ logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 
-WORLD_FRAME = "world"
-"""Foxglove frame id of the world (ENU)."""
-
-NS_PER_S = 1_000_000_000
+__all__ = ["WORLD_FRAME", "Topics", "export_mcap", "scene_entities", "vehicle_frame"]
 
 MOTOR_COMMAND = "canopy.MotorCommand"
 TRACKING_ERROR = "canopy.TrackingError"
-
-INFO = LOG_LEVELS.index("INFO")
-
-TRUNK_RGBA = (0.45, 0.30, 0.18, 1.0)
-TARGET_RGBA = (0.10, 0.70, 0.25, 1.0)
-PLAN_RGBA = (0.12, 0.47, 0.71, 0.8)
-
-
-def vehicle_frame(vehicle_id: str) -> str:
-    """Foxglove frame id of the vehicle's body (FLU): ``<vid>/base_link``."""
-    return f"{vehicle_id}/base_link"
-
-
-@dataclass(frozen=True, slots=True)
-class Topics:
-    """The MCAP topics of one vehicle's flight (see the module docstring)."""
-
-    tf: str
-    pose: str
-    odom: str
-    reference: str
-    motors: str
-    errors: str
-    forest: str
-    events: str
-
-    @classmethod
-    def for_vehicle(cls, vehicle_id: str = DEFAULT_VEHICLE_ID) -> Topics:
-        """The topics for vehicle ``vehicle_id``."""
-        v = f"/{vehicle_id}"
-        return cls(tf="/tf", pose=f"{v}/pose", odom=f"{v}/odom", reference=f"{v}/reference",
-                   motors=f"{v}/motors", errors=f"{v}/errors", forest="/forest",
-                   events="/events")
 
 
 def _vec3_schema(title: str, description: str) -> Schema:
@@ -167,32 +139,8 @@ CANOPY_SCHEMAS: dict[str, Schema] = {
 """The project's own JSON channels (plain JSON objects with a JSON Schema each)."""
 
 
-# --------------------------------------------------------------------------- values
-def _stamp(t_ns: int) -> dict[str, int]:
-    return {"sec": t_ns // NS_PER_S, "nsec": t_ns % NS_PER_S}
-
-
-def _xyz(x: float, y: float, z: float) -> dict[str, float]:
-    return {"x": x, "y": y, "z": z}
-
-
-def _quat(q: Iterable[float]) -> dict[str, float]:
-    x, y, z, w = q
-    return {"x": x, "y": y, "z": z, "w": w}
-
-
-def _rgba(c: tuple[float, float, float, float]) -> dict[str, float]:
-    return {"r": c[0], "g": c[1], "b": c[2], "a": c[3]}
-
-
-def _pose(pos: Iterable[float], quat_xyzw: Iterable[float] = (0.0, 0.0, 0.0, 1.0)
-          ) -> dict[str, Any]:
-    x, y, z = pos
-    return {"position": _xyz(x, y, z), "orientation": _quat(quat_xyzw)}
-
-
 def _sim_ns(t_sim_s: npt.ArrayLike) -> npt.NDArray[np.int64]:
-    """Sim time, s → integer nanoseconds (rounded, so 0.07 s is 70 000 000 ns exactly)."""
+    """Sim time, s → integer nanoseconds (:func:`canopy.views.sim_time_ns` for arrays)."""
     t = np.asarray(t_sim_s, dtype=np.float64)
     if t.size and (not np.all(np.isfinite(t)) or np.min(t) < 0.0):
         raise ValueError("the flight log has a negative or non-finite t_sim_s")
@@ -223,8 +171,7 @@ def _poses(table: pa.Table, topic: str) -> Iterator[Message]:
     t_ns = _sim_ns(table["t_sim_s"]).tolist()
     cols = _columns(table, "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
     for t, x, y, z, qx, qy, qz, qw in zip(t_ns, *cols, strict=True):
-        yield t, topic, {"timestamp": _stamp(t), "frame_id": WORLD_FRAME,
-                         "pose": _pose((x, y, z), (qx, qy, qz, qw))}
+        yield t, topic, pose_in_frame(t, (x, y, z), (qx, qy, qz, qw))
 
 
 def _transforms(table: pa.Table, topic: str, child: str) -> Iterator[Message]:
@@ -234,9 +181,7 @@ def _transforms(table: pa.Table, topic: str, child: str) -> Iterator[Message]:
     t_ns = _sim_ns(table["t_sim_s"]).tolist()
     cols = _columns(table, "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw")
     for t, x, y, z, qx, qy, qz, qw in zip(t_ns, *cols, strict=True):
-        yield t, topic, {"timestamp": _stamp(t), "parent_frame_id": WORLD_FRAME,
-                         "child_frame_id": child, "translation": _xyz(x, y, z),
-                         "rotation": _quat((qx, qy, qz, qw))}
+        yield t, topic, frame_transform(t, child, (x, y, z), (qx, qy, qz, qw))
 
 
 def _references(table: pa.Table, topic: str) -> Iterator[Message]:
@@ -247,8 +192,7 @@ def _references(table: pa.Table, topic: str) -> Iterator[Message]:
     quats = quat_xyzw_from_yaw_rad(np.asarray(table["yaw_rad"].to_numpy(), dtype=float))
     cols = _columns(table, "x_m", "y_m", "z_m")
     for t, x, y, z, q in zip(t_ns, *cols, quats.tolist(), strict=True):
-        yield t, topic, {"timestamp": _stamp(t), "frame_id": WORLD_FRAME,
-                         "pose": _pose((x, y, z), q)}
+        yield t, topic, pose_in_frame(t, (x, y, z), q)
 
 
 def _motors(table: pa.Table, topic: str) -> Iterator[Message]:
@@ -262,7 +206,7 @@ def _motors(table: pa.Table, topic: str) -> Iterator[Message]:
     for t, step, r0, r1, r2, r3, x, y, z, yaw, has_ref, fallback in zip(t_ns, *cols,
                                                                         strict=True):
         yield t, topic, {"timestamp": _stamp(t), "step_id": step, "cmd_rpm": [r0, r1, r2, r3],
-                         "ref_pos_m": _xyz(x, y, z), "ref_yaw_rad": yaw,
+                         "ref_pos_m": xyz(x, y, z), "ref_yaw_rad": yaw,
                          "has_reference": has_ref, "fallback": fallback}
 
 
@@ -285,7 +229,7 @@ def _errors(truth: pa.Table, reference: pa.Table, topic: str) -> Iterator[Messag
     for tn, e, n, ye, kind, target in zip(t_ns, err.tolist(),
                                           np.linalg.norm(err, axis=1).tolist(), yaw_err.tolist(),
                                           on.kind.tolist(), on.target.tolist(), strict=True):
-        yield tn, topic, {"timestamp": _stamp(tn), "pos_err_m": _xyz(*e), "pos_err_norm_m": n,
+        yield tn, topic, {"timestamp": _stamp(tn), "pos_err_m": xyz(*e), "pos_err_norm_m": n,
                           "yaw_err_deg": ye, "segment_kind": str(kind),
                           "target_index": int(target)}
 
@@ -296,22 +240,7 @@ def _events(table: pa.Table, topic: str) -> Iterator[Message]:
         return
     t_ns = _sim_ns(table["t_sim_s"]).tolist()
     for t, kind, text in zip(t_ns, *_columns(table, "kind", "text"), strict=True):
-        message = text if kind == "statustext" else f"{kind}: {text}"
-        yield t, topic, {"timestamp": _stamp(t), "level": INFO, "message": message,
-                         "name": "onboard", "file": "", "line": 0}
-
-
-def _entity(t_ns: int, entity_id: str, *, metadata: dict[str, str] | None = None,
-            **primitives: list[dict[str, Any]]) -> dict[str, Any]:
-    """A ``foxglove.SceneEntity`` in the world frame that stays until replaced."""
-    entity: dict[str, Any] = {
-        "timestamp": _stamp(t_ns), "frame_id": WORLD_FRAME, "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-        "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()]}
-    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
-                 "models"):
-        entity[kind] = primitives.get(kind, [])
-    return entity
+        yield t, topic, log_message(t, kind, text)
 
 
 def scene_entities(flight_dir: Path, t_ns: int) -> list[dict[str, Any]]:
@@ -321,44 +250,12 @@ def scene_entities(flight_dir: Path, t_ns: int) -> list[dict[str, Any]]:
     entities: list[dict[str, Any]] = []
     forest_path = flight_dir / "forest.toml"
     if forest_path.is_file():
-        for i, trunk in enumerate(load_forest(forest_path).trunks):
-            d = 2.0 * trunk.radius_m
-            cylinder = {"pose": _pose((trunk.x_m, trunk.y_m, 0.5 * trunk.height_m)),
-                        "size": _xyz(d, d, trunk.height_m), "bottom_scale": 1.0,
-                        "top_scale": 1.0, "color": _rgba(TRUNK_RGBA)}
-            meta = {"index": str(i), "radius_m": f"{trunk.radius_m:g}",
-                    "height_m": f"{trunk.height_m:g}"}
-            if trunk.name is not None:
-                meta["name"] = trunk.name
-            entities.append(_entity(t_ns, f"trunk/{i}", metadata=meta, cylinders=[cylinder]))
+        entities += trunk_entities(load_forest(forest_path).trunks, t_ns)
     else:
         logger.warning("%s: no forest.toml, the scene has no trunks", flight_dir)
     plan_path = flight_dir / "plan.json"
     plan: dict[str, Any] = json.loads(plan_path.read_text()) if plan_path.is_file() else {}
-    holds = [leg for leg in plan.get("legs", []) if leg.get("hold_pose_m") is not None]
-    for k, leg in enumerate(holds):
-        pos = [float(v) for v in leg["hold_pose_m"]]
-        yaw = math.radians(float(leg["hold_yaw_deg"]))
-        q = quat_xyzw_from_yaw_rad(yaw).tolist()
-        color = _rgba(TARGET_RGBA)
-        arrow = {"pose": _pose(pos, q), "shaft_length": 0.25, "shaft_diameter": 0.02,
-                 "head_length": 0.08, "head_diameter": 0.05, "color": color}
-        sphere = {"pose": _pose(pos), "size": _xyz(0.08, 0.08, 0.08), "color": color}
-        text = {"pose": _pose((pos[0], pos[1], pos[2] + 0.15)), "billboard": True,
-                "font_size": 14.0, "scale_invariant": True, "color": color, "text": str(k + 1)}
-        entities.append(_entity(t_ns, f"target/{k}",
-                                metadata={"leg": str(leg.get("label", "")),
-                                          "yaw_deg": f"{math.degrees(yaw):g}"},
-                                arrows=[arrow], spheres=[sphere], texts=[text]))
-    lines = [{"type": 0, "pose": _pose((0.0, 0.0, 0.0)), "thickness": 0.02,
-              "scale_invariant": False,
-              "points": [_xyz(*(float(c) for c in p)) for p in leg["waypoints_m"]],
-              "color": _rgba(PLAN_RGBA), "colors": [], "indices": []}
-             for leg in plan.get("legs", []) if len(leg.get("waypoints_m", [])) >= 2]
-    if lines:
-        entities.append(_entity(t_ns, "plan", metadata={"mission": str(plan.get("mission"))},
-                                lines=lines))
-    return entities
+    return entities + plan_entities(plan, t_ns)
 
 
 # --------------------------------------------------------------------------- export
@@ -394,7 +291,7 @@ def export_mcap(flight_dir: Path, out_path: Path, *,
     starts = [int(_sim_ns(t["t_sim_s"])[0]) for t in log.values()
               if t.num_rows and "t_sim_s" in t.column_names]
     t0_ns = min(starts)
-    scene = {"deletions": [], "entities": scene_entities(flight_dir, t0_ns)}
+    scene = scene_update(scene_entities(flight_dir, t0_ns))
     streams: list[Iterator[Message]] = [
         iter([(t0_ns, topics.forest, scene)]),
         _transforms(truth if truth.num_rows else states, topics.tf, vehicle_frame(vehicle_id)),
