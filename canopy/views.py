@@ -11,17 +11,22 @@ that a layout, a bag and a live session agree:
   integer nanoseconds, never wall time;
 - pace (the live views only): each topic of each vehicle is decimated to at most
   :data:`MAX_RATE_HZ` of wall time (:class:`RateLimiter`), so a fast speed factor does not
-  flood a viewer; a sample that does not decode is counted and logged
-  (:class:`MalformedSamples`), never fatal.
+  flood a viewer. A :class:`LatestSample` subscriber keeps only the newest sample of its key
+  (Zenoh drops the older ones before Python sees them) and hands it out when its limiter
+  allows, so decimation costs nothing per dropped sample. A sample that does not decode is
+  counted and logged (:class:`MalformedSamples`), never fatal.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+
+import zenoh
 
 from protocol.keys import DEFAULT_VEHICLE_ID
 
@@ -98,16 +103,69 @@ class RateLimiter:
         self.passed = 0
         self.dropped = 0
 
+    @property
+    def due_s(self) -> float:
+        """The earliest wall time (clock's) at which the next message passes."""
+        return -math.inf if self._slot_s is None else self._slot_s - self._tolerance_s
+
     def allow(self) -> bool:
         """Whether a message arriving now passes (and, if so, take its slot)."""
         now = self._clock()
-        if self._slot_s is not None and now < self._slot_s - self._tolerance_s:
+        if now < self.due_s:
             self.dropped += 1
             return False
         self._slot_s = max(now, self._slot_s if self._slot_s is not None else now) \
             + self.period_s
         self.passed += 1
         return True
+
+
+class LatestSample:
+    """The newest sample of one key expression, handed out at most ``max_hz`` of wall time.
+
+    Args:
+        session: The Zenoh session.
+        key: The key expression to subscribe to.
+        max_hz: The most samples :meth:`take` returns per second of wall time.
+        clock: Wall clock, s (monotonic); injectable for tests.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, max_hz: float = MAX_RATE_HZ,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.key = key
+        self.limiter = RateLimiter(max_hz, clock)
+        self._clock = clock
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+
+    def take(self) -> bytes | None:
+        """The newest sample's payload if one arrived and the limiter allows it, else None."""
+        if self._clock() < self.limiter.due_s:
+            return None
+        sample = self._sub.try_recv()
+        if sample is None or not self.limiter.allow():
+            return None
+        return sample.payload.to_bytes()
+
+    def close(self) -> None:
+        """Undeclare the subscriber."""
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            logging.getLogger(__name__).debug("undeclare failed for %s", self.key,
+                                              exc_info=True)
+
+
+POLL_MIN_S = 0.002
+"""The shortest pause of a live view's loop between looks at its subscribers, s."""
+POLL_MAX_S = 0.02
+"""The longest pause, s (the latency of a sample that arrives after its slot opened)."""
+
+
+def pause(streams: Sequence[LatestSample], stop: threading.Event,
+          clock: Callable[[], float] = time.monotonic) -> None:
+    """Wait until the earliest stream may pass a sample again (clamped to the poll bounds)."""
+    due = min((s.limiter.due_s for s in streams), default=math.inf)
+    stop.wait(min(max(due - clock(), POLL_MIN_S), POLL_MAX_S))
 
 
 class MalformedSamples:
