@@ -55,6 +55,7 @@ import pyarrow.parquet as pq
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
+from canopy.events import DownlinkEvents
 from protocol.codec import decode_motor_command, decode_planned_reference, decode_vehicle_state
 from protocol.errors import ProtocolError
 from protocol.frames import ned_to_enu, yaw_ned_to_enu_rad
@@ -68,7 +69,6 @@ from protocol.process import (
     setup_logging,
     zenoh_config_from_args,
 )
-from protocol.px4 import decode_px4_custom_mode, is_armed
 from protocol.session import open_session
 
 logger = logging.getLogger(__name__)
@@ -181,11 +181,8 @@ class FlightRecorder:
         self._stop = threading.Event()
         self._parser_up = mavlink2.MAVLink(None)
         self._parser_up.robust_parsing = True
-        self._parser_down = mavlink2.MAVLink(None)
-        self._parser_down.robust_parsing = True
+        self._events = DownlinkEvents()
         self._t_sim_s = 0.0
-        self._mode: int | None = None
-        self._armed: bool | None = None
         self.rejected = 0
         self.rows_written = 0
 
@@ -218,21 +215,8 @@ class FlightRecorder:
                     "type_mask": msg.type_mask, "frame": msg.coordinate_frame})
 
     def _on_down(self, payload: bytes) -> None:
-        for msg in self._parser_down.parse_buffer(payload) or []:
-            kind = msg.get_type()
-            if kind == "STATUSTEXT":
-                raw = msg.text
-                text = raw if isinstance(raw, str) else raw.decode("utf-8", "replace")
-                self._event("statustext", text.rstrip("\0"))
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                armed = is_armed(msg.base_mode)
-                if msg.custom_mode != self._mode:
-                    self._mode = msg.custom_mode
-                    main, sub = decode_px4_custom_mode(msg.custom_mode)
-                    self._event("mode", f"px4 main {main} sub {sub}")
-                if armed != self._armed:
-                    self._armed = armed
-                    self._event("armed", "armed" if armed else "disarmed")
+        for kind, text in self._events.feed(payload):
+            self._event(kind, text)
 
     def _event(self, kind: str, text: str) -> None:
         self._rows["events"].append(event_row(self._t_sim_s, kind, text))
