@@ -1,7 +1,8 @@
 """The ``canopy`` command: one entry point for everything a user runs.
 
 Sub-commands: ``fly`` (the main job: one mission end to end, with a report), ``scenarios``,
-``up`` (run the three-process stack), ``mission send|status|abort`` (talk to the running
+``up`` (run the stack's processes; ``--ros2`` and ``--foxglove`` add its live views),
+``mission send|status|abort`` (talk to the running
 stack's ground station), ``plan`` (plan a mission only), ``forest generate``, ``plot``,
 ``export mcap`` (a flight log as one MCAP file for Foxglove),
 ``train`` and ``eval`` (the RL policy) and ``bench``.
@@ -14,9 +15,13 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID
 from protocol.session import DEFAULT_ENDPOINT
+
+if TYPE_CHECKING:
+    from canopy.supervisor import StackConfig
 
 logger = logging.getLogger("canopy")
 
@@ -72,10 +77,38 @@ def _add_policy(p: argparse.ArgumentParser) -> None:
                         "paper_hover (the paper's exact policy) or a .pt file")
 
 
+FOXGLOVE_PORT = 8765
+"""Port of ``canopy up --foxglove`` without a number (Foxglove's usual one)."""
+
+
+def _ros_domain(text: str) -> int:
+    """Validate ``--ros-domain N``: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a ROS domain id is >= 0, got {value}")
+    return value
+
+
+def _tcp_port(text: str) -> int:
+    """Validate a TCP port number, 1..65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a TCP port is 1..65535, got {value}")
+    return value
+
+
 def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("up", help="start the three processes and keep them running",
+    p = sub.add_parser("up", help="start the stack's processes and keep them running",
                        description="Start sim_bridge, onboard and ground_station as separate "
-                                   "processes, watch and restart them, stop all on Ctrl-C.")
+                                   "processes (and the recorder, the ROS 2 view and the "
+                                   "Foxglove server when asked), watch and restart them, "
+                                   "stop all on Ctrl-C.")
     p.add_argument("--speed", type=_speed, default=1.0,
                    help="speed factor against the wall clock, or 'max' (default 1.0)")
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
@@ -87,6 +120,15 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--record", type=Path, default=None,
                    help="record a flight log (Parquet chunks) into this folder")
+    p.add_argument("--ros2", action="store_true",
+                   help="publish a ROS 2 view over Zenoh in rmw_zenoh's format: /<vid>/pose, "
+                        "/<vid>/odom, /tf (the vehicle's estimate, <= 50 Hz wall)")
+    p.add_argument("--ros-domain", type=_ros_domain, default=None, metavar="N",
+                   help="ROS domain id of the ROS 2 view (default 0; needs --ros2)")
+    p.add_argument("--foxglove", type=_tcp_port, nargs="?", const=FOXGLOVE_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the flight live to Foxglove on ws://127.0.0.1:PORT "
+                        f"(default port {FOXGLOVE_PORT})")
     p.add_argument("--duration", type=float, default=None,
                    help="run this many seconds of wall time, then shut down cleanly")
     p.add_argument("--controller", default=DEFAULT_CONTROLLER, choices=CONTROLLERS,
@@ -104,8 +146,25 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
+def up_config(args: argparse.Namespace) -> StackConfig:
+    """The stack ``canopy up`` runs, from its parsed arguments (already validated)."""
+    from canopy.supervisor import StackConfig
+
+    return StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
+                       vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
+                       controller=args.controller, log_level=args.log_level,
+                       conditions=args.conditions, policy=args.policy,
+                       restart=not args.no_restart, log_dir=args.log_dir,
+                       backoff_initial_s=args.restart_backoff[0],
+                       backoff_max_s=args.restart_backoff[1],
+                       spawn=tuple(args.spawn) if args.spawn else None,
+                       record_dir=args.record,
+                       ros2_domain=(args.ros_domain or 0) if args.ros2 else None,
+                       foxglove_port=args.foxglove)
+
+
 def _cmd_up(args: argparse.Namespace) -> int:
-    from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
+    from canopy.supervisor import Supervisor, install_signal_handlers
 
     if args.forest is not None and not Path(args.forest).is_file():
         print(f"canopy up: forest file not found: {args.forest}", file=sys.stderr)
@@ -116,15 +175,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print("canopy up: --duration must be > 0", file=sys.stderr)
         return 2
-    config = StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
-                         vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
-                         controller=args.controller, log_level=args.log_level,
-                         conditions=args.conditions, policy=args.policy,
-                         restart=not args.no_restart, log_dir=args.log_dir,
-                         backoff_initial_s=args.restart_backoff[0],
-                         backoff_max_s=args.restart_backoff[1],
-                         spawn=tuple(args.spawn) if args.spawn else None,
-                         record_dir=args.record)
+    if args.ros_domain is not None and not args.ros2:
+        print("canopy up: --ros-domain needs --ros2", file=sys.stderr)
+        return 2
+    config = up_config(args)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:

@@ -1,10 +1,12 @@
-"""The supervisor behind ``canopy up``: starts, watches, restarts and stops the three processes.
+"""The supervisor behind ``canopy up``: starts, watches, restarts and stops the stack's processes.
 
 - It holds the stack's Zenoh hub: a *router* session listening on the stack endpoint
   (default ``tcp/127.0.0.1:7447``). The children are peers that connect to it and find each
   other through it; outside tools connect to it as clients.
-- Each child is a separate OS process (``python -m sim_bridge|onboard|ground_station``). Its
-  liveliness token (``<ns>/<vid>/alive/<process>``) tells the supervisor it is up; a child
+- Each child is a separate OS process (``python -m sim_bridge|onboard|ground_station``, and
+  when asked the flight recorder ``canopy.recorder``, the ROS 2 view ``canopy.ros2_bridge``
+  and the live Foxglove server ``canopy.foxglove_bridge``). Its liveliness token
+  (``<ns>/<vid>/alive/<process>``, the module's last name) tells the supervisor it is up; a child
   that exits while the stack runs is restarted with exponential back-off (configurable, on
   by default); the back-off resets after the child stayed up ``healthy_after_s``.
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
@@ -62,6 +64,10 @@ class StackConfig:
         extra_args: Extra command-line arguments per process name.
         spawn: Start pose on the ground (x_m, y_m, yaw_deg), ENU (None: the origin).
         record_dir: Run the flight recorder into this folder (None: no recorder).
+        ros2_domain: Run the ROS 2 view (:mod:`canopy.ros2_bridge`) in this ROS domain
+            (None: no ROS 2 view).
+        foxglove_port: Serve the live Foxglove view (:mod:`canopy.foxglove_bridge`) on
+            ``ws://127.0.0.1:<port>`` (None: no Foxglove server).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -82,11 +88,15 @@ class StackConfig:
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     spawn: tuple[float, float, float] | None = None
     record_dir: Path | None = None
+    ros2_domain: int | None = None
+    foxglove_port: int | None = None
 
     @property
     def processes(self) -> tuple[str, ...]:
-        """The children to run: the three stack processes, plus the recorder if asked."""
-        return PROCESS_NAMES + (("canopy.recorder",) if self.record_dir is not None else ())
+        """The children to run: the three stack processes, then the recorder and views asked."""
+        optional = {"canopy.recorder": self.record_dir, "canopy.ros2_bridge": self.ros2_domain,
+                    "canopy.foxglove_bridge": self.foxglove_port}
+        return PROCESS_NAMES + tuple(name for name, on in optional.items() if on is not None)
 
     def child_argv(self, process: str) -> list[str]:
         """The command line of one child process."""
@@ -106,6 +116,10 @@ class StackConfig:
                 argv += ["--policy", self.policy]
         elif process == "canopy.recorder":
             argv += ["--out", str(self.record_dir)]
+        elif process == "canopy.ros2_bridge":
+            argv += ["--ros-domain", str(self.ros2_domain)]
+        elif process == "canopy.foxglove_bridge":
+            argv += ["--port", str(self.foxglove_port)]
         argv += list(self.extra_args.get(process, ()))
         return argv
 
@@ -138,6 +152,8 @@ class Supervisor:
         self.config = config
         self.keys = Keys(namespace=config.namespace, vehicle_id=config.vehicle_id)
         self.children = {name: ChildStatus(name) for name in config.processes}
+        # A child's liveliness token carries the last part of its module name.
+        self._by_token = {name.rsplit(".", 1)[-1]: name for name in config.processes}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
@@ -172,7 +188,7 @@ class Supervisor:
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         name = Keys.process_of_alive_key(str(sample.key_expr))
-        child = self.children.get("canopy.recorder" if name == "recorder" else name)
+        child = self.children.get(self._by_token.get(name, ""))
         if child is None:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -321,18 +337,18 @@ class Supervisor:
                 pid = child.pid
                 up = f"up {now - child.started_at:6.1f} s" if pid is not None else "down"
                 lines.append(
-                    f"{child.name:<15} pid {pid if pid is not None else '-':>7}  {up}  "
+                    f"{child.name:<22} pid {pid if pid is not None else '-':>7}  {up}  "
                     f"alive-token {'yes' if child.alive_token else 'no '}  "
                     f"restarts {child.restarts}  last-exit "
                     f"{child.last_exit if child.last_exit is not None else '-'}")
         state = self.latest_state()
         wall = now - self.started_wall
         if state is None:
-            lines.append("vehicle         no state received")
+            lines.append(f"{'vehicle':<22} no state received")
         else:
             x, y, z = state.pos_world_m
             lines.append(
-                f"vehicle         step {state.step_id}  sim {state.t_sim_s:.2f} s in {wall:.1f} s "
+                f"{'vehicle':<22} step {state.step_id}  sim {state.t_sim_s:.2f} s in {wall:.1f} s "
                 f"wall  pos ({x:.2f}, {y:.2f}, {z:.2f}) m  stalls {state.stall_count}  "
                 f"rejected-cmds {state.rejected_commands}  collisions {state.collision_count}")
         return lines

@@ -28,6 +28,8 @@ print(" ".join(sorted(m for m in {heavy!r} if m in sys.modules)))
         ("canopy.cli", ()),
         ("canopy.fly", ("pyarrow",)),  # the flight log's metrics
         ("canopy.recorder", ("pyarrow",)),  # it writes Parquet
+        ("canopy.ros2_bridge", ()),
+        ("canopy.foxglove_bridge", ()),
     ],
 )
 def test_that_a_process_imports_no_heavy_library_it_does_not_use(

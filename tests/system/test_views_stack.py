@@ -1,0 +1,121 @@
+"""``canopy up --ros2 --foxglove``: the whole stack with both live views, on loopback.
+
+The supervisor runs sim_bridge, onboard (PID controller: no torch), ground_station, the ROS 2
+view and the Foxglove server; a Zenoh client reads the vehicle's own ``vehicle/state`` and
+``vehicle/truth`` next to the ROS 2 ``/cf1/pose`` (decoded with rosbags) and a WebSocket
+client reads Foxglove's ``/cf1/pose`` and ``/forest``. Each view's message must carry exactly
+the state of its stamp.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import websockets
+import zenoh
+from rosbags.typesys import Stores, get_typestore
+
+from canopy.supervisor import StackConfig, Supervisor
+from protocol.codec import decode_vehicle_state
+from protocol.forest import Bounds, Forest, Trunk, dump_forest
+from protocol.keys import Keys
+from protocol.messages import VehicleState
+from protocol.session import ZenohConfig, free_loopback_port, open_session
+
+pytestmark = pytest.mark.system
+
+POSE_KEY = ("0/cf1/pose/geometry_msgs::msg::dds_::PoseStamped_/"
+            "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8")
+WANTED = 10
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def _states_at(sub: Any, stamps_ns: set[int], timeout_s: float) -> dict[int, VehicleState]:
+    """Read ``sub`` until it has given a state for each stamp (or the timeout passed)."""
+    out: dict[int, VehicleState] = {}
+    deadline = time.monotonic() + timeout_s
+    while not stamps_ns <= set(out) and time.monotonic() < deadline:
+        sample = sub.try_recv()
+        if sample is None:
+            time.sleep(0.01)
+            continue
+        s = decode_vehicle_state(sample.payload.to_bytes())
+        out[round(s.t_sim_s * 1e9)] = s
+    return out
+
+
+def _ns(stamp: Any) -> int:
+    return int(stamp.sec) * 10**9 + int(stamp.nanosec)
+
+
+async def _foxglove(port: int) -> dict[str, list[tuple[int, Any]]]:
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  max_size=None) as ws:
+        channels: dict[str, int] = {}
+        while not {"/cf1/pose", "/forest"} <= set(channels):
+            message = json.loads(await ws.recv())
+            if message["op"] == "advertise":
+                channels.update({c["topic"]: c["id"] for c in message["channels"]})
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 1, "channelId": channels["/cf1/pose"]},
+            {"id": 2, "channelId": channels["/forest"]}]}))
+        got: dict[str, list[tuple[int, Any]]] = {"/cf1/pose": [], "/forest": []}
+        while len(got["/cf1/pose"]) < WANTED or not got["/forest"]:
+            frame = await ws.recv()
+            if isinstance(frame, bytes):
+                _, sub_id, log_time = struct.unpack_from("<BIQ", frame)
+                got["/cf1/pose" if sub_id == 1 else "/forest"].append(
+                    (log_time, json.loads(frame[13:])))
+        return got
+
+
+def test_that_the_running_stack_shows_its_states_to_ros2_and_to_foxglove(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    forest = tmp_path / "forest.toml"
+    forest.write_text(dump_forest(Forest(Bounds((-5.0, 5.0), (-5.0, 5.0), (0.0, 4.0)),
+                                         (Trunk(2.0, 1.0, 0.2, 3.0), Trunk(-1.0, 3.0, 0.3, 3.0)))))
+    port = free_loopback_port()
+    config = StackConfig(endpoint=zenoh_endpoint, namespace=namespace, controller="pid",
+                         forest=str(forest), log_dir=tmp_path / "logs", log_level="warning",
+                         ros2_domain=0, foxglove_port=port)
+    keys = Keys(namespace=namespace)
+    with Supervisor(config) as supervisor:
+        assert supervisor.wait_until_alive(60.0), supervisor.summary_lines()
+        reader = open_session(ZenohConfig.for_client(zenoh_endpoint))
+        try:
+            states = reader.declare_subscriber(keys.vehicle_state,
+                                               zenoh.handlers.FifoChannel(1 << 20))
+            truths = reader.declare_subscriber(keys.vehicle_truth,
+                                               zenoh.handlers.FifoChannel(1 << 20))
+            poses = reader.declare_subscriber(POSE_KEY, zenoh.handlers.FifoChannel(1 << 16))
+            ros: list[Any] = []
+            deadline = time.monotonic() + 60
+            while len(ros) < WANTED and time.monotonic() < deadline:
+                if (sample := poses.try_recv()) is None:
+                    time.sleep(0.01)
+                    continue
+                ros.append(TYPESTORE.deserialize_cdr(sample.payload.to_bytes(),
+                                                     "geometry_msgs/msg/PoseStamped"))
+            fox = asyncio.run(asyncio.wait_for(_foxglove(port), 60))
+            sent_states = _states_at(states, {_ns(m.header.stamp) for m in ros}, 30)
+            sent_truths = _states_at(truths, {t for t, _ in fox["/cf1/pose"]}, 30)
+        finally:
+            reader.close()
+
+    assert len(ros) >= WANTED
+    for msg in ros:
+        s = sent_states[_ns(msg.header.stamp)]
+        p, q = msg.pose.position, msg.pose.orientation
+        assert (p.x, p.y, p.z) == s.pos_world_m
+        assert (q.x, q.y, q.z, q.w) == s.quat_world_xyzw
+    for log_time, msg in fox["/cf1/pose"]:
+        p = msg["pose"]["position"]
+        assert (p["x"], p["y"], p["z"]) == sent_truths[log_time].pos_world_m
+    trunks = [e for e in fox["/forest"][0][1]["entities"] if e["id"].startswith("trunk/")]
+    assert [e["cylinders"][0]["pose"]["position"]["x"] for e in trunks] == [2.0, -1.0]
