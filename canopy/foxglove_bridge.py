@@ -159,10 +159,10 @@ class FoxgloveBridge:
         self.malformed = MalformedSamples(logger, "sample")
         self.sent: dict[str, int] = {}
         self.context = foxglove.Context()
-        first = Topics.for_vehicle(vehicle_ids[0] if vehicle_ids else "cf1")
-        self._tf = _channel(self.context, first.tf, FRAME_TRANSFORM)
-        self._forest = _channel(self.context, first.forest, SCENE_UPDATE)
-        self._events = _channel(self.context, first.events, LOG)
+        shared = Topics.for_vehicle()  # /tf, /forest and /events: one for every vehicle
+        self._tf = _channel(self.context, shared.tf, FRAME_TRANSFORM)
+        self._forest = _channel(self.context, shared.forest, SCENE_UPDATE)
+        self._events = _channel(self.context, shared.events, LOG)
         self._scene: dict[str, object] | None = None
         self._scene_wanted = threading.Event()
         self._world_asked_at = -float("inf")
@@ -183,7 +183,7 @@ class FoxgloveBridge:
                 ref=_channel(self.context, topics.reference, POSE_IN_FRAME)))
         self.server = foxglove.start_server(
             name="canopy", host=HOST, port=port, context=self.context,
-            server_listener=_Listener(self._scene_wanted, first.forest))
+            server_listener=_Listener(self._scene_wanted, shared.forest))
         self.port = int(self.server.port)
         logger.info("Foxglove WebSocket server on ws://%s:%d", HOST, self.port)
 

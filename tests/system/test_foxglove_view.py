@@ -13,6 +13,7 @@ import json
 import os
 import struct
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -189,3 +190,36 @@ def test_that_a_taken_port_is_a_clear_error(zenoh_endpoint: str, namespace: str,
             FoxgloveBridge(session, namespace, ["cf1"], port=bridge.port)
     finally:
         session.close()
+
+
+def test_that_malformed_samples_are_counted_and_the_server_goes_on(
+        bridge: FoxgloveBridge, zenoh_endpoint: str, namespace: str) -> None:
+    keys = Keys(namespace, "cf1")
+    session = open_session(ZenohConfig.for_stack(zenoh_endpoint))
+    try:
+        bad = [session.declare_publisher(k) for k in
+               (keys.vehicle_truth, keys.vehicle_state, keys.gs_reference)]
+
+        def counted() -> bool:
+            for publisher in bad:
+                publisher.put(b"\x93not msgpack")
+            return bridge.malformed.count >= 3
+
+        _wait(counted, "the malformed samples to be counted")
+
+        def served() -> bool:
+            bad[0].put(encode(truth(3)))
+            return bridge.sent.get("/cf1/pose", 0) >= 1
+
+        _wait(served, "a good truth sample to be served after them")
+    finally:
+        session.close()
+
+
+def _wait(predicate: Any, what: str, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
