@@ -36,25 +36,43 @@ WANTED = 10
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
-def _states_at(sub: Any, stamps_ns: set[int], timeout_s: float) -> dict[int, VehicleState]:
-    """Read ``sub`` until it has given a state for each stamp (or the timeout passed)."""
-    out: dict[int, VehicleState] = {}
-    deadline = time.monotonic() + timeout_s
-    while not stamps_ns <= set(out) and time.monotonic() < deadline:
-        sample = sub.try_recv()
-        if sample is None:
+class States:
+    """Every state a subscriber delivers, by stamp (ns)."""
+
+    def __init__(self, sub: Any) -> None:
+        self._sub = sub
+        self.by_ns: dict[int, VehicleState] = {}
+
+    def read(self) -> None:
+        """Take what has arrived."""
+        while (sample := self._sub.try_recv()) is not None:
+            s = decode_vehicle_state(sample.payload.to_bytes())
+            self.by_ns[round(s.t_sim_s * 1e9)] = s
+
+    def first_ns(self, timeout_s: float) -> int:
+        """The stamp of the first state delivered: the views' later stamps are all here."""
+        deadline = time.monotonic() + timeout_s
+        while not self.by_ns and time.monotonic() < deadline:
             time.sleep(0.01)
-            continue
-        s = decode_vehicle_state(sample.payload.to_bytes())
-        out[round(s.t_sim_s * 1e9)] = s
-    return out
+            self.read()
+        assert self.by_ns, "no state reached the reader"
+        return min(self.by_ns)
+
+    def at(self, stamps_ns: set[int], timeout_s: float) -> dict[int, VehicleState]:
+        """The states of ``stamps_ns``, once they all arrived (or the timeout passed)."""
+        deadline = time.monotonic() + timeout_s
+        while not stamps_ns <= set(self.by_ns) and time.monotonic() < deadline:
+            time.sleep(0.01)
+            self.read()
+        return self.by_ns
 
 
 def _ns(stamp: Any) -> int:
     return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
 
-async def _foxglove(port: int) -> dict[str, list[tuple[int, Any]]]:
+async def _foxglove(port: int, after_ns: int) -> dict[str, list[tuple[int, Any]]]:
+    """Foxglove's /cf1/pose (log times after ``after_ns``) and /forest."""
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
                                   max_size=None) as ws:
         channels: dict[str, int] = {}
@@ -70,8 +88,9 @@ async def _foxglove(port: int) -> dict[str, list[tuple[int, Any]]]:
             frame = await ws.recv()
             if isinstance(frame, bytes):
                 _, sub_id, log_time = struct.unpack_from("<BIQ", frame)
-                got["/cf1/pose" if sub_id == 1 else "/forest"].append(
-                    (log_time, json.loads(frame[13:])))
+                if sub_id == 2 or log_time > after_ns:
+                    got["/cf1/pose" if sub_id == 1 else "/forest"].append(
+                        (log_time, json.loads(frame[13:])))
         return got
 
 
@@ -89,22 +108,27 @@ def test_that_the_running_stack_shows_its_states_to_ros2_and_to_foxglove(
         assert supervisor.wait_until_alive(60.0), supervisor.summary_lines()
         reader = open_session(ZenohConfig.for_client(zenoh_endpoint))
         try:
-            states = reader.declare_subscriber(keys.vehicle_state,
-                                               zenoh.handlers.FifoChannel(1 << 20))
-            truths = reader.declare_subscriber(keys.vehicle_truth,
-                                               zenoh.handlers.FifoChannel(1 << 20))
+            states = States(reader.declare_subscriber(keys.vehicle_state,
+                                                      zenoh.handlers.FifoChannel(1 << 20)))
+            truths = States(reader.declare_subscriber(keys.vehicle_truth,
+                                                      zenoh.handlers.FifoChannel(1 << 20)))
             poses = reader.declare_subscriber(POSE_KEY, zenoh.handlers.FifoChannel(1 << 16))
+            # A view may show a state published before the reader's own subscription took
+            # effect; only stamps after the first state the reader got are compared.
+            first_state_ns, first_truth_ns = states.first_ns(30), truths.first_ns(30)
             ros: list[Any] = []
             deadline = time.monotonic() + 60
             while len(ros) < WANTED and time.monotonic() < deadline:
                 if (sample := poses.try_recv()) is None:
                     time.sleep(0.01)
                     continue
-                ros.append(TYPESTORE.deserialize_cdr(sample.payload.to_bytes(),
-                                                     "geometry_msgs/msg/PoseStamped"))
-            fox = asyncio.run(asyncio.wait_for(_foxglove(port), 60))
-            sent_states = _states_at(states, {_ns(m.header.stamp) for m in ros}, 30)
-            sent_truths = _states_at(truths, {t for t, _ in fox["/cf1/pose"]}, 30)
+                msg = TYPESTORE.deserialize_cdr(sample.payload.to_bytes(),
+                                                "geometry_msgs/msg/PoseStamped")
+                if _ns(msg.header.stamp) > first_state_ns:
+                    ros.append(msg)
+            fox = asyncio.run(asyncio.wait_for(_foxglove(port, first_truth_ns), 60))
+            sent_states = states.at({_ns(m.header.stamp) for m in ros}, 30)
+            sent_truths = truths.at({t for t, _ in fox["/cf1/pose"]}, 30)
         finally:
             reader.close()
 
