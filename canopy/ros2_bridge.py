@@ -1,11 +1,11 @@
 """``python -m canopy.ros2_bridge``: the stack's ROS 2 view, published over Zenoh as rmw_zenoh does.
 
-Started by ``canopy up --ros2 [--ros-domain N]`` (a fifth process beside the stack's), it makes
-each vehicle visible to a ROS 2 Jazzy system on ``rmw_zenoh_cpp`` whose sessions connect to
-the stack's Zenoh router (rmw_zenoh's default router endpoint, ``tcp/localhost:7447``, is the
-stack's default endpoint): ``ros2 topic list`` shows the topics, ``ros2 topic echo`` and RViz
-receive them. Mapping, keys, liveliness tokens and attachments: :mod:`canopy.ros2.rmw_zenoh`;
-messages and type hashes: :mod:`canopy.ros2.messages`.
+Started by ``canopy up --ros2 [--ros-domain N]`` (a process beside the stack's), it makes each
+vehicle visible to a ROS 2 Jazzy system on ``rmw_zenoh_cpp`` whose sessions connect to the
+stack's Zenoh router (which takes the place of ``rmw_zenohd``): ``ros2 topic list`` shows the
+topics, ``ros2 topic echo`` and RViz receive them. The bridge is a Zenoh *client* of that router
+(see :func:`main`). Mapping, keys, liveliness tokens and attachments:
+:mod:`canopy.ros2.rmw_zenoh`; messages and type hashes: :mod:`canopy.ros2.messages`.
 
 One ROS node, ``/canopy_ros2_bridge``, in ROS domain ``N`` (0 by default), with per vehicle
 ``<vid>``:
@@ -75,9 +75,8 @@ from protocol.process import (
     install_stop_handlers,
     keys_from_args,
     setup_logging,
-    zenoh_config_from_args,
 )
-from protocol.session import open_session
+from protocol.session import ZenohConfig, open_session
 
 logger = logging.getLogger(__name__)
 
@@ -208,7 +207,11 @@ def main(argv: list[str] | None = None) -> int:
     keys = keys_from_args(args)
     stop = threading.Event()
     install_stop_handlers(stop.set)
-    session = open_session(zenoh_config_from_args(args))
+    # A client of the router, not a peer like the other processes: the router then holds the
+    # node's liveliness tokens and answers for them to every ROS node, also to one that has no
+    # direct link to this process (with zenoh 1.10.2, a peer that reached the stack through the
+    # router alone did not see another peer's tokens). --listen is therefore unused.
+    session = open_session(ZenohConfig.for_client(args.zenoh_endpoint))
     try:
         bridge = Ros2Bridge(session, args.namespace, [args.vehicle_id],
                             domain_id=args.ros_domain, max_rate_hz=args.max_rate)

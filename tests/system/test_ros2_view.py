@@ -66,7 +66,7 @@ def hub(zenoh_endpoint: str) -> Iterator[zenoh.Session]:
 @pytest.fixture
 def bridge(hub: zenoh.Session, zenoh_endpoint: str, namespace: str
            ) -> Iterator[Ros2Bridge]:
-    session = open_session(ZenohConfig.for_stack(zenoh_endpoint))
+    session = open_session(ZenohConfig.for_client(zenoh_endpoint))  # as its main() does
     view = Ros2Bridge(session, namespace, ["cf1"])
     stop = threading.Event()
     thread = threading.Thread(target=view.run, args=(stop,), daemon=True)
@@ -192,6 +192,21 @@ def test_that_the_liveliness_tokens_have_rmw_zenohs_documented_form(
     assert found == expected
 
 
+def test_that_a_ros_peer_linked_only_to_the_router_sees_the_tokens(
+        bridge: Ros2Bridge, zenoh_endpoint: str) -> None:
+    peer = open_session(ZenohConfig(mode="peer", connect=(zenoh_endpoint,),
+                                    gossip_scouting=False))
+    seen: set[str] = set()
+    try:
+        sub = peer.liveliness().declare_subscriber(
+            "@ros2_lv/0/**", lambda s: seen.add(str(s.key_expr)), history=True)
+        wait_for(lambda: len(seen) >= 4, 30, "the four tokens at a peer behind the router")
+        sub.undeclare()
+    finally:
+        peer.close()
+    assert {key.split("/")[5] for key in seen} == {"NN", "MP"}
+
+
 def _write_msg_files(root: Path) -> None:
     """The ``.msg`` files of the three types and everything they nest (from rosbags)."""
     for name in ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry",
@@ -228,8 +243,16 @@ def test_that_zenoh_ros2_sdk_lists_the_topics_and_receives_the_pose(
         assert subscriber.keyexpr == POSE_KEY
         with Vehicle(zenoh_endpoint, namespace) as vehicle:
             wait_for(lambda: len(poses) >= WANTED, 30, f"{WANTED} poses at zenoh-ros2-sdk")
-        topics = dict(get_topic_names_and_types(router_ip="127.0.0.1", router_port=port,
-                                                timeout=2.0))
+        topics: dict[str, list[str]] = {}
+
+        def listed() -> bool:
+            # A peer's liveliness query now and then comes back empty at once with zenoh
+            # 1.10.2 (also between two plain peers); ask again, as `ros2 topic list` would.
+            topics.update(get_topic_names_and_types(router_ip="127.0.0.1", router_port=port,
+                                                    timeout=2.0))
+            return {"/cf1/pose", "/cf1/odom", "/tf"} <= set(topics)
+
+        wait_for(listed, 30, "zenoh-ros2-sdk to list the three topics")
         for msg in poses:
             sent = vehicle.sent[stamp_ns(msg.header.stamp)]
             p = msg.pose.position
