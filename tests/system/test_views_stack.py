@@ -67,6 +67,22 @@ class States:
         return self.by_ns
 
 
+def _ros_tokens(endpoint: str, timeout_s: float) -> set[str]:
+    """The ROS graph's tokens as a ROS peer linked to the router alone sees them."""
+    peer = open_session(ZenohConfig(mode="peer", connect=(endpoint,), gossip_scouting=False))
+    seen: set[str] = set()
+    try:
+        sub = peer.liveliness().declare_subscriber(
+            "@ros2_lv/0/**", lambda s: seen.add(str(s.key_expr)), history=True)
+        deadline = time.monotonic() + timeout_s
+        while len(seen) < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sub.undeclare()
+    finally:
+        peer.close()
+    return seen
+
+
 def _ns(stamp: Any) -> int:
     return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
@@ -126,6 +142,7 @@ def test_that_the_running_stack_shows_its_states_to_ros2_and_to_foxglove(
                                                 "geometry_msgs/msg/PoseStamped")
                 if _ns(msg.header.stamp) > first_state_ns:
                     ros.append(msg)
+            tokens = _ros_tokens(zenoh_endpoint, 30)
             fox = asyncio.run(asyncio.wait_for(_foxglove(port, first_truth_ns), 60))
             sent_states = states.at({_ns(m.header.stamp) for m in ros}, 30)
             sent_truths = truths.at({t for t, _ in fox["/cf1/pose"]}, 30)
@@ -133,6 +150,8 @@ def test_that_the_running_stack_shows_its_states_to_ros2_and_to_foxglove(
             reader.close()
 
     assert len(ros) >= WANTED
+    assert sorted(t.split("/")[5] for t in tokens) == ["MP", "MP", "MP", "NN"]
+    assert {t.split("/")[9] for t in tokens if "/MP/" in t} == {"%tf", "%cf1%pose", "%cf1%odom"}
     for msg in ros:
         s = sent_states[_ns(msg.header.stamp)]
         p, q = msg.pose.position, msg.pose.orientation
