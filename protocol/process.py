@@ -83,7 +83,14 @@ def zenoh_config_from_args(args: argparse.Namespace, process: str) -> ZenohConfi
     listen = () if args.listen == "none" else (args.listen,)
     connect = () if args.zenoh_endpoint == "none" else (args.zenoh_endpoint,)
     try:
-        security = security_from_args(args, process_common_name(process, args.vehicle_id))
+        common_name = process_common_name(process, args.vehicle_id)
+    except ValueError:  # a process with no role of its own (the live views): open bus only
+        if args.certs is not None or needs_security([args.zenoh_endpoint, args.listen]):
+            raise SystemExit(f"{process}: not available on the secure bus yet (it has no "
+                             "certificate role)") from None
+        return ZenohConfig(mode="peer", listen=listen, connect=connect)
+    try:
+        security = security_from_args(args, common_name)
     except FileNotFoundError as exc:
         raise SystemExit(f"{process}: {exc}") from None
     return ZenohConfig(mode="peer", listen=listen, connect=connect).secured(security)
