@@ -17,7 +17,7 @@ yaw-rate limits, every segment keeps |a*| ≤ 1 m/s², |da*/dt| ≤ 5 m/s³, |ψ
 |d³ψ*/dt³| ≤ 360°/s³, and starts and ends at rest (v* = a* = 0, ψ̇* = 0), so a chain of
 segments is continuous in position, velocity and acceleration. Each segment is its
 geometry (unchanged: the polyline, the circle or helix, the heading law) flown with a
-jerk-limited rest-to-rest time warp (:mod:`ground_station.scurve`):
+jerk-limited rest-to-rest time warp (:mod:`protocol.scurve`):
 
 * a path is cut into *runs*, maximal stretches over which the planned rate of change is
   constant (a straight piece of the polyline at one speed and one yaw rate: collinear
@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ground_station.scurve import SCurve, scurve
+from protocol.scurve import SCurve, scurve
 from protocol.frames import wrap_angle_rad_scalar
 from protocol.setpoints import ground_trust_radius_m
 

@@ -9,7 +9,9 @@ to back are continuous up to the acceleration.
 
 The reference generator (:mod:`ground_station.reference`) uses it as a time warp of each
 piece of its geometry (a straight run of a polyline, a turn, a scan, an orbit), in whatever
-unit that piece is parameterised by.
+unit that piece is parameterised by; the onboard mission flight (:mod:`onboard.mission`) uses
+it as the time law of each leg between two mission items, as PX4 generates its own
+trajectory between waypoints. It lives in :mod:`protocol` so both sides share one profile.
 """
 
 from __future__ import annotations
