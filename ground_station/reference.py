@@ -57,8 +57,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from protocol.scurve import SCurve, scurve
 from protocol.frames import wrap_angle_rad_scalar
+from protocol.scurve import SCurve, scurve
 from protocol.setpoints import ground_trust_radius_m
 
 logger = logging.getLogger(__name__)

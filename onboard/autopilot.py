@@ -30,6 +30,11 @@ LOITER       holds the position and yaw captured on entry
 OFFBOARD     flies the streamed setpoint, with its feed-forward
 LAND         descends (≤ 0.3 m/s), touchdown → disarm
 RTL          flies home at the current altitude → LAND
+MISSION      flies the uploaded mission (:mod:`onboard.mission`), its own
+             jerk-limited trajectory between the items; from the ground it
+             first climbs to ``MIS_TAKEOFF_ALT`` unless item 0 is a take-off;
+             at the end it holds the last position (a LAND or RTL item hands
+             over to that mode)
 ============ ===========================================
 
 Failsafes (all in sim time): offboard setpoint loss > ``offboard_loss_timeout_s``
@@ -69,12 +74,15 @@ from onboard.failsafe import (
     clamp_to_trust_radius,
     controller_fault,
 )
+from onboard.mission import Action as MissionAction
+from onboard.mission import MissionLimits, MissionRunner, MissionStep
+from onboard.mission import StepKind as MissionStepKind
 from onboard.offboard import OffboardSetpoint, evaluate_at, integrate, setpoint_time_s
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from protocol.frames import wrap_angle_rad_scalar
 from protocol.frames import yaw_rad_from_quat_xyzw_scalar as yaw_of
 from protocol.messages import VehicleState
-from protocol.px4 import FORCE_MAGIC, LandedState, MavResult
+from protocol.px4 import FORCE_MAGIC, LandedState, MavResult, MissionState
 from protocol.setpoints import OFFBOARD_TRUST_RADIUS_M
 
 logger = logging.getLogger(__name__)
@@ -95,6 +103,7 @@ class Mode(Enum):
     OFFBOARD = "OFFBOARD"
     LAND = "LAND"
     RTL = "RTL"
+    MISSION = "MISSION"
 
 
 
@@ -134,13 +143,28 @@ class ReturnToLaunch:
 
 
 @dataclass(frozen=True, slots=True)
+class StartMission:
+    """``MISSION_START``: fly the mission from item ``first`` (None: the current item)."""
+
+    first: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SetMissionCurrent:
+    """``MISSION_SET_CURRENT`` / ``DO_SET_MISSION_CURRENT``: the item to fly next."""
+
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
 class SetMode:
     """``DO_SET_MODE`` / ``SET_MODE``, already decoded (:mod:`onboard.mavlink.modes`)."""
 
     mode: Mode
 
 
-Command = Arm | Disarm | Takeoff | Land | ReturnToLaunch | SetMode
+Command = (Arm | Disarm | Takeoff | Land | ReturnToLaunch | SetMode | StartMission
+           | SetMissionCurrent)
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,6 +222,7 @@ class AutopilotConfig:
         touchdown_speed_m_s: Largest vertical speed of a touchdown, m/s.
         touchdown_hold_s: Time the touchdown condition must hold, s.
         assurance: Controller-fault limits (runtime assurance).
+        mission: How missions are flown (speeds, limits, acceptance radius).
     """
 
     takeoff_alt_m: float = 1.0
@@ -223,6 +248,7 @@ class AutopilotConfig:
     touchdown_speed_m_s: float = 0.15
     touchdown_hold_s: float = 0.3
     assurance: AssuranceLimits = field(default_factory=AssuranceLimits)
+    mission: MissionLimits = field(default_factory=MissionLimits)
 
     def __post_init__(self) -> None:
         """Enforce the issue's speed limits and positive timings."""
@@ -257,6 +283,7 @@ class Tick:
         armed: Armed after this tick.
         controller: Name of the controller that produced ``motor_rpm`` (``""`` if none).
         events: Events since the previous tick, oldest first.
+        reached: Mission items reached since the previous tick (seq), oldest first.
     """
 
     motor_rpm: MotorRpm
@@ -265,6 +292,7 @@ class Tick:
     armed: bool
     controller: str
     events: tuple[Event, ...]
+    reached: tuple[int, ...] = ()
 
     @property
     def motors_off(self) -> bool:
@@ -272,7 +300,7 @@ class Tick:
         return not any(self.motor_rpm)
 
 
-_AIRBORNE = (Mode.TAKEOFF, Mode.LOITER, Mode.OFFBOARD, Mode.LAND, Mode.RTL)
+_AIRBORNE = (Mode.TAKEOFF, Mode.LOITER, Mode.OFFBOARD, Mode.LAND, Mode.RTL, Mode.MISSION)
 _ZERO_RPM: MotorRpm = (0.0, 0.0, 0.0, 0.0)
 
 
@@ -324,8 +352,50 @@ class Autopilot:
         self._gcs_failsafe_since_s: float | None = None
         self._use_fallback = False
         self._crashed = False
+        self._mission: tuple[MissionStep, ...] = ()
+        self._mission_index = 0
+        self._mission_started = False
+        self._runner: MissionRunner | None = None
+        self._reached: list[int] = []
 
     # ------------------------------------------------------------------ read-outs
+    @property
+    def mission(self) -> tuple[MissionStep, ...]:
+        """The mission loaded (:meth:`load_mission`), one step per item."""
+        return self._mission
+
+    @property
+    def mission_current_seq(self) -> int:
+        """The mission item being (or to be) flown; the item count once complete."""
+        if self._runner is not None:
+            return self._runner.current_seq
+        return self._mission_index
+
+    @property
+    def mission_state(self) -> MissionState:
+        """``MISSION_STATE`` for MISSION_CURRENT."""
+        if not self._mission:
+            return MissionState.NO_MISSION
+        if self.mission_current_seq >= len(self._mission):
+            return MissionState.COMPLETE
+        if self.mode == Mode.MISSION:
+            return MissionState.ACTIVE
+        return MissionState.PAUSED if self._mission_started else MissionState.NOT_STARTED
+
+    def mission_busy(self) -> str | None:
+        """Why the mission may not be replaced now (None: it may): while it is being flown."""
+        return "mission in progress" if self.mode == Mode.MISSION else None
+
+    def load_mission(self, steps: tuple[MissionStep, ...], t_sim_s: float) -> bool:
+        """Replace the mission (an accepted upload or a clear); False while one is flown."""
+        if self.mission_busy() is not None:
+            return False
+        self._mission = steps
+        self._mission_index = 0
+        self._mission_started = False
+        self._emit(Event(t_sim_s, f"mission of {len(steps)} items loaded", Severity.INFO))
+        return True
+
     @property
     def _setpoint(self) -> Vec3 | None:
         """Position part of the latest accepted setpoint (None: none, or velocity only)."""
@@ -472,6 +542,14 @@ class Autopilot:
                 return self._rtl(t)
             case SetMode(mode=mode):
                 return self._set_mode(mode, t)
+            case StartMission(first=first):
+                if first is not None:
+                    ack = self._set_mission_current(first, t)
+                    if not ack.accepted:
+                        return ack
+                return self._set_mode(Mode.MISSION, t)
+            case SetMissionCurrent(seq=seq):
+                return self._set_mission_current(seq, t)
         return Ack(MavResult.UNSUPPORTED, "unknown command")  # pragma: no cover
 
     def _arm(self, force: bool, t: float) -> Ack:
@@ -575,7 +653,55 @@ class Autopilot:
             return self._land(t, "commanded")
         if mode == Mode.RTL:
             return self._rtl(t)
+        if mode == Mode.MISSION:
+            return self._enter_mission(t)
         return Ack(MavResult.UNSUPPORTED, f"mode {mode.value}")
+
+    def _set_mission_current(self, seq: int, t: float) -> Ack:
+        if not 0 <= seq < len(self._mission):
+            return Ack(MavResult.DENIED, f"no mission item {seq}")
+        self._mission_index = seq
+        if self._runner is not None:  # flying: go to that item from here
+            self._runner = None
+            self._start_runner(t, from_ground=False)
+        return Ack(MavResult.ACCEPTED)
+
+    def _enter_mission(self, t: float) -> Ack:
+        if not self.armed:
+            return Ack(MavResult.DENIED, "disarmed")
+        if not self._mission:
+            return Ack(MavResult.DENIED, "no mission")
+        home = self._home or (0.0, 0.0, self._rest_z_m())
+        for step in self._mission:
+            if step.xy is not None or step.z is not None:
+                z = home[2] if step.z is None else (
+                    home[2] + step.z if step.z_relative else step.z)
+                xy = step.xy if step.xy is not None else home[:2]
+                if not self.config.geofence.contains((xy[0], xy[1], z)):
+                    return Ack(MavResult.DENIED, f"mission item {step.seq} outside geofence")
+        if self._mission_index >= len(self._mission):
+            self._mission_index = 0  # a complete mission starts again
+        from_ground = self.mode == Mode.IDLE
+        if self.mode in _AIRBORNE:
+            self._hold_yaw_rad = self._current_reference_yaw()
+        elif self._state is not None:
+            self._hold_yaw_rad = yaw_of(self._state.quat_world_xyzw)
+        self._gcs_failsafe_since_s = None
+        self._set(Mode.MISSION, t, f"from item {self._mission_index}")
+        self._start_runner(t, from_ground=from_ground)
+        return Ack(MavResult.ACCEPTED)
+
+    def _start_runner(self, t: float, *, from_ground: bool) -> None:
+        s = self._state
+        home = self._home or (0.0, 0.0, self._rest_z_m())
+        here = s.pos_world_m if s is not None else home
+        first = self._mission[self._mission_index]
+        climb = from_ground and first.kind != MissionStepKind.TAKEOFF
+        self._runner = MissionRunner(
+            self._mission, self._mission_index, home=home, start_pos=here,
+            start_yaw_rad=self._hold_yaw_rad, t_s=t, limits=self.config.mission,
+            takeoff_z=home[2] + self.config.takeoff_alt_m if climb else None)
+        self._mission_started = True
 
     def _enter_offboard(self, t: float) -> Ack:
         c = self.config
@@ -713,7 +839,27 @@ class Autopilot:
             return self._land_reference(state, t, dt)
         if mode == Mode.RTL:
             return self._rtl_reference(state, t, dt)
+        if mode == Mode.MISSION:
+            return self._mission_reference(state, t)
         return self._offboard_reference(state, t, dt)
+
+    def _mission_reference(self, state: VehicleState, t: float) -> Reference:
+        runner = self._runner
+        assert runner is not None
+        out = runner.update(state.pos_world_m, t)
+        self._reached.extend(out.reached)
+        for seq in out.reached:
+            self._emit(Event(t, f"mission item {seq} reached", Severity.INFO))
+        self._mission_index = runner.index
+        ref = out.reference
+        self._hold_yaw_rad = ref.yaw_enu_rad
+        if runner.finished and out.reached:
+            self._emit(Event(t, "mission complete", Severity.INFO))
+        if out.action == MissionAction.LAND:
+            self._land(t, "mission land")
+        elif out.action == MissionAction.RTL:
+            self._rtl(t)
+        return ref
 
     def _offboard_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
         """The latest setpoint evaluated now: extrapolated, integrated, clamped."""
@@ -821,6 +967,10 @@ class Autopilot:
             return
         old = self.mode
         self.mode = mode
+        if old == Mode.MISSION:
+            if self._runner is not None:
+                self._mission_index = self._runner.index
+            self._runner = None
         logger.info("mode %s -> %s (%s) at t=%.2f s", old.value, mode.value, reason, t)
         self._emit(ModeChanged(t, f"{old.value} -> {mode.value}: {reason}", Severity.INFO))
 
@@ -830,7 +980,9 @@ class Autopilot:
     def _tick(self, rpm: MotorRpm, reference: Reference | None, controller: str) -> Tick:
         events = tuple(self._events)
         self._events.clear()
-        return Tick(rpm, reference, self.mode, self.armed, controller, events)
+        reached = tuple(self._reached)
+        self._reached.clear()
+        return Tick(rpm, reference, self.mode, self.armed, controller, events, reached)
 
     def _on_ground(self) -> bool:
         s = self._state

@@ -14,6 +14,9 @@ recorder import the names from here; none of them writes a mode, mask or command
   (:data:`SETPOINT_TYPE_MASKS`, :class:`SetpointFields`, :func:`type_mask_of`).
 - **Commands**: :class:`MavCmd` (the ``MAV_CMD`` ids the project uses, pymavlink's numbers),
   :class:`MavResult`, :class:`LandedState`, :data:`FORCE_MAGIC`.
+- **Missions**: :class:`MissionResult` (MISSION_ACK), :class:`MissionType`,
+  :class:`MissionState` (MISSION_CURRENT), the item commands accepted at upload
+  (:data:`MISSION_COMMANDS`), the PX4 mode that flies them (:data:`PX4_AUTO_MISSION`).
 - **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header;
   :func:`param_id_str` decodes a PARAM_* ``param_id``.
 - **Crash signal**: a crash is reported in HEARTBEAT ``system_status`` as
@@ -81,6 +84,13 @@ class MavCmd(IntEnum):
     SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
     REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
     REQUEST_AUTOPILOT_CAPABILITIES = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+    DO_SET_MISSION_CURRENT = mavlink.MAV_CMD_DO_SET_MISSION_CURRENT
+    # mission items (also NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH above)
+    NAV_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT
+    NAV_LOITER_TIME = mavlink.MAV_CMD_NAV_LOITER_TIME
+    NAV_DELAY = mavlink.MAV_CMD_NAV_DELAY
+    DO_CHANGE_SPEED = mavlink.MAV_CMD_DO_CHANGE_SPEED
+    CONDITION_YAW = mavlink.MAV_CMD_CONDITION_YAW
 
 
 class MavResult(IntEnum):
@@ -93,6 +103,59 @@ class MavResult(IntEnum):
     FAILED = mavlink.MAV_RESULT_FAILED
     IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
     CANCELLED = 6  # MAV_RESULT_CANCELLED (newer than this pymavlink)
+
+
+class MissionResult(IntEnum):
+    """MAVLink ``MAV_MISSION_RESULT`` (the MISSION_ACK ``type``)."""
+
+    ACCEPTED = mavlink.MAV_MISSION_ACCEPTED
+    ERROR = mavlink.MAV_MISSION_ERROR
+    UNSUPPORTED_FRAME = mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    UNSUPPORTED = mavlink.MAV_MISSION_UNSUPPORTED
+    NO_SPACE = mavlink.MAV_MISSION_NO_SPACE
+    INVALID = mavlink.MAV_MISSION_INVALID
+    INVALID_PARAM1 = mavlink.MAV_MISSION_INVALID_PARAM1
+    INVALID_PARAM2 = mavlink.MAV_MISSION_INVALID_PARAM2
+    INVALID_PARAM3 = mavlink.MAV_MISSION_INVALID_PARAM3
+    INVALID_PARAM4 = mavlink.MAV_MISSION_INVALID_PARAM4
+    INVALID_PARAM5_X = mavlink.MAV_MISSION_INVALID_PARAM5_X
+    INVALID_PARAM6_Y = mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    INVALID_PARAM7 = mavlink.MAV_MISSION_INVALID_PARAM7
+    INVALID_SEQUENCE = mavlink.MAV_MISSION_INVALID_SEQUENCE
+    DENIED = mavlink.MAV_MISSION_DENIED
+    OPERATION_CANCELLED = mavlink.MAV_MISSION_OPERATION_CANCELLED
+
+
+class MissionType(IntEnum):
+    """MAVLink ``MAV_MISSION_TYPE``; canopy keeps only MISSION (fence and rally: none)."""
+
+    MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+    FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+    RALLY = mavlink.MAV_MISSION_TYPE_RALLY
+    ALL = mavlink.MAV_MISSION_TYPE_ALL
+
+
+class MissionState(IntEnum):
+    """MAVLink ``MISSION_STATE`` (MISSION_CURRENT ``mission_state``)."""
+
+    UNKNOWN = 0
+    NO_MISSION = 1
+    NOT_STARTED = 2
+    ACTIVE = 3
+    PAUSED = 4
+    COMPLETE = 5
+
+
+MISSION_NAV_COMMANDS: frozenset[int] = frozenset({
+    MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF,
+    MavCmd.NAV_RETURN_TO_LAUNCH, MavCmd.NAV_DELAY,
+})
+"""Mission item commands that move (or hold) the vehicle."""
+MISSION_DO_COMMANDS: frozenset[int] = frozenset({MavCmd.DO_CHANGE_SPEED, MavCmd.CONDITION_YAW})
+"""Mission item commands that change how the next legs are flown."""
+MISSION_COMMANDS: frozenset[int] = MISSION_NAV_COMMANDS | MISSION_DO_COMMANDS
+"""Every mission item command the vehicle accepts at upload (others: MAV_MISSION_UNSUPPORTED)."""
+MAV_FRAME_MISSION: int = mavlink.MAV_FRAME_MISSION
 
 
 class LandedState(IntEnum):
@@ -247,14 +310,17 @@ PX4_AUTO_TAKEOFF = Px4Mode(Px4Main.AUTO, Px4AutoSub.TAKEOFF)
 PX4_AUTO_LOITER = Px4Mode(Px4Main.AUTO, Px4AutoSub.LOITER)
 PX4_AUTO_RTL = Px4Mode(Px4Main.AUTO, Px4AutoSub.RTL)
 PX4_AUTO_LAND = Px4Mode(Px4Main.AUTO, Px4AutoSub.LAND)
+PX4_AUTO_MISSION = Px4Mode(Px4Main.AUTO, Px4AutoSub.MISSION)
 PX4_OFFBOARD = Px4Mode(Px4Main.OFFBOARD, 0)
-SUPPORTED_PX4_MODES = (PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND, PX4_OFFBOARD)
+SUPPORTED_PX4_MODES = (PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND,
+                       PX4_AUTO_MISSION, PX4_OFFBOARD)
 """The PX4 modes the vehicle offers (HOLD is AUTO.LOITER)."""
 
 ARDUCOPTER_AS_PX4: dict[int, Px4Mode] = {
     ArduCopterMode.ALT_HOLD: PX4_AUTO_LOITER,
     ArduCopterMode.GUIDED: PX4_OFFBOARD,
     ArduCopterMode.LOITER: PX4_AUTO_LOITER,
+    ArduCopterMode.AUTO: PX4_AUTO_MISSION,
     ArduCopterMode.RTL: PX4_AUTO_RTL,
     ArduCopterMode.LAND: PX4_AUTO_LAND,
     ArduCopterMode.POSHOLD: PX4_AUTO_LOITER,

@@ -11,7 +11,8 @@ COMPONENT_ARM_DISARM           arm (param1 1) / disarm (0); param2 ``FORCE_MAGIC
 NAV_TAKEOFF                    climb to param7 (AMSL or relative, see :func:`takeoff_altitude_m`)
 NAV_LAND, NAV_RETURN_TO_LAUNCH land here / return to launch
 DO_SET_MODE                    PX4 or ArduCopter encoding (:mod:`onboard.mavlink.modes`)
-MISSION_START                  DENIED (no mission support)
+MISSION_START                  fly the mission (AUTO.MISSION) from param1 if a valid item
+DO_SET_MISSION_CURRENT         the item to fly next (param1)
 SET/GET_MESSAGE_INTERVAL       stream rates
 REQUEST_MESSAGE                any streamable message once
 REQUEST_AUTOPILOT_CAPABILITIES AUTOPILOT_VERSION
@@ -33,7 +34,9 @@ from onboard.autopilot import (
     Disarm,
     Land,
     ReturnToLaunch,
+    SetMissionCurrent,
     SetMode,
+    StartMission,
     Takeoff,
 )
 from onboard.failsafe import Severity
@@ -161,8 +164,22 @@ def _do_set_mode(host: CommandHost, a: CommandArgs, out: Frames) -> int:
 
 
 def _mission_start(host: CommandHost, a: CommandArgs, out: Frames) -> int:
-    host.own_text(Severity.WARNING, "MISSION_START: no mission support", a.t_wall_s, out)
-    return MavResult.DENIED
+    first = a.p[0]
+    count = len(host.autopilot.mission)
+    start = int(first) if math.isfinite(first) and 0 <= first < count else None
+    ack = host.autopilot.handle_command(StartMission(start), host.t_sim_s)
+    if not ack.accepted:
+        host.own_text(Severity.WARNING, f"MISSION_START: {ack.reason}", a.t_wall_s, out)
+    return ack.result
+
+
+def _set_mission_current(host: CommandHost, a: CommandArgs, out: Frames) -> int:
+    if not math.isfinite(a.p[0]):
+        return MavResult.DENIED
+    ack = host.autopilot.handle_command(SetMissionCurrent(int(a.p[0])), host.t_sim_s)
+    if not ack.accepted:
+        host.own_text(Severity.WARNING, f"set current item: {ack.reason}", a.t_wall_s, out)
+    return ack.result
 
 
 def _set_message_interval(host: CommandHost, a: CommandArgs, _out: Frames) -> int:
@@ -214,6 +231,7 @@ COMMAND_HANDLERS: Mapping[int, Handler] = {
     MavCmd.NAV_RETURN_TO_LAUNCH: _return_to_launch,
     MavCmd.DO_SET_MODE: _do_set_mode,
     MavCmd.MISSION_START: _mission_start,
+    MavCmd.DO_SET_MISSION_CURRENT: _set_mission_current,
     MavCmd.SET_MESSAGE_INTERVAL: _set_message_interval,
     MavCmd.GET_MESSAGE_INTERVAL: _get_message_interval,
     MavCmd.REQUEST_MESSAGE: _request_message,

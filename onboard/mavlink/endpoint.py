@@ -35,9 +35,11 @@ in its own module of :mod:`onboard.mavlink`:
   PARAM_VALUE, all REAL32). A refused value is answered with the unchanged PARAM_VALUE and a
   STATUSTEXT.
 - TIMESYNC (answers requests, ``tc1`` = sim time in ns), AUTOPILOT_VERSION (capabilities: MAVLINK2,
-  PARAM_FLOAT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED — exactly what is implemented), a NAK
-  to every MAVLink-FTP request, MISSION_COUNT 0 to a mission download and MISSION_ACK
-  UNSUPPORTED to an upload (:mod:`~onboard.mavlink.services`).
+  PARAM_FLOAT, COMMAND_INT, SET_POSITION_TARGET_LOCAL_NED, MISSION_INT — exactly what is
+  implemented), a NAK to every MAVLink-FTP request (:mod:`~onboard.mavlink.services`).
+- **Missions** (:mod:`~onboard.mavlink.mission`, PX4 semantics): upload with re-requests and
+  timeouts, download, clear, set current, MISSION_CURRENT (1 Hz and on change),
+  MISSION_ITEM_REACHED; the autopilot flies them in AUTO.MISSION (:mod:`onboard.mission`).
 - **STATUSTEXT** for every autopilot event.
 - **Signing** (optional): with a key, outgoing frames are signed and incoming frames that are
   unsigned or wrongly signed are dropped and counted (except message ids on an explicit
@@ -62,6 +64,7 @@ from onboard.failsafe import Severity
 from onboard.mavlink import services
 from onboard.mavlink.commands import CommandArgs, MavMessage, execute
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
+from onboard.mavlink.mission import MissionProtocolConfig, MissionServer
 from onboard.mavlink.modes import decode_px4_custom_mode
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError, setpoint_to_world, unsupported_reason
@@ -90,6 +93,7 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         pid_controllers: Controllers whose ``gains`` (a ``PidGains``) are the ``CP_*``
             parameters; a PARAM_SET applies to all of them (the primary and/or fallback).
         t_wall_s: Wall time at construction, Unix s (starts the signing timestamp).
+        mission_config: Re-request timing of mission uploads.
     """
 
     def __init__(
@@ -99,6 +103,7 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         *,
         pid_controllers: Iterable[object] = (),
         t_wall_s: float = 0.0,
+        mission_config: MissionProtocolConfig | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.config = config if config is not None else EndpointConfig()
@@ -122,6 +127,8 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         self._last_own_text_s = -math.inf
         self._last_drop_log_s = -math.inf
         self._init_streams()
+        self.missions = MissionServer(mission_config)
+        self._last_mission_current: tuple[int, int, int] | None = None
         self._handlers: dict[int, Handler] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -135,7 +142,13 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
             mavlink.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_MISSION_ITEM: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request,
+            mavlink.MAVLINK_MSG_ID_MISSION_ACK: self._on_mission_ack,
             mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._on_mission_set_current,
         }
 
     # ------------------------------------------------------------------ read-outs
@@ -180,11 +193,15 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             self._first_pos_world_m = state.pos_world_m
         if not tick.events and t_wall_s < self._next_any_due_s \
                 and state.t_sim_s < self._next_any_due_sim_s \
-                and (tick.mode, tick.armed) == self._last_mode_armed:
+                and (tick.mode, tick.armed) == self._last_mode_armed \
+                and not tick.reached and t_wall_s < self.missions.deadline_s:
             return []
         out: Frames = []
         for event in tick.events:
             self.emit(self._statustext(int(event.severity), event.text), out)
+        for seq in tick.reached:
+            self.emit(self._mav.mission_item_reached_encode(seq), out)
+        self._mission_poll(t_wall_s, out)
         if self._last_mode_armed is None:
             self._last_mode_armed = (tick.mode, tick.armed)
         elif (tick.mode, tick.armed) != self._last_mode_armed:
@@ -201,6 +218,7 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         out: Frames = []
         if t_wall_s >= self._next_any_due_s:
             self._stream(t_wall_s, out)
+        self._mission_poll(t_wall_s, out)
         return out
 
     def on_frame(self, frame: bytes, t_wall_s: float) -> Frames:

@@ -10,6 +10,7 @@ LOITER       AUTO.LOITER (4, 3)        HOLD
 OFFBOARD     OFFBOARD (6, 0)
 LAND         AUTO.LAND (4, 6)
 RTL          AUTO.RTL (4, 5)
+MISSION      AUTO.MISSION (4, 4)
 ============ ========================= ===========================================
 """
 
@@ -26,6 +27,7 @@ PX4_OF_MODE: dict[Mode, px4.Px4Mode] = {
     Mode.OFFBOARD: px4.PX4_OFFBOARD,
     Mode.LAND: px4.PX4_AUTO_LAND,
     Mode.RTL: px4.PX4_AUTO_RTL,
+    Mode.MISSION: px4.PX4_AUTO_MISSION,
 }
 """The PX4 mode reported for each autopilot mode."""
 
@@ -35,6 +37,7 @@ MODE_OF_PX4: dict[px4.Px4Mode, Mode] = {
     px4.PX4_OFFBOARD: Mode.OFFBOARD,
     px4.PX4_AUTO_LAND: Mode.LAND,
     px4.PX4_AUTO_RTL: Mode.RTL,
+    px4.PX4_AUTO_MISSION: Mode.MISSION,
 }
 """The autopilot mode a requested (offered) PX4 mode switches to."""
 

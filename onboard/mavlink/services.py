@@ -1,4 +1,4 @@
-"""The endpoint's request/response services: parameters, TIMESYNC, FTP NAK, mission stubs.
+"""The endpoint's request/response services: parameters, TIMESYNC, FTP NAK, missions.
 
 A mixin of :class:`~onboard.mavlink.endpoint.MavlinkEndpoint`; each handler takes the decoded
 pymavlink message (typed by its class), the wall time and the list of frames to send.
@@ -8,8 +8,10 @@ pymavlink message (typed by its class), the wall time and the list of frames to 
   STATUSTEXT; a non-finite one is dropped as invalid.
 - TIMESYNC requests are answered with ``tc1`` = sim time in ns.
 - Every MAVLink-FTP request gets a NAK (file not found / unknown command).
-- A mission download gets MISSION_COUNT 0, an upload MISSION_ACK UNSUPPORTED (an empty one
-  and a clear are ACCEPTED): no mission protocol yet.
+- The mission protocol (upload, download, clear, set current, re-requests): the pure
+  :class:`~onboard.mavlink.mission.MissionServer`, whose replies are encoded here; an
+  accepted mission is converted to world steps (:func:`~onboard.mavlink.mission.step_of`)
+  and loaded into the autopilot; MISSION_CURRENT is sent on every change.
 """
 
 from __future__ import annotations
@@ -19,11 +21,14 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from onboard.autopilot import Autopilot, Mode, SetMissionCurrent
 from onboard.failsafe import Severity
+from onboard.mavlink import mission
 from onboard.mavlink.commands import MavMessage
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError
+from onboard.mavlink.telemetry import GeodeticOrigin
 from protocol.px4 import param_id_str
 
 logger = logging.getLogger(__name__)
@@ -53,11 +58,15 @@ def ftp_nak_payload(request_payload: bytes) -> list[int]:
 class ServicesMixin:
     """Parameter, TIMESYNC, FTP and mission handlers of the endpoint."""
 
+    autopilot: Autopilot
     config: EndpointConfig
     stats: EndpointStats
     params: ParamTable
+    missions: mission.MissionServer
     _mav: MavMessage
     _t_sim_s: float
+    _origin: GeodeticOrigin
+    _last_mission_current: tuple[int, int, int] | None
 
     def emit(self, msg: MavMessage | None, out: Frames) -> None:  # pragma: no cover
         """Encode ``msg`` onto ``out`` (implemented by the endpoint)."""
@@ -143,30 +152,98 @@ class ServicesMixin:
                 0, m.get_srcSystem(), m.get_srcComponent(), ftp_nak_payload(bytes(m.payload))
             ), out)
 
-    # ---------------------------------------------------------------- missions (none)
+    # ---------------------------------------------------------------- missions
+    def _mission_replies(self, replies: list[mission.Reply], out: Frames) -> None:
+        """Encode the mission server's replies; hand a committed mission to the autopilot."""
+        for r in replies:
+            match r:
+                case mission.SendRequest(peer=(sys_id, comp_id), seq=seq, mission_type=kind):
+                    self.emit(self._mav.mission_request_int_encode(sys_id, comp_id, seq, kind),
+                              out)
+                case mission.SendAck(peer=(sys_id, comp_id), result=result, mission_type=kind):
+                    self.emit(self._mav.mission_ack_encode(sys_id, comp_id, int(result), kind),
+                              out)
+                case mission.SendCount(peer=(sys_id, comp_id), count=count, mission_type=kind):
+                    self.emit(self._mav.mission_count_encode(sys_id, comp_id, count, kind), out)
+                case mission.SendItem(peer=(sys_id, comp_id), item=it):
+                    self.emit(self._mav.mission_item_int_encode(
+                        sys_id, comp_id, it.seq, it.frame, it.command, it.current,
+                        it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y,
+                        it.z, it.mission_type), out)
+                case mission.Committed(items=items):
+                    steps = tuple(mission.step_of(it, self._origin) for it in items)
+                    self.autopilot.load_mission(steps, self._t_sim_s)
+
+    def _mission_poll(self, t_wall_s: float, out: Frames) -> None:
+        """Re-requests due, and MISSION_CURRENT when the current item or state changed."""
+        if t_wall_s >= self.missions.deadline_s:
+            self._mission_replies(self.missions.poll(t_wall_s), out)
+        ap = self.autopilot
+        key = (ap.mission_current_seq, len(ap.mission), ap.mission_state)
+        if key != self._last_mission_current:
+            self._last_mission_current = key
+            self.emit(self._mission_current(), out)
+
+    def _mission_current(self) -> MavMessage:
+        ap = self.autopilot
+        in_mission = 1 if ap.mode == Mode.MISSION else 2
+        return self._mav.mission_current_encode(
+            ap.mission_current_seq, len(ap.mission), int(ap.mission_state), in_mission)
+
+    @staticmethod
+    def _peer(m: MavMessage) -> mission.Peer:
+        return (m.get_srcSystem(), m.get_srcComponent())
+
+    def _on_mission_count(
+        self, m: mavlink.MAVLink_mission_count_message, t_wall_s: float, out: Frames
+    ) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self._mission_replies(self.missions.on_count(
+                self._peer(m), int(m.count), int(m.mission_type), t_wall_s,
+                busy=self.autopilot.mission_busy()), out)
+
+    def _on_mission_item(self, m: MavMessage, t_wall_s: float, out: Frames) -> None:
+        """MISSION_ITEM_INT and the legacy float MISSION_ITEM."""
+        if self._for_us(m.target_system, m.target_component):
+            self._mission_replies(self.missions.on_item(
+                self._peer(m), mission.item_of(m), t_wall_s,
+                busy=self.autopilot.mission_busy()), out)
+
     def _on_mission_request_list(
         self, m: mavlink.MAVLink_mission_request_list_message, _t: float, out: Frames
     ) -> None:
         if self._for_us(m.target_system, m.target_component):
-            self.emit(self._mav.mission_count_encode(
-                m.get_srcSystem(), m.get_srcComponent(), 0, m.mission_type
-            ), out)
+            self._mission_replies(
+                self.missions.on_request_list(self._peer(m), int(m.mission_type)), out)
 
-    def _on_mission_count(
-        self, m: mavlink.MAVLink_mission_count_message, _t: float, out: Frames
-    ) -> None:
+    def _on_mission_request(self, m: MavMessage, _t: float, out: Frames) -> None:
+        """MISSION_REQUEST_INT and the legacy MISSION_REQUEST (both answered with _INT)."""
         if self._for_us(m.target_system, m.target_component):
-            accepted = m.count == 0
-            self._mission_ack(m, mavlink.MAV_MISSION_ACCEPTED if accepted
-                              else mavlink.MAV_MISSION_UNSUPPORTED, out)
+            self._mission_replies(self.missions.on_request(
+                self._peer(m), int(m.seq), int(m.mission_type),
+                self.autopilot.mission_current_seq), out)
+
+    def _on_mission_ack(self, m: mavlink.MAVLink_mission_ack_message, _t: float,
+                        _out: Frames) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_ack(self._peer(m), int(m.type))
 
     def _on_mission_clear_all(
         self, m: mavlink.MAVLink_mission_clear_all_message, _t: float, out: Frames
     ) -> None:
         if self._for_us(m.target_system, m.target_component):
-            self._mission_ack(m, mavlink.MAV_MISSION_ACCEPTED, out)
+            self._mission_replies(self.missions.on_clear(
+                self._peer(m), int(m.mission_type), busy=self.autopilot.mission_busy()), out)
 
-    def _mission_ack(self, m: MavMessage, result: int, out: Frames) -> None:
-        self.emit(self._mav.mission_ack_encode(
-            m.get_srcSystem(), m.get_srcComponent(), result, m.mission_type
-        ), out)
+    def _on_mission_set_current(
+        self, m: mavlink.MAVLink_mission_set_current_message, t_wall_s: float, out: Frames
+    ) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        ack = self.autopilot.handle_command(SetMissionCurrent(int(m.seq)), self._t_sim_s)
+        if ack.accepted:
+            self._last_mission_current = None
+            self._mission_poll(t_wall_s, out)  # MISSION_CURRENT at once
+        else:
+            self.own_text(Severity.WARNING, f"set current item {m.seq}: {ack.reason}",
+                          t_wall_s, out)

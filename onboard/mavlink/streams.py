@@ -42,6 +42,7 @@ class StreamsMixin:
     _next_due_s: dict[int, float]
     _next_any_due_s: float
     _next_any_due_sim_s: float
+    _mission_current: Callable[[], MavMessage]  # MISSION_CURRENT now (the services mixin)
 
     def emit(self, msg: MavMessage | None, out: Frames) -> None:  # pragma: no cover
         """Encode ``msg`` onto ``out`` (implemented by the endpoint)."""
@@ -70,6 +71,7 @@ class StreamsMixin:
             tm.MSG_POSITION_TARGET_LOCAL_NED: self._position_target,
             tm.MSG_HOME_POSITION: self._home_position,
             tm.MSG_AUTOPILOT_VERSION: self._autopilot_version,
+            tm.MSG_MISSION_CURRENT: self._mission_current,
         }
 
     def can_build(self, msg_id: int) -> bool:

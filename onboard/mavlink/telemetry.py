@@ -33,6 +33,7 @@ MSG_POSITION_TARGET_LOCAL_NED: int = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCA
 MSG_AUTOPILOT_VERSION: int = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSG_HOME_POSITION: int = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE: int = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MSG_MISSION_CURRENT: int = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
 
 DEFAULT_STREAM_INTERVALS_S: Mapping[int, float] = {
     MSG_HEARTBEAT: 1.0,
@@ -46,6 +47,7 @@ DEFAULT_STREAM_INTERVALS_S: Mapping[int, float] = {
     MSG_VFR_HUD: 0.25,
     MSG_POSITION_TARGET_LOCAL_NED: 0.1,
     MSG_HOME_POSITION: 2.0,
+    MSG_MISSION_CURRENT: 1.0,
 }
 """Default stream intervals, s: of sim time for :data:`SIM_CLOCK_STREAMS`, else wall time."""
 
@@ -78,6 +80,7 @@ CAPABILITIES: int = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
 """MAV_PROTOCOL_CAPABILITY bits that are true of this endpoint."""
 
@@ -168,6 +171,15 @@ def geodetic(pos_world_m: Vec3, origin: GeodeticOrigin) -> tuple[int, int, int]:
     )
     alt_mm = (origin.alt_m + pos_world_m[2]) * 1000.0
     return round(lat * 1e7), round(lon * 1e7), round(alt_mm)
+
+
+def local_of_geodetic(lat_e7: int, lon_e7: int, origin: GeodeticOrigin) -> tuple[float, float]:
+    """World ENU (east, north), m, of a latitude/longitude in degE7: the inverse of
+    :func:`geodetic` (flat earth about the fixed origin, as PX4 SITL's local frame)."""
+    north = math.radians(lat_e7 / 1e7 - origin.lat_deg) * EARTH_RADIUS_M
+    east = math.radians(lon_e7 / 1e7 - origin.lon_deg) * (
+        EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg)))
+    return east, north
 
 
 def heading_cdeg(s: VehicleState) -> int:

@@ -175,7 +175,7 @@ def test_that_base_mode_is_29_disarmed_and_has_the_armed_bit_armed() -> None:
         ((1, 4, 6), "px4", Mode.LAND),
         ((1, 4, 5), "px4", Mode.RTL),
         ((1, 3, 0), "px4", Mode.LOITER),  # POSCTL → hold
-        ((1, 4, 4), "px4", None),  # AUTO.MISSION: not offered
+        ((1, 4, 4), "px4", Mode.MISSION),  # AUTO.MISSION
         ((1, 9, 0), "px4", Mode.LAND),  # ArduCopter LAND understood under PX4 too
         ((1, 5, 0), "px4", Mode.LOITER),  # ArduCopter LOITER
         ((1, 16, 0), "px4", Mode.LOITER),  # ArduCopter POSHOLD
@@ -183,7 +183,8 @@ def test_that_base_mode_is_29_disarmed_and_has_the_armed_bit_armed() -> None:
         ((1, 6, 0), "ardupilot", Mode.RTL),
         ((1, 9, 0), "ardupilot", Mode.LAND),
         ((1, 5, 0), "ardupilot", Mode.LOITER),
-        ((1, 3, 0), "ardupilot", None),  # AUTO (mission)
+        ((1, 3, 0), "ardupilot", Mode.MISSION),  # AUTO (mission)
+        ((1, 1, 0), "ardupilot", None),  # ACRO: not offered
         ((0, 6, 0), "px4", None),  # CUSTOM_MODE_ENABLED missing
         ((math.nan, 6, 0), "px4", None),
         ((1, 6.5, 0), "px4", None),

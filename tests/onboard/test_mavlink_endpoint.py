@@ -419,7 +419,7 @@ def test_that_message_intervals_and_requests_are_honoured() -> None:
     av = of_type(msgs, "AUTOPILOT_VERSION")[0]
     assert av.capabilities == CAPABILITIES
     assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # missions are flown
     assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
     assert of_type(rig.send(rig.gcs.cmd(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)),
                    "AUTOPILOT_VERSION")
@@ -437,7 +437,7 @@ def test_that_timesync_requests_are_answered_with_sim_time() -> None:
     assert rig.send(rig.gcs.frame(rig.gcs.mav.timesync_encode(5, 6))) == []
 
 
-def test_that_ftp_gets_a_nak_and_missions_an_empty_list() -> None:
+def test_that_ftp_gets_a_nak_and_a_mission_upload_starts_with_a_request() -> None:
     rig = Rig()
     payload = [0] * 251
     payload[0], payload[3] = 7, 4  # seq 7, OpenFileRO
@@ -447,6 +447,8 @@ def test_that_ftp_gets_a_nak_and_missions_an_empty_list() -> None:
     msgs = rig.send(rig.gcs.frame(rig.gcs.mav.mission_request_list_encode(1, 1, 0)))
     assert of_type(msgs, "MISSION_COUNT")[0].count == 0
     msgs = rig.send(rig.gcs.frame(rig.gcs.mav.mission_count_encode(1, 1, 3, 0)))
+    assert [m.seq for m in of_type(msgs, "MISSION_REQUEST_INT")] == [0]
+    msgs = rig.send(rig.gcs.frame(rig.gcs.mav.mission_count_encode(1, 1, 3, 1)))  # fence
     assert of_type(msgs, "MISSION_ACK")[0].type == mavlink.MAV_MISSION_UNSUPPORTED
 
 

@@ -112,7 +112,9 @@ def _run(host: FakeHost, command: int, *p: float) -> tuple[int, list]:
 
 
 def test_that_every_project_command_has_a_handler_and_others_are_unsupported() -> None:
-    assert set(COMMAND_HANDLERS) == set(MavCmd)
+    mission_items_only = {MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_DELAY,
+                          MavCmd.DO_CHANGE_SPEED, MavCmd.CONDITION_YAW}
+    assert set(COMMAND_HANDLERS) == set(MavCmd) - mission_items_only
     host = FakeHost()
     for command in (0, 16, 183, 246, 519, 2500, 65535):
         assert command not in COMMAND_HANDLERS

@@ -30,7 +30,9 @@ def test_that_the_custom_mode_values_are_px4s() -> None:
 
 
 def test_that_modes_not_offered_decode_to_none_and_manual_ones_to_hold() -> None:
-    assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.AUTO, px4.Px4AutoSub.MISSION)) is None
+    assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.AUTO, px4.Px4AutoSub.MISSION)) \
+        == px4.PX4_AUTO_MISSION
+    assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.AUTO, px4.Px4AutoSub.READY)) is None
     assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.MANUAL)) is None
     assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.POSCTL)) == px4.PX4_AUTO_LOITER
     assert px4.supported_px4_mode(px4.Px4Mode(px4.Px4Main.OFFBOARD, 3)) == px4.PX4_OFFBOARD
