@@ -6,7 +6,8 @@
 - :mod:`~onboard.mavlink.commands` — the COMMAND_LONG/INT dispatch table;
 - :mod:`~onboard.mavlink.params` — the one parameter table (PARAM read and write);
 - :mod:`~onboard.mavlink.setpoints` — offboard setpoint → world ENU;
-- :mod:`~onboard.mavlink.services` — parameters, TIMESYNC, FTP, mission stubs;
+- :mod:`~onboard.mavlink.services` — parameters, TIMESYNC, FTP, the mission handlers;
+- :mod:`~onboard.mavlink.mission` — the mission protocol's pure core and item → world steps;
 - :mod:`~onboard.mavlink.modes` — autopilot modes in the PX4 encoding;
 - :mod:`~onboard.mavlink.config` — settings and counters.
 

@@ -683,3 +683,38 @@ def test_that_the_trust_radius_clamps_the_position_part_and_keeps_the_feed_forwa
     assert "geofence" in sut.on_offboard_setpoint(outside, clock.t).reason
     bad = OffboardSetpoint((0.0, 0.0, 1.0), (math.nan, 0.0, 0.0))
     assert not sut.on_offboard_setpoint(bad, clock.t).accepted
+
+
+# ----------------------------------------------------------------------------- missions
+
+
+def test_that_auto_mission_needs_a_mission_inside_the_geofence_and_reports_its_state() -> None:
+    from onboard.autopilot import StartMission
+    from onboard.mission import MissionStep, StepKind
+    from protocol.px4 import MissionState
+
+    sut, clock, _ = hovering_autopilot()
+    assert sut.mission_state == MissionState.NO_MISSION
+    assert sut.handle_command(SetMode(Mode.MISSION), clock.t).result == MavResult.DENIED
+    far = (MissionStep(0, StepKind.WAYPOINT, (500.0, 0.0), 1.0),)
+    assert sut.load_mission(far, clock.t)
+    assert sut.handle_command(StartMission(), clock.t).result == MavResult.DENIED  # geofence
+    mission = (MissionStep(0, StepKind.WAYPOINT, (0.0, 0.3), 1.0),
+               MissionStep(1, StepKind.LOITER, hold_s=0.5))
+    assert sut.load_mission(mission, clock.t)
+    assert sut.mission_state == MissionState.NOT_STARTED
+    assert sut.handle_command(StartMission(), clock.t).accepted
+    assert sut.mode == Mode.MISSION and sut.mission_state == MissionState.ACTIVE
+    assert not sut.load_mission((), clock.t)  # not while it is flown
+    ticks, pos = [], (0.0, 0.0, 1.0)
+    for _ in range(1000):  # a perfect tracker: the vehicle sits on the reference
+        tick = sut.update(make_state(clock.advance(0.01), pos=pos), clock.t)
+        ticks.append(tick)
+        pos = tick.reference.pos_world_m
+        if sut.mission_state == MissionState.COMPLETE:
+            break
+    assert [s for t in ticks for s in t.reached] == [0, 1]
+    assert sut.mission_state == MissionState.COMPLETE and sut.mission_current_seq == 2
+    assert sut.mode == Mode.MISSION  # holds the last position, as PX4 does
+    assert ticks[-1].reference.pos_world_m == pytest.approx((0.0, 0.3, 1.0 + REST_Z))
+    assert sut.handle_command(ReturnToLaunch(), clock.t).accepted and sut.mode == Mode.RTL
