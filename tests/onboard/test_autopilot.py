@@ -176,7 +176,7 @@ def test_that_base_mode_is_29_disarmed_and_has_the_armed_bit_armed() -> None:
         ((1, 4, 6), "px4", Mode.LAND),
         ((1, 4, 5), "px4", Mode.RTL),
         ((1, 3, 0), "px4", Mode.LOITER),  # POSCTL → hold
-        ((1, 4, 4), "px4", None),  # AUTO.MISSION: not offered
+        ((1, 4, 4), "px4", Mode.MISSION),  # AUTO.MISSION
         ((1, 9, 0), "px4", Mode.LAND),  # ArduCopter LAND understood under PX4 too
         ((1, 5, 0), "px4", Mode.LOITER),  # ArduCopter LOITER
         ((1, 16, 0), "px4", Mode.LOITER),  # ArduCopter POSHOLD
@@ -184,7 +184,8 @@ def test_that_base_mode_is_29_disarmed_and_has_the_armed_bit_armed() -> None:
         ((1, 6, 0), "ardupilot", Mode.RTL),
         ((1, 9, 0), "ardupilot", Mode.LAND),
         ((1, 5, 0), "ardupilot", Mode.LOITER),
-        ((1, 3, 0), "ardupilot", None),  # AUTO (mission)
+        ((1, 3, 0), "ardupilot", Mode.MISSION),  # AUTO (mission)
+        ((1, 1, 0), "ardupilot", None),  # ACRO: not offered
         ((0, 6, 0), "px4", None),  # CUSTOM_MODE_ENABLED missing
         ((math.nan, 6, 0), "px4", None),
         ((1, 6.5, 0), "px4", None),
@@ -717,3 +718,37 @@ def test_that_a_simulator_restart_disarms_and_forgets_the_old_timeline() -> None
     texts = [e.text for e in tick.events if isinstance(e, RestartDetected)]
     assert texts and texts[0].startswith("sim restarted (step ")
     assert sut.update(make_state(0.01), 0.01).motors_off  # and stays down
+
+# ----------------------------------------------------------------------------- missions
+
+
+def test_that_auto_mission_needs_a_mission_inside_the_geofence_and_reports_its_state() -> None:
+    from onboard.autopilot import StartMission
+    from onboard.mission import MissionStep, StepKind
+    from protocol.px4 import MissionState
+
+    sut, clock, _ = hovering_autopilot()
+    assert sut.mission_state == MissionState.NO_MISSION
+    assert sut.handle_command(SetMode(Mode.MISSION), clock.t).result == MavResult.DENIED
+    far = (MissionStep(0, StepKind.WAYPOINT, (500.0, 0.0), 1.0),)
+    assert sut.load_mission(far, clock.t)
+    assert sut.handle_command(StartMission(), clock.t).result == MavResult.DENIED  # geofence
+    mission = (MissionStep(0, StepKind.WAYPOINT, (0.0, 0.3), 1.0),
+               MissionStep(1, StepKind.LOITER, hold_s=0.5))
+    assert sut.load_mission(mission, clock.t)
+    assert sut.mission_state == MissionState.NOT_STARTED
+    assert sut.handle_command(StartMission(), clock.t).accepted
+    assert sut.mode == Mode.MISSION and sut.mission_state == MissionState.ACTIVE
+    assert not sut.load_mission((), clock.t)  # not while it is flown
+    ticks, pos = [], (0.0, 0.0, 1.0)
+    for _ in range(1000):  # a perfect tracker: the vehicle sits on the reference
+        tick = sut.update(make_state(clock.advance(0.01), pos=pos), clock.t)
+        ticks.append(tick)
+        pos = tick.reference.pos_world_m
+        if sut.mission_state == MissionState.COMPLETE:
+            break
+    assert [s for t in ticks for s in t.reached] == [0, 1]
+    assert sut.mission_state == MissionState.COMPLETE and sut.mission_current_seq == 2
+    assert sut.mode == Mode.MISSION  # holds the last position, as PX4 does
+    assert ticks[-1].reference.pos_world_m == pytest.approx((0.0, 0.3, 1.0 + REST_Z))
+    assert sut.handle_command(ReturnToLaunch(), clock.t).accepted and sut.mode == Mode.RTL
