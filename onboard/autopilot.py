@@ -29,7 +29,7 @@ TAKEOFF      climbs along a ramp (≤ 0.5 m/s) → LOITER
 LOITER       holds the position and yaw captured on entry
 OFFBOARD     flies the streamed setpoint, with its feed-forward
 LAND         descends (≤ 0.3 m/s), touchdown → disarm
-RTL          flies home at the current altitude → LAND
+RTL          retraces the flown path home → LAND (no path: LAND)
 MISSION      flies the uploaded mission (:mod:`onboard.mission`), its own
              jerk-limited trajectory between the items; from the ground it
              first climbs to ``MIS_TAKEOFF_ALT`` unless item 0 is a take-off;
@@ -89,6 +89,13 @@ from protocol.setpoints import OFFBOARD_TRUST_RADIUS_M
 logger = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
+
+TRAIL_SPACING_M = 0.1
+"""RTL: the flown path is remembered as a breadcrumb every this much travel, m."""
+TRAIL_MAX_POINTS = 20_000
+"""RTL: most breadcrumbs kept (2 km at the spacing; older ones are thinned beyond)."""
+RTL_LEASH_M = 0.3
+"""RTL: the reference waits while the vehicle is farther than this from it, m."""
 
 
 # ----------------------------------------------------------------------------- modes
@@ -202,8 +209,7 @@ class AutopilotConfig:
         land_speed_m_s: Descent speed, m/s (≤ 0.3).
         ramp_accel_m_s2: Acceleration of the take-off / RTL ramps, m/s² (smooth ends).
         takeoff_done_tol_m: Height error at which take-off is complete, m.
-        rtl_speed_m_s: Horizontal speed of RTL, m/s.
-        rtl_min_alt_m: Least altitude above home for the RTL leg, m.
+        rtl_speed_m_s: Speed of RTL along the retraced path, m/s.
         offboard_loss_timeout_s: Offboard setpoint loss timeout, s (``COM_OF_LOSS_T``).
         offboard_entry_window_s: OFFBOARD is accepted only if a valid setpoint arrived
             within this many seconds, s.
@@ -231,8 +237,7 @@ class AutopilotConfig:
     land_speed_m_s: float = 0.3
     ramp_accel_m_s2: float = 0.5
     takeoff_done_tol_m: float = 0.05
-    rtl_speed_m_s: float = 1.0
-    rtl_min_alt_m: float = 1.0
+    rtl_speed_m_s: float = 0.5
     offboard_loss_timeout_s: float = 1.0
     offboard_entry_window_s: float = 0.5
     offboard_entry_min_stream_s: float = 0.0
@@ -339,7 +344,9 @@ class Autopilot:
         self._ramp_z_m = 0.0
         self._ramp_v_m_s = 0.0
         self._ramp_target_z_m = 0.0
-        self._rtl_xy: tuple[float, float] = (0.0, 0.0)
+        self._trail: list[Vec3] = []  # the flown path since arming (breadcrumbs), world ENU, m
+        self._rtl_path: list[Vec3] = []  # RTL: the trail reversed, from where RTL began
+        self._rtl_next = 0  # index in _rtl_path of the point the reference moves to
         self._touchdown_since_s: float | None = None
         self._sp: OffboardSetpoint | None = None
         self._sp_t_s = 0.0  # the time the setpoint's values hold at
@@ -564,6 +571,7 @@ class Autopilot:
                 return Ack(MavResult.DENIED, f"pre-arm: {reason}")
         s = self._state
         self._home = s.pos_world_m if s is not None else (0.0, 0.0, self._rest_z_m())
+        self._trail = []
         self._home_yaw_rad = yaw_of(s.quat_world_xyzw) if s is not None else 0.0
         self._use_fallback = False
         self._crashed = False
@@ -635,10 +643,15 @@ class Autopilot:
             return Ack(MavResult.ACCEPTED)
         s = self._state
         pos = s.pos_world_m if s is not None else (0.0, 0.0, 0.0)
-        home = self._home or (0.0, 0.0, 0.0)
-        self._rtl_xy = (pos[0], pos[1])
-        self._hold_pos = (pos[0], pos[1], max(pos[2], home[2] + self.config.rtl_min_alt_m))
-        self._set(Mode.RTL, t, "commanded")
+        if not self._trail:
+            # No flown path to retrace (e.g. restarted in the air): a straight line home could
+            # cross a trunk, so land where it is.
+            self._land(t, "RTL: no known path home, landing here")
+            return Ack(MavResult.ACCEPTED)
+        self._rtl_path = [pos, *reversed(self._trail)]
+        self._rtl_next = 1
+        self._hold_pos = pos
+        self._set(Mode.RTL, t, "commanded: retracing the flown path")
         return Ack(MavResult.ACCEPTED)
 
     def _set_mode(self, mode: Mode, t: float) -> Ack:
@@ -745,6 +758,8 @@ class Autopilot:
         self._state = state
         self._state_t_s = t_sim_s
         c = self.config
+        if self.armed and self.mode != Mode.RTL and not self._on_ground():
+            self._record_trail(state.pos_world_m)
 
         if self.armed and state.collision:
             self._emit(
@@ -922,25 +937,40 @@ class Autopilot:
         return Reference((hx, hy, self._ramp_z_m), self._hold_yaw_rad, (0.0, 0.0, vz))
 
     def _rtl_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
+        """RTL retraces the flown path (safe: it was flown) at ``rtl_speed_m_s``, the reference
+        never more than :data:`RTL_LEASH_M` ahead of the vehicle (no corner is cut), then
+        lands at the trail's first point (above home)."""
         c = self.config
-        home = self._home or (0.0, 0.0, 0.0)
-        x, y = self._rtl_xy
-        dx, dy = home[0] - x, home[1] - y
-        dist = math.hypot(dx, dy)
-        step = c.rtl_speed_m_s * dt
-        if dist <= step:
-            self._rtl_xy = (home[0], home[1])
-        else:
-            self._rtl_xy = (x + dx / dist * step, y + dy / dist * step)
-        z = self._hold_pos[2]
-        ref = Reference((self._rtl_xy[0], self._rtl_xy[1], z), self._hold_yaw_rad)
-        if (
-            dist <= step
-            and math.hypot(state.pos_world_m[0] - home[0], state.pos_world_m[1] - home[1]) < 0.1
-        ):
-            self._hold_pos = (home[0], home[1], z)
+        ref = self._hold_pos
+        path = self._rtl_path
+        if math.dist(state.pos_world_m, ref) < RTL_LEASH_M:
+            budget = c.rtl_speed_m_s * dt
+            while budget > 0.0 and self._rtl_next < len(path):
+                target = path[self._rtl_next]
+                gap = math.dist(ref, target)
+                if gap <= budget:
+                    ref, budget = target, budget - gap
+                    self._rtl_next += 1
+                else:
+                    f = budget / gap
+                    ref = (ref[0] + (target[0] - ref[0]) * f, ref[1] + (target[1] - ref[1]) * f,
+                           ref[2] + (target[2] - ref[2]) * f)
+                    budget = 0.0
+            self._hold_pos = ref
+        if self._rtl_next >= len(path) and math.hypot(
+                state.pos_world_m[0] - ref[0], state.pos_world_m[1] - ref[1]) < 0.1:
             self._land(t, "RTL at home")
-        return ref
+        return Reference(ref, self._hold_yaw_rad)
+
+    def _record_trail(self, pos: Vec3) -> None:
+        """Add a breadcrumb each :data:`TRAIL_SPACING_M` of travel (at most
+        :data:`TRAIL_MAX_POINTS`: beyond, the oldest half is thinned)."""
+        trail = self._trail
+        if trail and math.dist(trail[-1], pos) < TRAIL_SPACING_M:
+            return
+        trail.append(pos)
+        if len(trail) > TRAIL_MAX_POINTS:
+            self._trail = trail[: TRAIL_MAX_POINTS // 2 : 2] + trail[TRAIL_MAX_POINTS // 2:]
 
     def _advance_ramp(self, target_z: float, v_max: float, dt: float) -> tuple[float, float]:
         """Move the ramp reference towards ``target_z``: trapezoidal speed, smooth stop."""

@@ -7,6 +7,7 @@ flight tests close the loop with the PID controller and the PyBullet vehicle.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -752,3 +753,52 @@ def test_that_auto_mission_needs_a_mission_inside_the_geofence_and_reports_its_s
     assert sut.mode == Mode.MISSION  # holds the last position, as PX4 does
     assert ticks[-1].reference.pos_world_m == pytest.approx((0.0, 0.3, 1.0 + REST_Z))
     assert sut.handle_command(ReturnToLaunch(), clock.t).accepted and sut.mode == Mode.RTL
+
+
+def _point_to_polyline_m(p, polyline) -> float:
+    best = math.inf
+    q = np.asarray(p)
+    for a_m, b_m in itertools.pairwise(polyline):
+        a, ab = np.asarray(a_m), np.asarray(b_m) - np.asarray(a_m)
+        u = 0.0 if not ab.any() else float(np.clip(np.dot(q - a, ab) / np.dot(ab, ab), 0, 1))
+        best = min(best, float(np.linalg.norm(q - (a + u * ab))))
+    return best
+
+
+def test_that_rtl_retraces_the_flown_path_instead_of_a_straight_line_home() -> None:
+    sut, clock, _ = hovering_autopilot()
+    flown = [(0.0, 0.0, 1.0), (0.0, 2.0, 1.0), (2.0, 2.0, 1.0)]  # from hovering_autopilot's
+    pos = flown[0]
+    for goal in flown[1:]:  # an L: north 2 m, then east 2 m (a perfect tracker)
+        while math.dist(pos, goal) > 1e-9:
+            d = math.dist(pos, goal)
+            f = min(1.0, 0.005 / d)
+            pos = tuple(p + (g - p) * f for p, g in zip(pos, goal, strict=True))
+            t = clock.advance(0.01)
+            sut.on_setpoint(pos, 0.0, t)
+            sut.update(make_state(t, pos=pos), t)
+            if sut.mode != Mode.OFFBOARD:
+                assert sut.handle_command(SetMode(Mode.OFFBOARD), t).accepted
+    assert sut.handle_command(ReturnToLaunch(), clock.t).accepted and sut.mode == Mode.RTL
+    refs = []
+    for _ in range(3000):
+        t = clock.advance(0.01)
+        tick = sut.update(make_state(t, pos=pos), t)
+        if tick.reference is None or sut.mode != Mode.RTL:
+            break
+        pos = tick.reference.pos_world_m  # the vehicle sits on the reference
+        refs.append(pos)
+    assert sut.mode == Mode.LAND
+    # on the flown L: a corner is cut by at most half a breadcrumb spacing
+    assert max(_point_to_polyline_m(p, flown) for p in refs) < 0.04
+    assert min(math.dist(p, (0.0, 2.0, 1.0)) for p in refs) < 0.05  # via the corner
+    assert math.hypot(pos[0], pos[1]) < 0.3  # and it lands near home
+
+
+def test_that_rtl_without_a_known_path_lands_where_it_is() -> None:
+    sut = Autopilot(FakeController())
+    airborne = dataclasses.replace(make_state(30.0, pos=(2.0, 3.0, 1.2)),
+                                   motor_rpm=(CRAZYFLIE_21.hover_rpm,) * 4)
+    sut.update(airborne, 30.0)  # restarted in the air: no trail
+    assert sut.handle_command(ReturnToLaunch(), 30.0).accepted
+    assert sut.mode == Mode.LAND
