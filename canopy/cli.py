@@ -101,6 +101,10 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="log the health lines every N s (0: only at the end)")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="write each process's output to DIR/<process>.log")
+    p.add_argument("--state-dir", type=Path, default=None,
+                   help="what the vehicle keeps across restarts: parameters and the signing "
+                        "key a GCS set (default $XDG_STATE_HOME/canopy, else "
+                        "~/.local/state/canopy)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
@@ -124,7 +128,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
                          backoff_initial_s=args.restart_backoff[0],
                          backoff_max_s=args.restart_backoff[1],
                          spawn=tuple(args.spawn) if args.spawn else None,
-                         record_dir=args.record)
+                         record_dir=args.record, state_dir=args.state_dir)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:

@@ -2,7 +2,8 @@
 
 The run folder (default ``runs/<scenario>-<controller>-<time>/``) holds ``report.json``,
 ``flight/`` (the flight log, with ``plan.json`` and a copy of the forest, so
-``canopy plot`` needs nothing else), ``figures/`` and ``logs/`` (each process's output).
+``canopy plot`` needs nothing else), ``figures/``, ``logs/`` (each process's output) and
+``state/`` (the run's own state directory: nothing a GCS set in another run applies).
 Exit codes: 0 the mission completed, 1 it failed (collision, timeout, planning failure,
 the report says which), 2 bad input.
 """
@@ -145,6 +146,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         spawn=(mission.start_xy_m[0], mission.start_xy_m[1],
                math.degrees(mission.start_yaw_enu_rad)),
         log_dir=run_dir / "logs", record_dir=flight_dir, restart=False,
+        # A state directory of its own: a flight never inherits parameters or a signing key
+        # a GCS set on another run (a report must depend on its inputs only).
+        state_dir=run_dir / "state",
         extra_args={"sim_bridge": ("--seed", str(seed)),
                     "ground_station": ("--plan-seed", str(seed + 1))})
     supervisor = Supervisor(config)

@@ -62,6 +62,9 @@ class StackConfig:
         extra_args: Extra command-line arguments per process name.
         spawn: Start pose on the ground (x_m, y_m, yaw_deg), ENU (None: the origin).
         record_dir: Run the flight recorder into this folder (None: no recorder).
+        state_dir: The stack's state directory, given to onboard and the ground station
+            (what a vehicle keeps across restarts, :mod:`protocol.state_dir`; None: their
+            default, ``$XDG_STATE_HOME/canopy``, the environment passed through).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -82,6 +85,7 @@ class StackConfig:
     extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
     spawn: tuple[float, float, float] | None = None
     record_dir: Path | None = None
+    state_dir: Path | None = None
 
     @property
     def processes(self) -> tuple[str, ...]:
@@ -106,6 +110,8 @@ class StackConfig:
                 argv += ["--policy", self.policy]
         elif process == "canopy.recorder":
             argv += ["--out", str(self.record_dir)]
+        if self.state_dir is not None and process in ("onboard", "ground_station"):
+            argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))
         return argv
 

@@ -10,13 +10,16 @@ from ground_station.gateway import GatewayConfig
 from ground_station.node import GroundStationNode
 from protocol.process import (
     add_common_arguments,
+    add_state_dir_argument,
     die_with_supervisor,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
+    vehicle_state_dir_from_args,
     zenoh_config_from_args,
 )
 from protocol.session import open_session
+from protocol.state_dir import StateFileError
 
 logger = logging.getLogger("ground_station")
 
@@ -30,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--api-port", type=int, default=14540,
                         help="UDP port of the API profile (udpout, full rate; default 14540)")
     parser.add_argument("--no-gateway", action="store_true", help="run no MAVLink UDP gateway")
+    add_state_dir_argument(parser)
     parser.add_argument("--leg-budget", type=float, default=1.0,
                         help="cap on the planning of each mission leg, s (default 1.0)")
     parser.add_argument("--plan-seed", type=int, default=1, help="planner seed")
@@ -42,12 +46,20 @@ def main(argv: list[str] | None = None) -> int:
     keys = keys_from_args(args)
     session = open_session(zenoh_config_from_args(args))
     try:
+        state = vehicle_state_dir_from_args(args)
+        secret = None
+        if not args.no_gateway:
+            try:
+                secret = state.link_secret()
+            except (OSError, StateFileError) as exc:
+                logger.error("no local-link secret (%s): SETUP_SIGNING will be refused", exc)
         gateway = None if args.no_gateway else GatewayConfig(gcs_port=args.gcs_port,
-                                                             api_port=args.api_port)
+                                                             api_port=args.api_port,
+                                                             local_link_secret=secret)
         node = GroundStationNode(session, keys, gateway=gateway,
                                  plan_options={"leg_budget_s": args.leg_budget,
                                                "seed": args.plan_seed},
-                                 feedforward=args.feedforward)
+                                 feedforward=args.feedforward, state=state)
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

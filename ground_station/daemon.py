@@ -5,7 +5,8 @@
   flown), then plans it in a worker process (OMPL holds the GIL; a ``spawn`` worker, since
   Zenoh must not be forked); ``status`` reports progress; ``abort`` holds, then lands.
 - Once planned, a :class:`~ground_station.executor.MissionExecutor` flies it through MAVLink
-  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would.
+  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would; when the
+  vehicle's signing key is in the state directory (set by a SETUP_SIGNING), it signs with it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import logging
 import multiprocessing
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -24,6 +26,7 @@ import zenoh
 from ground_station.executor import FINAL_PHASES, MissionExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
 from ground_station.plan import MissionPlan, plan_mission, plan_to_json
+from ground_station.vehicle_client import VehicleClient
 from protocol.codec import encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
@@ -54,12 +57,23 @@ def plan_summary(plan: MissionPlan) -> dict[str, Any]:
 
 
 class MissionDaemon:
-    """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close()."""
+    """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close().
+
+    Args:
+        session: An open Zenoh session.
+        keys: Key expressions of the vehicle.
+        plan_options: Keyword arguments of :func:`~ground_station.plan.plan_mission`.
+        feedforward: Stream the reference's velocity and acceleration too.
+        signing_key: Called when a mission starts flying: the vehicle's signing key, or None
+            (the executor's frames are then unsigned).
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  plan_options: dict[str, Any] | None = None,
-                 feedforward: bool = True) -> None:
+                 feedforward: bool = True,
+                 signing_key: Callable[[], bytes | None] | None = None) -> None:
         self.keys = keys
+        self._signing_key = signing_key
         self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
@@ -163,8 +177,12 @@ class MissionDaemon:
                 self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
             except OSError as exc:
                 logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
-        self.executor = MissionExecutor(value,
-                                        feedforward=self.feedforward)
+        client = VehicleClient()
+        key = self._signing_key() if self._signing_key is not None else None
+        if key is not None:
+            client.use_signing(key, time.time())
+            logger.info("the mission's MAVLink frames are signed (the vehicle's key)")
+        self.executor = MissionExecutor(value, client, feedforward=self.feedforward)
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
 

@@ -12,22 +12,32 @@ Each link is one UDP socket bound to an ephemeral loopback port: frames from
 that socket is split into single frames and published on ``<ns>/<vid>/mavlink/up`` unchanged
 (one frame per sample). Frames are never decoded here beyond their header (magic, length,
 message id), so signing passes through untouched.
+
+One exception: ``SETUP_SIGNING`` (which sets the vehicle's signing key) is never published on
+``mavlink/up``. When it came from a loopback address on a loopback link, it is tagged with the
+host's local-link secret and published on ``mavlink/local``
+(:func:`protocol.state_dir.tag_local_frame`), the only place the autopilot takes it from;
+from anywhere else (or without a secret) it is dropped, counted and logged
+(:func:`route_uplink`).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import selectors
 import socket
 import threading
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from protocol.keys import Keys
 from protocol.px4 import MAVLINK1_MAGIC, MAVLINK2_MAGIC, MSG_ID_PROTOCOL_VERSION, frame_msg_id
+from protocol.state_dir import tag_local_frame
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +98,36 @@ def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
     return frames, dropped
 
 
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+Route = Literal["up", "local", "refuse"]
+
+
+def route_uplink(frame: bytes, source_host: str, link_host: str, *,
+                 have_secret: bool = True) -> Route:
+    """Where a frame a tool sent goes: ``mavlink/up``, ``mavlink/local`` or nowhere.
+
+    Every frame goes ``up`` except ``SETUP_SIGNING``: ``local`` when it came from a loopback
+    address to a link bound on loopback and the local-link secret is known, else ``refuse``.
+
+    Args:
+        frame: One whole frame (from :func:`split_frames`).
+        source_host: The address the datagram came from.
+        link_host: The address the gateway's link is bound to.
+        have_secret: Whether the gateway holds the host's local-link secret.
+    """
+    if frame_msg_id(frame) != mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
+        return "up"
+    if have_secret and _is_loopback(source_host) and _is_loopback(link_host):
+        return "local"
+    return "refuse"
+
+
 @dataclass(frozen=True, slots=True)
 class GatewayConfig:
     """Ports and limits of the UDP gateway (loopback by default).
@@ -97,12 +137,15 @@ class GatewayConfig:
         gcs_port: The GCS profile's port (QGroundControl / MAVProxy default 14550).
         api_port: The API profile's port (MAVSDK default 14540).
         gcs_max_rate_hz: Largest rate per telemetry message type on the GCS link, Hz.
+        local_link_secret: The host's local-link secret (:mod:`protocol.state_dir`), to tag
+            a SETUP_SIGNING from the loopback link (None: every SETUP_SIGNING is refused).
     """
 
     host: str = "127.0.0.1"
     gcs_port: int | None = 14550
     api_port: int | None = 14540
     gcs_max_rate_hz: float = 10.0
+    local_link_secret: bytes | None = None
 
 
 class _Link:
@@ -148,7 +191,10 @@ class MavlinkUdpGateway:
         self._lock = threading.Lock()
         self.frames_up = 0
         self.bytes_dropped_up = 0
+        self.setup_signing_relayed = 0
+        self.setup_signing_refused = 0
         self._up = session.declare_publisher(keys.mavlink_up)
+        self._local = session.declare_publisher(keys.mavlink_local)
         self._down = session.declare_subscriber(keys.mavlink_down, self._on_down)
         self._stop = threading.Event()
         self._selector = selectors.DefaultSelector()
@@ -186,12 +232,31 @@ class MavlinkUdpGateway:
                     logger.warning("dropped %d bytes that were not MAVLink frames from %s",
                                    dropped, link.name)
                 for frame in frames:
-                    self._up.put(frame)
-                    self.frames_up += 1
+                    self._relay_up(frame, link, str(_source[0]))
+
+    def _relay_up(self, frame: bytes, link: _Link, source_host: str) -> None:
+        secret = self.config.local_link_secret
+        route = route_uplink(frame, source_host, link.address[0],
+                             have_secret=secret is not None)
+        if route == "up":
+            self._up.put(frame)
+            self.frames_up += 1
+        elif route == "local" and secret is not None:
+            self._local.put(tag_local_frame(secret, frame))
+            self.setup_signing_relayed += 1
+            logger.warning("relayed a SETUP_SIGNING from %s on the %s link to the vehicle",
+                           source_host, link.name)
+        else:
+            self.setup_signing_refused += 1
+            logger.warning("refused a SETUP_SIGNING from %s on the %s link: %s", source_host,
+                           link.name, "no local-link secret" if secret is None
+                           else "not from a loopback address")
 
     def stats(self) -> dict[str, int]:
         """Counters: frames relayed each way, rate-limited and failed sends, junk bytes."""
-        out = {"frames_up": self.frames_up, "bytes_dropped_up": self.bytes_dropped_up}
+        out = {"frames_up": self.frames_up, "bytes_dropped_up": self.bytes_dropped_up,
+               "setup_signing_relayed": self.setup_signing_relayed,
+               "setup_signing_refused": self.setup_signing_refused}
         for link in self._links:
             out[f"{link.name}_sent"] = link.sent
             out[f"{link.name}_rate_limited"] = link.limited
@@ -204,6 +269,7 @@ class MavlinkUdpGateway:
         self._thread.join(timeout=2.0)
         self._down.undeclare()
         self._up.undeclare()
+        self._local.undeclare()
         self._selector.close()
         for link in self._links:
             link.sock.close()

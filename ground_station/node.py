@@ -3,7 +3,8 @@
 It joins the bus, declares its liveliness token and runs, each in its own thread: the
 MAVLink UDP gateway for stock tools (:mod:`ground_station.gateway`) and the mission daemon
 (:mod:`ground_station.daemon`: mission queryable, planning worker, MAVLink flight loop). The
-main loop logs a one-line vehicle status every few seconds.
+main loop logs a one-line vehicle status every few seconds. The daemon signs a mission's
+frames with the vehicle's key when the state directory holds one.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from protocol.codec import decode_vehicle_state
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.messages import VehicleState
+from protocol.state_dir import StateFileError, VehicleStateDir
 
 logger = logging.getLogger(__name__)
 
@@ -31,11 +33,14 @@ class GroundStationNode:
     def __init__(self, session: zenoh.Session, keys: Keys, *, status_period_s: float = 5.0,
                  gateway: GatewayConfig | None = None,
                  plan_options: dict[str, Any] | None = None,
-                 feedforward: bool = True) -> None:
+                 feedforward: bool = True,
+                 state: VehicleStateDir | None = None) -> None:
         self.keys = keys
         self.status_period_s = status_period_s
+        self.state = state
         self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
-        self.daemon = MissionDaemon(session, keys, plan_options, feedforward)
+        self.daemon = MissionDaemon(session, keys, plan_options, feedforward,
+                                    signing_key=self._signing_key)
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
                                                daemon=True)
         self._daemon_thread.start()
@@ -45,6 +50,17 @@ class GroundStationNode:
         self._stop = threading.Event()
         self.last_state: VehicleState | None = None
         self.rejected_states = 0
+
+    def _signing_key(self) -> bytes | None:
+        """The vehicle's persisted signing key (None: none, or the file is unreadable)."""
+        if self.state is None:
+            return None
+        try:
+            signing = self.state.load_signing()
+        except (OSError, StateFileError) as exc:
+            logger.error("the vehicle's signing key could not be read: %s", exc)
+            return None
+        return None if signing is None else signing[0]
 
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe)."""

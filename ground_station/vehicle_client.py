@@ -45,6 +45,7 @@ from protocol.px4 import (
     is_armed,
     is_crash_status,
     param_id_str,
+    signing_timestamp,
 )
 
 logger = logging.getLogger(__name__)
@@ -153,6 +154,23 @@ class VehicleClient:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\0"))
             logger.info("vehicle: %s", text.rstrip("\0"))
+
+    def use_signing(self, key: bytes | None, t_wall_s: float, link_id: int = 2) -> None:
+        """Sign every frame from now on with ``key`` (32 bytes; None: stop signing).
+
+        Args:
+            key: The vehicle's MAVLink 2 signing key.
+            t_wall_s: Wall time now, Unix s (starts the signing timestamp).
+            link_id: The signing link id of this client's stream.
+        """
+        signing = self._mav.signing
+        if key is None:
+            signing.secret_key, signing.sign_outgoing = None, False
+            return
+        if len(key) != 32:
+            raise ValueError(f"a signing key has 32 bytes, got {len(key)}")
+        signing.secret_key, signing.sign_outgoing, signing.link_id = bytes(key), True, link_id
+        signing.timestamp = max(signing.timestamp, signing_timestamp(t_wall_s))
 
     # ------------------------------------------------------------------ commands
     def _pack(self, message: mavlink2.MAVLink_message) -> bytes:

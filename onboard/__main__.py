@@ -4,11 +4,16 @@ Runs the autopilot state machine with the selected controller in lockstep with t
 serves MAVLink on ``mavlink/up`` / ``mavlink/down``. ``--param NAME=VALUE`` sets any MAVLink
 parameter at start-up (e.g. ``COM_DL_LOSS_T=0`` to turn the GCS-loss failsafe off, or longer
 timeouts when the sim runs faster than real time: they count sim time).
+
+What a GCS set (PARAM_SET, SETUP_SIGNING) is kept in the vehicle's folder of the state
+directory (``--state-dir``, default ``$XDG_STATE_HOME/canopy``) and applied again at the
+next start; ``--param`` and ``--signing-key-file`` win over what is kept there.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import time
@@ -19,13 +24,16 @@ from onboard.autopilot import Autopilot
 from onboard.controllers.base import Controller
 from onboard.controllers.pid import CascadedPidController
 from onboard.mavlink import EndpointConfig, MavlinkEndpoint, signing_key_from_passphrase
+from onboard.mavlink.persistence import restore
 from onboard.node import OnboardNode
 from protocol.process import (
     add_common_arguments,
+    add_state_dir_argument,
     die_with_supervisor,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
+    vehicle_state_dir_from_args,
     zenoh_config_from_args,
 )
 from protocol.session import open_session
@@ -108,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="set a MAVLink parameter at start-up (repeatable)",
     )
+    add_state_dir_argument(parser)
     parser.add_argument(
         "--no-world-geofence",
         action="store_true",
@@ -143,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = MavlinkEndpoint(
         autopilot, EndpointConfig(**config_kw), pid_controllers=pids, t_wall_s=time.time()  # type: ignore[arg-type]
     )
+    state = vehicle_state_dir_from_args(args)
+    restore(endpoint, state, restore_signing="signing_key" not in config_kw)
     for name, value in args.param:
         try:
             endpoint.set_param(name, value)
@@ -160,16 +171,18 @@ def main(argv: list[str] | None = None) -> int:
         )
         install_stop_handlers(node.stop)
         logger.info(
-            "onboard up: vehicle %s, controller %s, signing %s",
-            keys.vehicle_id, args.controller, "on" if "signing_key" in config_kw else "off",
+            "onboard up: vehicle %s, controller %s, signing %s, state %s",
+            keys.vehicle_id, args.controller, "on" if endpoint.signing_key else "off",
+            state.path,
         )
         node.run()
         node.close()
         st = endpoint.stats
         logger.info(
             "onboard stopped: %d states answered, %d rejected; MAVLink %d frames in "
-            "(%d dropped), %d out",
+            "(%d dropped), %d out; %s",
             node.answered, node.rejected_states, st.received, st.dropped, node.frames_sent,
+            " ".join(f"{k}={v}" for k, v in dataclasses.asdict(st).items()),
         )
     finally:
         session.close()

@@ -47,6 +47,7 @@ _STATE = 0
 _MAVLINK = 1
 _WORLD = 2
 _STOP = 3
+_LOCAL = 4
 
 WORLD_QUERY_TIMEOUT_S = 5.0
 
@@ -116,6 +117,8 @@ class OnboardNode:
         self._motor_pub = session.declare_publisher(
             keys.vehicle_motors, congestion_control=zenoh.CongestionControl.BLOCK
         )
+        self._local_sub = session.declare_subscriber(
+            keys.mavlink_local, lambda s: put((_LOCAL, s.payload.to_bytes())))
         self._mavlink_pub = session.declare_publisher(keys.mavlink_down)
         self._token = session.liveliness().declare_token(keys.alive("onboard"))
         self._stop = threading.Event()
@@ -134,7 +137,8 @@ class OnboardNode:
     def close(self) -> None:
         """Undeclare everything this node declared."""
         for entity in (
-            self._token, self._state_sub, self._mavlink_sub, self._motor_pub, self._mavlink_pub
+            self._token, self._state_sub, self._mavlink_sub, self._motor_pub, self._mavlink_pub,
+            self._local_sub,
         ):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
@@ -221,6 +225,8 @@ class OnboardNode:
                 self._publish(endpoint.poll(now))
             elif kind == _WORLD:
                 self._apply_world(payload)
+            elif kind == _LOCAL:  # a SETUP_SIGNING from the gateway's loopback link
+                self._publish(endpoint.on_local_frame(payload, wall()))  # type: ignore[arg-type]
             else:
                 break
 

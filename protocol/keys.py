@@ -15,6 +15,9 @@ Keys (``<ns>`` namespace, ``<vid>`` vehicle id):
 - ``<ns>/<vid>/vehicle/motors``: onboard -> sim_bridge; msgpack MotorCommand, one per state.
 - ``<ns>/<vid>/mavlink/up``: ground side -> onboard; one raw MAVLink 2 frame per sample.
 - ``<ns>/<vid>/mavlink/down``: onboard -> ground side; one raw MAVLink 2 frame per sample.
+- ``<ns>/<vid>/mavlink/local``: the UDP gateway -> onboard; a ``SETUP_SIGNING`` frame a tool
+  sent on the gateway's loopback link, tagged with the host's local-link secret
+  (:mod:`protocol.state_dir`); the only place onboard takes ``SETUP_SIGNING`` from.
 - ``<ns>/<vid>/world``: sim_bridge queryable; msgpack forest map, on request.
 - ``<ns>/gs/mission``: ground_station queryable; msgpack request map, on request.
 - ``<ns>/<vid>/alive/<process>``: liveliness tokens.
@@ -83,6 +86,11 @@ class Keys:
     def mavlink_down(self) -> str:
         """Onboard -> ground side: one raw MAVLink 2 frame per sample."""
         return f"{self._vehicle}/mavlink/down"
+
+    @property
+    def mavlink_local(self) -> str:
+        """UDP gateway -> onboard: a tagged SETUP_SIGNING from the gateway's loopback link."""
+        return f"{self._vehicle}/mavlink/local"
 
     @property
     def world(self) -> str:

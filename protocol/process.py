@@ -11,10 +11,12 @@ import argparse
 import logging
 import signal
 from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID, Keys
 from protocol.session import DEFAULT_ENDPOINT, LOOPBACK_ANY_PORT, ZenohConfig
+from protocol.state_dir import VehicleStateDir, default_state_dir
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
@@ -30,6 +32,20 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID, help="vehicle id")
     parser.add_argument("--log-level", default="info",
                         choices=["debug", "info", "warning", "error"], help="log level")
+
+
+def add_state_dir_argument(parser: argparse.ArgumentParser) -> None:
+    """Add --state-dir (the stack's state directory, :mod:`protocol.state_dir`)."""
+    parser.add_argument("--state-dir", type=Path, default=None,
+                        help="the stack's state directory: what a vehicle keeps across "
+                             "restarts (default $XDG_STATE_HOME/canopy, else "
+                             "~/.local/state/canopy)")
+
+
+def vehicle_state_dir_from_args(args: argparse.Namespace) -> VehicleStateDir:
+    """This vehicle's state folder, from --state-dir (or the default) and the keys."""
+    root = args.state_dir if args.state_dir is not None else default_state_dir()
+    return VehicleStateDir(root, args.namespace, args.vehicle_id)
 
 
 def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:

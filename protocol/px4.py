@@ -16,6 +16,8 @@ recorder import the names from here; none of them writes a mode, mask or command
   :class:`MavResult`, :class:`LandedState`, :data:`FORCE_MAGIC`.
 - **Frames**: :func:`frame_msg_id` reads the message id from a raw frame's header;
   :func:`param_id_str` decodes a PARAM_* ``param_id``.
+- **Signing clock**: :func:`signing_timestamp` (units of 10 µs since 2015-01-01, on the
+  wall clock, as the vehicle's own and every signer's).
 - **Crash signal**: a crash is reported in HEARTBEAT ``system_status`` as
   ``MAV_STATE_EMERGENCY`` (:data:`MAV_STATE_CRASHED`), latched from the collision until the
   next arming (:func:`heartbeat_system_status`); the ground station tests it with
@@ -35,6 +37,17 @@ from typing import NamedTuple
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
+
+# ----------------------------------------------------------------------------- signing
+
+SIGNING_EPOCH_UNIX_S = 1420070400.0
+"""2015-01-01T00:00:00Z, the zero of the MAVLink 2 signing timestamp, Unix s."""
+
+
+def signing_timestamp(t_wall_s: float) -> int:
+    """The MAVLink 2 signing timestamp at Unix time ``t_wall_s`` (10 µs units since 2015)."""
+    return max(0, int((t_wall_s - SIGNING_EPOCH_UNIX_S) * 1e5))
+
 
 # ----------------------------------------------------------------------------- identities
 

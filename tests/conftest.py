@@ -12,6 +12,14 @@ import pytest
 from protocol.session import free_loopback_port
 
 
+@pytest.fixture(autouse=True)
+def _private_state_home(tmp_path_factory: pytest.TempPathFactory,
+                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every process a test starts keeps its state (``$XDG_STATE_HOME/canopy``) in a temporary
+    folder of the test session, never in the user's ``~/.local/state``."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.getbasetemp() / "xdg-state"))
+
+
 @pytest.fixture
 def zenoh_endpoint() -> str:
     """A fresh loopback endpoint, so parallel test runs never meet."""

@@ -6,6 +6,7 @@ import hashlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from onboard.mavlink.telemetry import DEFAULT_STREAM_INTERVALS_S
 
@@ -70,6 +71,12 @@ class EndpointStats:
             (``errors_count4``).
         not_for_us: Addressed to another system/component (not a drop).
         rejected_setpoints: Setpoints with an unsupported mask/frame or refused by the autopilot.
+        rejected_params: PARAM_SETs refused (unknown id, wrong type, out of range); each is
+            answered with the unchanged PARAM_VALUE (an unknown id with a STATUSTEXT only).
+        setup_signing_refused: SETUP_SIGNINGs that did not come over the gateway's loopback
+            link (:data:`protocol.keys.Keys.mavlink_local` with a valid tag).
+        persist_errors: Parameter or signing-key writes to the state directory that failed
+            (the change still applies to the running autopilot).
         sent: Frames returned for sending.
     """
 
@@ -81,12 +88,28 @@ class EndpointStats:
     invalid: int = 0
     not_for_us: int = 0
     rejected_setpoints: int = 0
+    rejected_params: int = 0
+    setup_signing_refused: int = 0
+    persist_errors: int = 0
     sent: int = 0
 
     @property
     def dropped(self) -> int:
         """Frames dropped as bad input (undecodable + unknown + bad signature + invalid)."""
         return self.undecodable + self.unknown + self.bad_signature + self.invalid
+
+
+class Persistence(Protocol):
+    """Where the endpoint keeps what a GCS set, across restarts (the state directory).
+
+    Both methods raise OSError when the write fails; the endpoint counts and logs it.
+    """
+
+    def save_param(self, name: str, value: float) -> None:
+        """Persist one parameter a GCS set (PARAM_SET accepted)."""
+
+    def save_signing(self, key: bytes | None, initial_timestamp: int) -> None:
+        """Persist the signing key a SETUP_SIGNING set (None: signing turned off)."""
 
 
 def signing_key_from_passphrase(passphrase: str) -> bytes:

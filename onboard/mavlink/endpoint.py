@@ -41,7 +41,15 @@ in its own module of :mod:`onboard.mavlink`:
 - **STATUSTEXT** for every autopilot event.
 - **Signing** (optional): with a key, outgoing frames are signed and incoming frames that are
   unsigned or wrongly signed are dropped and counted (except message ids on an explicit
-  allow-list), so no command passes without the key while telemetry still flows.
+  allow-list), so no command passes without the key while telemetry still flows. The
+  signature is checked in constant time (:func:`~onboard.mavlink.signing.signature_ok`).
+  The key comes from the configuration (``--signing-key-file``) or from a ``SETUP_SIGNING``
+  (an all-zero key turns signing off), which is taken only from the gateway's loopback link
+  (``on_frame(..., local_link=True)``, fed from :attr:`protocol.keys.Keys.mavlink_local`)
+  and, while signing is on, only signed with the current key; from anywhere else it is
+  refused, counted (``setup_signing_refused``) and answered with a STATUSTEXT. A key set so
+  is handed to the :class:`~onboard.mavlink.config.Persistence` (the state directory), as
+  is every parameter a PARAM_SET changed, so a restarted autopilot keeps both.
 - **Bad input**: an undecodable frame, a bad CRC, an unknown message id, a bad signature or a
   non-finite value where a number is required is counted (SYS_STATUS ``errors_comm``,
   ``drop_rate_comm`` and ``errors_count1..4``, see :class:`EndpointStats`), logged (rate-limited)
@@ -50,7 +58,6 @@ in its own module of :mod:`onboard.mavlink`:
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 from collections.abc import Callable, Iterable
@@ -61,10 +68,11 @@ from onboard.autopilot import Autopilot, SetMode, Tick
 from onboard.failsafe import Severity
 from onboard.mavlink import services
 from onboard.mavlink.commands import CommandArgs, MavMessage, execute
-from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
+from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames, Persistence
 from onboard.mavlink.modes import decode_px4_custom_mode
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError, setpoint_to_world, unsupported_reason
+from onboard.mavlink.signing import is_signed, signature_ok, signing_timestamp
 from onboard.mavlink.streams import StreamsMixin
 from protocol.messages import VehicleState
 from protocol.px4 import (
@@ -73,10 +81,9 @@ from protocol.px4 import (
     MavResult,
     frame_msg_id,
 )
+from protocol.state_dir import untag_local_frame
 
 logger = logging.getLogger(__name__)
-
-_SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z
 
 Handler = Callable[[MavMessage, float, Frames], None]
 
@@ -90,6 +97,8 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         pid_controllers: Controllers whose ``gains`` (a ``PidGains``) are the ``CP_*``
             parameters; a PARAM_SET applies to all of them (the primary and/or fallback).
         t_wall_s: Wall time at construction, Unix s (starts the signing timestamp).
+        persistence: Where accepted PARAM_SETs and SETUP_SIGNINGs are kept across restarts
+            (None: nowhere).
     """
 
     def __init__(
@@ -99,19 +108,19 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         *,
         pid_controllers: Iterable[object] = (),
         t_wall_s: float = 0.0,
+        persistence: Persistence | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.config = config if config is not None else EndpointConfig()
         c = self.config
+        self.persistence = persistence
+        self.local_link_secret: bytes | None = None
+        """The host's local-link secret (:mod:`protocol.state_dir`); None: no local link."""
         self._mav = mavlink.MAVLink(None, srcSystem=c.system_id, srcComponent=c.component_id)
         self._mav.robust_parsing = True
+        self._signing_key: bytes | None = None
         if c.signing_key is not None:
-            self._mav.signing.secret_key = c.signing_key
-            self._mav.signing.sign_outgoing = True
-            self._mav.signing.link_id = 0
-            allowed = c.unsigned_allowed_ids
-            self._mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
-            self._bump_signing_timestamp(t_wall_s)
+            self._set_signing_key(c.signing_key, signing_timestamp(t_wall_s))
         self.params = ParamTable(autopilot, list(pid_controllers))
         self.stats = EndpointStats()
         self._state: VehicleState | None = None
@@ -159,6 +168,39 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             raise KeyError(f"unknown parameter {name!r}")
         self.params.set(name, float(value))
 
+    @property
+    def signing_key(self) -> bytes | None:
+        """The signing key in force (None: signing off)."""
+        return self._signing_key
+
+    def set_signing_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
+        """Turn signing on with ``key`` (32 bytes) or off (None), as a SETUP_SIGNING would,
+        without persisting it (start-up configuration: the key file or the state directory).
+
+        Raises:
+            ValueError: ``key`` is not 32 bytes.
+        """
+        if key is not None and len(key) != 32:
+            raise ValueError(f"a signing key has 32 bytes, got {len(key)}")
+        self._set_signing_key(key, initial_timestamp)
+
+    def _set_signing_key(self, key: bytes | None, initial_timestamp: int) -> None:
+        signing = self._mav.signing
+        signing.stream_timestamps = {}
+        if key is None:
+            self._signing_key = None
+            signing.secret_key = None
+            signing.sign_outgoing = False
+            signing.allow_unsigned_callback = None
+            return
+        self._signing_key = bytes(key)
+        signing.secret_key = self._signing_key
+        signing.sign_outgoing = True
+        signing.link_id = 0
+        allowed = self.config.unsigned_allowed_ids
+        signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+        signing.timestamp = max(signing.timestamp, int(initial_timestamp))
+
     def stream_interval_s(self, msg_id: int) -> float | None:
         """The current wall-clock interval of a stream, s (None: disabled or not streamable)."""
         return self._intervals_s.get(msg_id)
@@ -193,6 +235,8 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             self._last_mode_armed = (tick.mode, tick.armed)
             self.emit(self._heartbeat(), out)
         if t_wall_s >= self._next_any_due_s or state.t_sim_s >= self._next_any_due_sim_s:
+            if self._signing_key is not None:
+                self._bump_signing_timestamp(t_wall_s)
             self._stream(t_wall_s, out)
         return out
 
@@ -200,11 +244,19 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         """Send due telemetry when no vehicle state is arriving (HEARTBEAT keeps flowing)."""
         out: Frames = []
         if t_wall_s >= self._next_any_due_s:
+            if self._signing_key is not None:
+                self._bump_signing_timestamp(t_wall_s)
             self._stream(t_wall_s, out)
         return out
 
-    def on_frame(self, frame: bytes, t_wall_s: float) -> Frames:
+    def on_frame(self, frame: bytes, t_wall_s: float, *, local_link: bool = False) -> Frames:
         """Handle one raw MAVLink frame from ``mavlink/up`` (never raises on bad input).
+
+        Args:
+            frame: One raw frame.
+            t_wall_s: Wall time of arrival, Unix s.
+            local_link: The frame came over the gateway's loopback link (``mavlink/local``,
+                its tag checked by the caller): the only source a SETUP_SIGNING is taken from.
 
         Returns:
             Frames to send in answer (ACKs, PARAM_VALUEs, ...).
@@ -214,9 +266,12 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         msg = self._decode(frame, t_wall_s)
         if msg is None:
             return out
-        handler = self._handlers.get(msg.get_msgId())
+        msg_id = msg.get_msgId()
+        handler = self._handlers.get(msg_id)
         try:
-            if handler is not None:
+            if msg_id == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
+                self._on_setup_signing(msg, t_wall_s, out, local_link)
+            elif handler is not None:
                 handler(msg, t_wall_s, out)
             self.stats.handled += 1
         except InvalidFieldError as exc:
@@ -225,6 +280,23 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             logger.exception("error handling %s; frame dropped", msg.get_type())
             self._drop("invalid", f"{msg.get_type()}: handler error", t_wall_s)
         return out
+
+    def on_local_frame(self, payload: bytes, t_wall_s: float) -> Frames:
+        """Handle a tagged frame from ``mavlink/local`` (the gateway's loopback link).
+
+        The tag (HMAC-SHA256 with :attr:`local_link_secret`) is checked in constant time; a
+        payload with a wrong tag, or any while there is no secret, is refused and counted
+        (``setup_signing_refused``), never handled.
+        """
+        secret = self.local_link_secret
+        frame = untag_local_frame(secret, payload) if secret is not None else None
+        if frame is None:
+            self.stats.received += 1
+            self.stats.setup_signing_refused += 1
+            logger.warning("refused a frame on the local link: %s",
+                           "no local-link secret" if secret is None else "wrong tag")
+            return []
+        return self.on_frame(frame, t_wall_s, local_link=True)
 
     # ------------------------------------------------------------------ decoding
     def _decode(self, frame: bytes, t_wall_s: float) -> MavMessage | None:
@@ -236,15 +308,15 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         if frame[0] == mavlink.PROTOCOL_MARKER_V2 and frame[2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
             self._drop("undecodable", f"incompat flags 0x{frame[2]:02x}", t_wall_s)
             return None
-        key = self.config.signing_key
+        key = self._signing_key
         if key is not None:
             self._bump_signing_timestamp(t_wall_s)
             # Check the signature before pymavlink does: it records a stream's timestamp
             # even for a wrong signature, which would let a wrong-key sender lock a stream out.
-            signed = frame[0] == mavlink.PROTOCOL_MARKER_V2 and frame[2] & 0x01
-            if signed and (
-                len(frame) < 25 or hashlib.sha256(key + frame[:-6]).digest()[:6] != frame[-6:]
-            ) and frame_msg_id(frame) not in self.config.unsigned_allowed_ids:
+            # (pymavlink then compares the signature again, with `!=`, but only for frames
+            # that already passed this constant-time check.)
+            if is_signed(frame) and not signature_ok(key, frame) \
+                    and frame_msg_id(frame) not in self.config.unsigned_allowed_ids:
                 self._drop("bad_signature", "wrong signature", t_wall_s)
                 return None
         try:
@@ -292,8 +364,8 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         self.emit(self._statustext(int(severity), text), out)
 
     def _bump_signing_timestamp(self, t_wall_s: float) -> None:
-        ts = int((t_wall_s - _SIGNING_EPOCH_UNIX_S) * 1e5)
-        self._mav.signing.timestamp = max(self._mav.signing.timestamp, ts)
+        self._mav.signing.timestamp = max(self._mav.signing.timestamp,
+                                          signing_timestamp(t_wall_s))
 
     def _statustext(self, severity: int, text: str) -> MavMessage:
         return self._mav.statustext_encode(severity, text[:50].encode("ascii", "replace"))
@@ -310,6 +382,35 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
     def _on_heartbeat(self, m: mavlink.MAVLink_heartbeat_message, _t: float, _o: Frames) -> None:
         if m.type == MAV_TYPE_GCS:
             self.autopilot.on_gcs_heartbeat(self._t_sim_s)
+
+    def _on_setup_signing(
+        self, m: mavlink.MAVLink_setup_signing_message, t_wall_s: float, out: Frames,
+        local_link: bool,
+    ) -> None:
+        """SETUP_SIGNING: a new key (all zeros: signing off), from the local link only."""
+        if not local_link:
+            self.stats.setup_signing_refused += 1
+            logger.warning("SETUP_SIGNING from %d/%d refused: it did not come over the "
+                           "gateway's loopback link", m.get_srcSystem(), m.get_srcComponent())
+            self.own_text(Severity.WARNING, "SETUP_SIGNING refused: not local", t_wall_s, out)
+            return
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        key = bytes(m.secret_key)
+        new_key = None if not any(key) else key
+        stamp = int(m.initial_timestamp)
+        self._set_signing_key(new_key, stamp)
+        logger.warning("SETUP_SIGNING from %d/%d: signing %s", m.get_srcSystem(),
+                       m.get_srcComponent(), "on (new key)" if new_key else "off")
+        if self.persistence is not None:
+            try:
+                self.persistence.save_signing(new_key, stamp)
+            except OSError as exc:
+                self.stats.persist_errors += 1
+                logger.error("the signing key could not be saved (%s): a restarted autopilot "
+                             "will not have it", exc)
+        self.emit(self._statustext(int(Severity.NOTICE),
+                                   "signing on" if new_key else "signing off"), out)
 
     def _on_setpoint(
         self, m: mavlink.MAVLink_set_position_target_local_ned_message, t_wall_s: float,
@@ -341,6 +442,9 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             if mode is None
             else self.autopilot.handle_command(SetMode(mode), self._t_sim_s).result
         )
+        if result == MavResult.ACCEPTED:
+            logger.info("SET_MODE %s from %d/%d accepted", mode, m.get_srcSystem(),
+                        m.get_srcComponent())
         self._ack(MavCmd.DO_SET_MODE, result, m, out)
 
     def _on_command_long(
@@ -360,5 +464,9 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
     def _command(self, msg: MavMessage, command: int, args: CommandArgs, out: Frames) -> None:
         extra: Frames = []
         result = execute(self, command, args, extra)
+        if result == MavResult.ACCEPTED:
+            logger.info("command %d from %d/%d accepted (params %s)", command,
+                        msg.get_srcSystem(), msg.get_srcComponent(),
+                        ", ".join(f"{p:g}" for p in args.p))
         self._ack(command, result, msg, out)
         out.extend(extra)

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from onboard.failsafe import Severity
 from onboard.mavlink.commands import MavMessage
-from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
+from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames, Persistence
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError
 from protocol.px4 import param_id_str
@@ -56,6 +56,7 @@ class ServicesMixin:
     config: EndpointConfig
     stats: EndpointStats
     params: ParamTable
+    persistence: Persistence | None
     _mav: MavMessage
     _t_sim_s: float
 
@@ -126,8 +127,20 @@ class ServicesMixin:
             logger.warning("PARAM_SET %s = %s refused: %s", name, value, exc)
             self.own_text(Severity.WARNING, f"param {name} refused", t_wall_s, out)
         else:
-            logger.info("param %s set to %s", name, value)
+            logger.info("param %s set to %s by %d/%d", name, value, m.get_srcSystem(),
+                        m.get_srcComponent())
+            self._persist_param(name)
         self.emit(self._param_value_msg(name), out)
+
+    def _persist_param(self, name: str) -> None:
+        if self.persistence is None:
+            return
+        try:
+            self.persistence.save_param(name, self.params.get(name))
+        except OSError as exc:
+            self.stats.persist_errors += 1
+            logger.error("parameter %s could not be saved (%s): a restarted autopilot will "
+                         "not have it", name, exc)
 
     # ---------------------------------------------------------------- TIMESYNC, FTP
     def _on_timesync(self, m: mavlink.MAVLink_timesync_message, _t: float, out: Frames) -> None:

@@ -14,11 +14,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ground_station.gateway import (
     GatewayConfig,
     MavlinkUdpGateway,
+    route_uplink,
     split_frames,
 )
 from protocol.keys import Keys
 from protocol.px4 import frame_msg_id
 from protocol.session import ZenohConfig, open_session
+from protocol.state_dir import untag_local_frame
 
 
 def _encoder() -> mavlink2.MAVLink:
@@ -97,4 +99,56 @@ def test_that_the_gateway_relays_both_ways_and_rate_limits_the_gcs_link(
         ground.close()
         vehicle.close()
         gcs.close()
+        api.close()
+
+
+def _setup_signing(mav: mavlink2.MAVLink) -> bytes:
+    return bytes(mav.setup_signing_encode(1, 1, list(range(32)), 0).pack(mav))
+
+
+def test_that_only_a_loopback_setup_signing_goes_to_the_local_link() -> None:
+    mav = _encoder()
+    setup, heartbeat = _setup_signing(mav), _heartbeat(mav)
+    assert route_uplink(heartbeat, "10.1.2.3", "0.0.0.0") == "up"  # any other frame: up
+    assert route_uplink(setup, "127.0.0.1", "127.0.0.1") == "local"
+    assert route_uplink(setup, "::1", "127.0.0.1") == "local"
+    assert route_uplink(setup, "192.168.1.20", "127.0.0.1") == "refuse"
+    assert route_uplink(setup, "127.0.0.1", "192.168.1.5") == "refuse"  # a link off loopback
+    assert route_uplink(setup, "127.0.0.1", "127.0.0.1", have_secret=False) == "refuse"
+
+
+def test_that_a_setup_signing_over_udp_reaches_only_the_local_key_tagged(
+        zenoh_endpoint: str, namespace: str, free_port: Callable[[], int]) -> None:
+    keys = Keys(namespace=namespace)
+    api_port = free_port()
+    api = mavutil.mavlink_connection(f"udpin:127.0.0.1:{api_port}", source_system=245)
+    vehicle = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    ground = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    secret = bytes(range(100, 132))
+    gateway = MavlinkUdpGateway(ground, keys, GatewayConfig(gcs_port=None, api_port=api_port,
+                                                            local_link_secret=secret))
+    try:
+        down = vehicle.declare_publisher(keys.mavlink_down)
+        up = vehicle.declare_subscriber(keys.mavlink_up)
+        local = vehicle.declare_subscriber(keys.mavlink_local)
+        deadline = time.monotonic() + 5
+        while not down.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        down.put(_heartbeat(_encoder()))  # the tool learns the gateway's address from it
+        assert api.recv_match(type="HEARTBEAT", blocking=True, timeout=5) is not None
+        api.mav.setup_signing_send(1, 1, list(range(32)), 7)
+        api.mav.heartbeat_send(6, 8, 0, 0, 0)
+        tagged = local.recv().payload.to_bytes()
+        frame = untag_local_frame(secret, tagged)
+        assert frame is not None and frame_msg_id(frame) == mavlink2.MAVLINK_MSG_ID_SETUP_SIGNING
+        assert untag_local_frame(bytes(32), tagged) is None
+        assert frame_msg_id(up.recv().payload.to_bytes()) == 0  # the heartbeat went up ...
+        assert up.try_recv() is None  # ... and nothing else
+        assert gateway.stats()["setup_signing_relayed"] == 1
+        for entity in (down, up, local):
+            entity.undeclare()
+    finally:
+        gateway.close()
+        ground.close()
+        vehicle.close()
         api.close()

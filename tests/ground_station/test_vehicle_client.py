@@ -108,3 +108,28 @@ def test_that_a_yaw_rate_makes_the_full_setpoint_with_the_ned_rate() -> None:
                                acc_world_m_s2=(0, 0, 0), yaw_rate_enu_rad_s=0.4))
     assert msg.type_mask == 0  # every field used: yaw and its rate, as PX4 takes them
     assert msg.yaw_rate == pytest.approx(-0.4)  # ENU counter-clockwise = NED negative
+
+
+def test_that_with_the_vehicle_key_every_command_is_signed_so_the_vehicle_verifies_it() -> None:
+    import hashlib
+    import time
+
+    from protocol.px4 import signing_timestamp
+
+    key = hashlib.sha256(b"mission key").digest()
+    sut = VehicleClient()
+    sut.use_signing(key, time.time())
+    vehicle = _vehicle()
+    vehicle.signing.secret_key = key
+    vehicle.signing.timestamp = signing_timestamp(time.time())
+    for frame in (sut.arm(), sut.heartbeat(), sut.param_set("MIS_TAKEOFF_ALT", 1.0)):
+        assert frame[2] & mavlink2.MAVLINK_IFLAG_SIGNED
+        assert vehicle.decode(bytearray(frame))._signed  # verified with the key
+    other = _vehicle()
+    other.signing.secret_key = hashlib.sha256(b"another key").digest()
+    with pytest.raises(mavlink2.MAVError, match="signature"):
+        other.decode(bytearray(sut.arm()))
+    sut.use_signing(None, time.time())
+    assert not sut.arm()[2] & mavlink2.MAVLINK_IFLAG_SIGNED
+    with pytest.raises(ValueError, match="32 bytes"):
+        sut.use_signing(b"short", time.time())

@@ -33,6 +33,7 @@ from protocol.codec import decode_vehicle_state
 from protocol.frames import enu_to_ned
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, free_loopback_port, open_session
+from protocol.state_dir import VehicleStateDir, default_state_dir
 
 mavutil.set_dialect("common")
 mavlink = mavutil.mavlink
@@ -299,6 +300,29 @@ def test_that_with_signing_only_correctly_signed_commands_are_obeyed(
             assert client.heartbeat()._signed  # verified with the key
             client.command(arm, 0)
             assert client.ack_for(arm) == 0
+            # A new key by SETUP_SIGNING (signed with the current one) over the gateway's
+            # loopback link: taken, and kept in the state directory for the next start.
+            new_key = signing_key_from_passphrase("rotated passphrase")
+            client.texts.clear()
+            client.conn.mav.setup_signing_send(1, 1, list(new_key), 0)
+            client.conn.setup_signing(new_key, sign_outgoing=True)  # verify with the new key
+            client.wait(lambda: "signing on" in client.texts, 5, "signing on")
+            old = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
+            old.signing.secret_key, old.signing.sign_outgoing = key, True
+            old.signing.link_id, old.signing.timestamp = 3, client.conn.mav.signing.timestamp
+            client.acks.clear()
+            client.conn.write(old.command_long_encode(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0)
+                              .pack(old))
+            time.sleep(2.0)
+            client.pump()
+            assert not [a for a in client.acks if a[0] == arm]  # the old key no longer commands
+            assert not client.heartbeat().base_mode & 128
+            client.command(arm, 1)
+            assert client.ack_for(arm) == 0
+            client.command(arm, 0)
+            assert client.ack_for(arm) == 0
+            kept = VehicleStateDir(default_state_dir(), namespace, "cf1").load_signing()
+            assert kept is not None and kept[0] == new_key
         finally:
             client.close()
 
