@@ -10,16 +10,23 @@ written.
 id             source                         unit    range / conversion
 ============== ============================== ======= =========================================
 ``CP_*``       classical controller gains     (gain)  validated by ``PidGains``
-MIS_TAKEOFF_ALT ``takeoff_alt_m``             m       > 0
-COM_OF_LOSS_T  ``offboard_loss_timeout_s``    s       > 0
-COM_DL_LOSS_T  ``gcs_loss_timeout_s``         s       ≥ 0 (0 = off)
-COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       ≥ 0
-OFB_TRUST_RAD  ``trust_radius_m``             m       > 0
+MIS_TAKEOFF_ALT ``takeoff_alt_m``             m       (0, 100]
+COM_OF_LOSS_T  ``offboard_loss_timeout_s``    s       (0, 3600] (sim time)
+COM_DL_LOSS_T  ``gcs_loss_timeout_s``         s       [0, 3600] (0 = off)
+COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       [0, 3600]
+OFB_TRUST_RAD  ``trust_radius_m``             m       (0, 3] (3 m: the RL policy's training radius)
 GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
 RL_INT_EN      RL controller's integrator     0/1     1 on (default), 0 off; with the RL policy
 ============== ============================== ======= =========================================
 
-(Lower bounds of 0 are checked here; "> 0" is then enforced by ``AutopilotConfig``.)
+(``AutopilotConfig`` checks its own positive fields again. The timeouts count sim time, so
+their ceiling leaves room for long timeouts at ``--speed max``.)
+
+Every parameter is ``MAV_PARAM_TYPE_REAL32`` on the wire. A PARAM_SET is refused — the value
+kept, answered with the unchanged PARAM_VALUE and a STATUSTEXT naming the reason, counted —
+when its ``param_type`` is not the parameter's (:meth:`ParamTable.check_type`), when the
+value is not finite, outside the range, or inconsistent (a geofence min above its max,
+RL_INT_EN not 0 or 1).
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from onboard.autopilot import Autopilot
 from onboard.controllers.pid import PidGains, param_name
 from onboard.failsafe import Geofence
 from protocol import frames
-from protocol.setpoints import TRUST_RADIUS_PARAM
+from protocol.setpoints import TRAINING_TERMINATION_RADIUS_M, TRUST_RADIUS_PARAM
 
 Reader = Callable[["ParamTable"], float]
 Writer = Callable[["ParamTable", float], None]
@@ -56,6 +63,7 @@ class ParamSpec:
         minimum: Smallest value accepted.
         maximum: Largest value accepted.
         param_type: ``MAV_PARAM_TYPE`` on the wire.
+        positive: The minimum itself is refused (the range is (minimum, maximum]).
     """
 
     name: str
@@ -65,10 +73,16 @@ class ParamSpec:
     minimum: float = -math.inf
     maximum: float = math.inf
     param_type: int = mavlink.MAV_PARAM_TYPE_REAL32
+    positive: bool = False
+
+    def range_text(self) -> str:
+        """The accepted range, as interval notation (``(0, 3]``)."""
+        return f"{'(' if self.positive else '['}{self.minimum:g}, {self.maximum:g}]"
 
 
-def _config_param(name: str, field: str, unit: str, minimum: float = 0.0) -> ParamSpec:
-    """A parameter that is a float field of ``AutopilotConfig``."""
+def _config_param(name: str, field: str, unit: str, maximum: float, *,
+                  positive: bool = False) -> ParamSpec:
+    """A float field of ``AutopilotConfig``, in [0, maximum] ((0, maximum] if positive)."""
 
     def read(t: ParamTable) -> float:
         return float(getattr(t.autopilot.config, field))
@@ -77,7 +91,16 @@ def _config_param(name: str, field: str, unit: str, minimum: float = 0.0) -> Par
         changes: dict[str, Any] = {field: value}
         t.autopilot.config = dataclasses.replace(t.autopilot.config, **changes)
 
-    return ParamSpec(name, read, write, unit, minimum=minimum)
+    return ParamSpec(name, read, write, unit, minimum=0.0, maximum=maximum, positive=positive)
+
+
+_MAX_TIMEOUT_S = 3600.0
+"""Ceiling of the timeouts, s of sim time."""
+
+_PARAM_TYPE_NAMES = {
+    getattr(mavlink, f"MAV_PARAM_TYPE_{n}"): n for n in (
+        "UINT8", "INT8", "UINT16", "INT16", "UINT32", "INT32", "UINT64", "INT64", "REAL32",
+        "REAL64")}
 
 
 def _fence_ned(fence: Geofence) -> tuple[list[float], list[float]]:
@@ -124,11 +147,13 @@ def _gain_param(field: str) -> ParamSpec:
 
 
 AUTOPILOT_PARAMS: tuple[ParamSpec, ...] = (
-    _config_param("MIS_TAKEOFF_ALT", "takeoff_alt_m", "m"),
-    _config_param("COM_OF_LOSS_T", "offboard_loss_timeout_s", "s"),
-    _config_param("COM_DL_LOSS_T", "gcs_loss_timeout_s", "s"),
-    _config_param("COM_FAIL_ACT_T", "gcs_loss_land_delay_s", "s"),
-    _config_param(TRUST_RADIUS_PARAM, "trust_radius_m", "m"),
+    _config_param("MIS_TAKEOFF_ALT", "takeoff_alt_m", "m", 100.0, positive=True),
+    _config_param("COM_OF_LOSS_T", "offboard_loss_timeout_s", "s", _MAX_TIMEOUT_S,
+                  positive=True),
+    _config_param("COM_DL_LOSS_T", "gcs_loss_timeout_s", "s", _MAX_TIMEOUT_S),
+    _config_param("COM_FAIL_ACT_T", "gcs_loss_land_delay_s", "s", _MAX_TIMEOUT_S),
+    _config_param(TRUST_RADIUS_PARAM, "trust_radius_m", "m", TRAINING_TERMINATION_RADIUS_M,
+                  positive=True),
     *(_fence_param(axis, upper) for axis in range(3) for upper in (False, True)),
 )
 """The autopilot's parameters, in PARAM_VALUE order (after the gains)."""
@@ -205,16 +230,29 @@ class ParamTable:
         """``param_index`` of a parameter."""
         return self.names.index(name)
 
-    def set(self, name: str, value: float) -> None:
-        """Set a parameter as PARAM_SET does.
+    def check_type(self, name: str, param_type: int) -> None:
+        """Refuse a PARAM_SET whose ``param_type`` is not the parameter's.
 
         Raises:
             KeyError: Unknown parameter.
-            ValueError: Value refused (non-finite, out of range, inconsistent).
+            ValueError: Wrong type (the message names the type sent and the one expected).
+        """
+        expected = self.specs[name].param_type
+        if param_type != expected:
+            got = _PARAM_TYPE_NAMES.get(param_type, str(param_type))
+            raise ValueError(f"type {got}, not {_PARAM_TYPE_NAMES[expected]}")
+
+    def set(self, name: str, value: float) -> None:
+        """Set a parameter as PARAM_SET does; a refused value changes nothing.
+
+        Raises:
+            KeyError: Unknown parameter.
+            ValueError: Value refused (non-finite, out of range, inconsistent); the message
+                is short enough for a STATUSTEXT with the parameter's id.
         """
         spec = self.specs[name]
         if not math.isfinite(value):
-            raise ValueError(f"{name}: value must be finite, got {value}")
-        if not spec.minimum <= value <= spec.maximum:
-            raise ValueError(f"{name}: {value} outside [{spec.minimum}, {spec.maximum}]")
+            raise ValueError(f"{value} is not finite")
+        if not spec.minimum <= value <= spec.maximum or (spec.positive and value <= spec.minimum):
+            raise ValueError(f"{value:g} not in {spec.range_text()}")
         spec.write(self, float(value))

@@ -4,8 +4,11 @@ A mixin of :class:`~onboard.mavlink.endpoint.MavlinkEndpoint`; each handler take
 pymavlink message (typed by its class), the wall time and the list of frames to send.
 
 - PARAM_REQUEST_LIST / _READ / _SET → PARAM_VALUE from the one table of
-  :mod:`onboard.mavlink.params`; a refused value gets the unchanged PARAM_VALUE and a
-  STATUSTEXT; a non-finite one is dropped as invalid.
+  :mod:`onboard.mavlink.params`; a refused value (wrong ``param_type``, out of range,
+  inconsistent, non-finite) is not applied and gets the unchanged PARAM_VALUE and a
+  STATUSTEXT naming the reason, and is counted (``rejected_params``; a non-finite one also
+  as ``invalid``); an unknown id gets a STATUSTEXT only (the protocol has no PARAM_VALUE for
+  it).
 - TIMESYNC requests are answered with ``tc1`` = sim time in ns.
 - Every MAVLink-FTP request gets a NAK (file not found / unknown command).
 - A mission download gets MISSION_COUNT 0, an upload MISSION_ACK UNSUPPORTED (an empty one
@@ -116,16 +119,25 @@ class ServicesMixin:
             return
         name = param_id_str(m.param_id)
         if name not in self.params.specs:
+            self.stats.rejected_params += 1
+            logger.warning("PARAM_SET of unknown parameter %r refused", name)
             self.own_text(Severity.WARNING, f"unknown param {name}", t_wall_s, out)
             return
         value = float(m.param_value)
-        if not math.isfinite(value):
-            raise InvalidFieldError(f"{name} = {value}")
         try:
+            self.params.check_type(name, int(m.param_type))
             self.params.set(name, value)
         except (ValueError, KeyError) as exc:
-            logger.warning("PARAM_SET %s = %s refused: %s", name, value, exc)
-            self.own_text(Severity.WARNING, f"param {name} refused", t_wall_s, out)
+            # Refused: the value is kept, and reported (PARAM_VALUE with it, a STATUSTEXT).
+            self.stats.rejected_params += 1
+            logger.warning("PARAM_SET %s = %s (type %d) from %d/%d refused: %s; kept %s",
+                           name, value, m.param_type, m.get_srcSystem(),
+                           m.get_srcComponent(), exc, self.params.get(name))
+            self.own_text(Severity.WARNING, f"{name} refused: {exc}", t_wall_s, out)
+            self.emit(self._param_value_msg(name), out)
+            if not math.isfinite(value):
+                raise InvalidFieldError(f"{name} = {value}") from None  # counted as invalid
+            return
         else:
             logger.info("param %s set to %s by %d/%d", name, value, m.get_srcSystem(),
                         m.get_srcComponent())

@@ -401,6 +401,52 @@ def test_that_param_set_changes_the_autopilot_and_the_controller() -> None:
     assert rig.autopilot.config.offboard_loss_timeout_s == 2.0
 
 
+@pytest.mark.parametrize(("name", "value", "param_type", "reason"), [
+    ("COM_OF_LOSS_T", 1e5, mavlink.MAV_PARAM_TYPE_REAL32, "100000 not in (0, 3600]"),  # above
+    ("COM_DL_LOSS_T", -1.0, mavlink.MAV_PARAM_TYPE_REAL32, "-1 not in [0, 3600]"),  # below
+    ("OFB_TRUST_RAD", 3.5, mavlink.MAV_PARAM_TYPE_REAL32, "3.5 not in (0, 3]"),
+    ("MIS_TAKEOFF_ALT", 0.0, mavlink.MAV_PARAM_TYPE_REAL32, "0 not in (0, 100]"),  # > 0
+    ("CP_PKP_XY", -1.0, mavlink.MAV_PARAM_TYPE_REAL32, "CP_PKP_XY refused"),  # PidGains
+    ("GF_EAST_MIN", 40.0, mavlink.MAV_PARAM_TYPE_REAL32, "GF_EAST_MIN must be <"),
+    ("COM_OF_LOSS_T", 2.0, mavlink.MAV_PARAM_TYPE_INT32, "type INT32, not REAL32"),
+    ("COM_OF_LOSS_T", 2.0, mavlink.MAV_PARAM_TYPE_UINT8, "type UINT8, not REAL32"),
+    ("COM_OF_LOSS_T", 2.0, 99, "type 99, not REAL32"),
+    ("COM_OF_LOSS_T", math.inf, mavlink.MAV_PARAM_TYPE_REAL32, "not finite"),
+    ("COM_OF_LOSS_T", NAN, mavlink.MAV_PARAM_TYPE_REAL32, "not finite"),
+])
+def test_that_a_refused_param_set_keeps_the_old_value_and_reports_it(
+        name: str, value: float, param_type: int, reason: str) -> None:
+    rig = Rig()
+    before = rig.endpoint.param_values()
+    config = rig.autopilot.config
+    msgs = rig.send(rig.gcs.frame(rig.gcs.mav.param_set_encode(1, 1, name.encode(), value,
+                                                               param_type)))
+    (pv,) = of_type(msgs, "PARAM_VALUE")
+    assert (pv.param_id, pv.param_value, pv.param_type) == (
+        name, before[name], mavlink.MAV_PARAM_TYPE_REAL32)
+    assert any(t.text.startswith(f"{name} refused: ") and reason in t.text
+               for t in of_type(msgs, "STATUSTEXT")), [t.text for t in of_type(msgs, "STATUSTEXT")]
+    assert rig.endpoint.param_values() == before and rig.autopilot.config == config
+    assert rig.endpoint.stats.rejected_params == 1
+    assert rig.endpoint.stats.invalid == (0 if math.isfinite(value) else 1)
+    # The same value with the right type, where it is in range, is taken.
+    if param_type != mavlink.MAV_PARAM_TYPE_REAL32:
+        msgs = rig.send(rig.gcs.frame(rig.gcs.mav.param_set_encode(
+            1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)))
+        assert of_type(msgs, "PARAM_VALUE")[0].param_value == value
+        assert rig.endpoint.stats.rejected_params == 1
+
+
+def test_that_a_param_set_of_an_unknown_id_is_refused_with_a_statustext_only() -> None:
+    rig = Rig()
+    before = rig.endpoint.param_values()
+    msgs = rig.send(rig.gcs.frame(rig.gcs.mav.param_set_encode(
+        1, 1, b"NOT_A_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)))
+    assert of_type(msgs, "PARAM_VALUE") == []
+    assert [t.text for t in of_type(msgs, "STATUSTEXT")] == ["unknown param NOT_A_PARAM"]
+    assert rig.endpoint.param_values() == before and rig.endpoint.stats.rejected_params == 1
+
+
 # ----------------------------------------------------------------------------- services
 
 
