@@ -227,7 +227,9 @@ def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ops = p.add_subparsers(dest="op", required=True)
     send = ops.add_parser("send", help="submit a mission file; print the plan summary")
     send.add_argument("file", type=Path, help="mission TOML file")
-    send.add_argument("--wait", action="store_true", help="show progress until it ends")
+    send.add_argument("--wait", action="store_true",
+                      help="show progress until it ends; exit 1 if the stack stops answering "
+                           "(within 5 s) or the mission is gone (the ground station restarted)")
     send.add_argument("--timeout", type=float, default=None, help="give up after N s")
     _add_cruise_speed(send)
     _add_stack_target(send)
@@ -257,10 +259,12 @@ def _cmd_mission(args: argparse.Namespace) -> int:
             if not reply["ok"]:
                 print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
                 return 2 if "invalid mission" in (reply["error"] or "") else 1
-            print(f"mission {reply['status']['mission']!r} accepted; planning")
+            name, mission_id = reply["status"]["mission"], reply["status"].get("mission_id")
+            print(f"mission {name!r} accepted; planning")
             if not args.wait:
                 return 0
-            status = wait_for_mission(args.zenoh_endpoint, keys, timeout_s=args.timeout)
+            status = wait_for_mission(args.zenoh_endpoint, keys, timeout_s=args.timeout,
+                                      mission_id=mission_id, mission=name)
             if status["failure"]:
                 print(f"mission failed: {status['failure']}")
             return 0 if status["phase"] == "completed" else 1

@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_reply, encode_request
@@ -16,6 +18,25 @@ from protocol.session import ZenohConfig, open_session
 
 class MissionClientError(RuntimeError):
     """The ground station could not be reached or refused the request."""
+
+
+class StackGoneError(MissionClientError):
+    """The ground station stopped answering while a client waited for its mission."""
+
+
+class MissionGoneError(MissionClientError):
+    """The mission a client waited for is no longer the ground station's (it restarted, or
+    another mission replaced it)."""
+
+
+GONE_AFTER_S = 3.0
+"""A waiting client gives the stack up after this long without an answer, s (wall)."""
+
+STATUS_QUERY_TIMEOUT_S = 1.0
+"""How long one status query of a waiting client waits for its answer, s."""
+
+POLL_PERIOD_S = 0.5
+"""Wall time between two status queries of a waiting client, s."""
 
 
 def request(endpoint: str, keys: Keys, op: str, timeout_s: float = 5.0,
@@ -66,28 +87,101 @@ def progress_line(status: dict[str, Any]) -> str:
                                                           else ""))
 
 
+def _query_status(session: zenoh.Session, keys: Keys) -> dict[str, Any] | None:
+    """One status request on an open session; None if no ground station answered."""
+    replies = session.get(keys.mission, payload=encode_request("status"),
+                          timeout=STATUS_QUERY_TIMEOUT_S)
+    for reply in replies:
+        if reply.ok is not None:
+            try:
+                return decode_reply(reply.ok.payload.to_bytes())["status"]
+            except ProtocolError as exc:
+                raise MissionClientError(str(exc)) from None
+    return None
+
+
+def mission_gone_reason(status: dict[str, Any], mission_id: str | None,
+                        mission: str | None) -> str | None:
+    """Why the waited-for mission is not the ground station's any more (None: it still is).
+
+    With ``mission_id`` (from the submit reply) the ids are compared; from a ground station
+    without ids, the mission's name, and an ``idle`` phase means it is gone too.
+    """
+    phase, current = status.get("phase"), status.get("mission")
+    if mission_id is not None and "mission_id" in status:
+        if status["mission_id"] == mission_id:
+            return None
+    elif phase != "idle" and (mission is None or current == mission):
+        return None
+    if phase == "idle" or current is None:
+        return "the ground station reports no mission (it was restarted?)"
+    return f"the ground station now runs another mission ({current!r}, {phase})"
+
+
 def wait_for_mission(endpoint: str, keys: Keys, timeout_s: float | None = None,
-                     show: bool = True) -> dict[str, Any]:
-    """Poll status until the mission ends; print a live line; return the final status."""
+                     show: bool = True, *, mission_id: str | None = None,
+                     mission: str | None = None) -> dict[str, Any]:
+    """Poll status until the mission ends; print a live line; return the final status.
+
+    Args:
+        endpoint: The stack's Zenoh endpoint.
+        keys: The stack's keys.
+        timeout_s: Give up after this long, s (None: wait as long as the mission runs).
+        show: Print the plan summary and a live progress line.
+        mission_id: The id the submit reply gave the mission (None: not known).
+        mission: The mission's name (checked when the ground station gives no ids).
+
+    Raises:
+        StackGoneError: No ground station answered for :data:`GONE_AFTER_S` (the exit comes
+            at most ``GONE_AFTER_S + STATUS_QUERY_TIMEOUT_S + POLL_PERIOD_S`` = 4.5 s after
+            its last answer).
+        MissionGoneError: The ground station answers, but no longer about this mission.
+        MissionClientError: The stack cannot be reached, or the timeout passed.
+    """
     start = time.monotonic()
     printed_plan = False
-    while True:
-        status = request(endpoint, keys, "status")["status"]
-        if show and not printed_plan and status.get("plan"):
-            print_plan_summary(status)
-            printed_plan = True
+    try:
+        session = open_session(ZenohConfig.for_client(endpoint))
+    except Exception as exc:
+        raise MissionClientError(f"cannot reach the stack at {endpoint}: {exc}") from None
+
+    def end_line() -> None:
         if show:
-            sys.stdout.write("\r" + progress_line(status))
-            sys.stdout.flush()
-        if status["phase"] in ("completed", "aborted", "failed"):
-            if show:
-                sys.stdout.write("\n")
-            return status
-        if timeout_s is not None and time.monotonic() - start > timeout_s:
-            if show:
-                sys.stdout.write("\n")
-            raise MissionClientError(f"mission did not finish within {timeout_s:.0f} s")
-        time.sleep(0.5)
+            sys.stdout.write("\n")
+
+    try:
+        last_answer = time.monotonic()
+        while True:
+            status = _query_status(session, keys)
+            now = time.monotonic()
+            if status is None:
+                if now - last_answer >= GONE_AFTER_S:
+                    end_line()
+                    raise StackGoneError(
+                        f"the stack is gone: no ground station answered on {keys.mission} for "
+                        f"{now - last_answer:.1f} s")
+            else:
+                last_answer = now
+                reason = mission_gone_reason(status, mission_id, mission)
+                if reason is not None:
+                    end_line()
+                    raise MissionGoneError(f"the mission {mission or mission_id!r} is gone: "
+                                           f"{reason}")
+                if show and not printed_plan and status.get("plan"):
+                    print_plan_summary(status)
+                    printed_plan = True
+                if show:
+                    sys.stdout.write("\r" + progress_line(status))
+                    sys.stdout.flush()
+                if status["phase"] in ("completed", "aborted", "failed"):
+                    end_line()
+                    return status
+            if timeout_s is not None and now - start > timeout_s:
+                end_line()
+                raise MissionClientError(f"mission did not finish within {timeout_s:.0f} s")
+            time.sleep(POLL_PERIOD_S)
+    finally:
+        session.close()
 
 
 def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: int,

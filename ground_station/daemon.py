@@ -16,6 +16,7 @@ import logging
 import multiprocessing
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
@@ -87,6 +88,7 @@ class MissionDaemon:
         self.plan: MissionPlan | None = None
         self.executor: MissionExecutor | None = None
         self.phase = "idle"
+        self.mission_id: str | None = None
         self.failure: str | None = None
         self.rejected_requests = 0
         self._plan_out: Path | None = None
@@ -101,6 +103,7 @@ class MissionDaemon:
                       "targets_total": 0, "t_sim_s": 0.0, "paused": False,
                       "failure": self.failure, "events": []}
         status["mission"] = self.mission.name if self.mission is not None else None
+        status["mission_id"] = self.mission_id
         if self.plan is not None:
             status["plan"] = plan_summary(self.plan)
         return status
@@ -150,13 +153,15 @@ class MissionDaemon:
         except MissionFileError as exc:
             return False, str(exc)
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self.mission_id = uuid.uuid4().hex[:12]
         self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=1,
                                              mp_context=multiprocessing.get_context("spawn"))
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
-        logger.info("mission %r accepted; planning %d task(s)", mission.name, len(mission.tasks))
+        logger.info("mission %r (id %s) accepted; planning %d task(s)", mission.name,
+                    self.mission_id, len(mission.tasks))
         return True, None
 
     def _collect_plan(self) -> None:

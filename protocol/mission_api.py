@@ -12,8 +12,11 @@ A request is a msgpack map ``{"v": 1, "op": OP, ...}``:
 A reply is ``{"v": 1, "ok": bool, "error": str | None, "status": {...}}`` where ``status``
 holds ``phase`` (``idle``, ``planning``, ``waiting``, ``arming``, ``taking_off``,
 ``starting_offboard``, ``following``, ``landing``, ``aborting``, ``completed``, ``aborted``,
-``failed``), ``mission``, ``label``, ``targets_inspected``, ``targets_total``, ``t_sim_s``,
-``paused``, ``failure``, ``events`` and, once planned, ``plan`` (the plan summary).
+``failed``), ``mission``, ``mission_id`` (a fresh id for each accepted submit, None before
+the first: a client waiting for its mission tells by it that the mission it waits for is
+gone, e.g. after a restart of the ground station), ``label``, ``targets_inspected``,
+``targets_total``, ``t_sim_s``, ``paused``, ``failure``, ``events`` and, once planned,
+``plan`` (the plan summary).
 """
 
 from __future__ import annotations
