@@ -101,6 +101,11 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="log the health lines every N s (0: only at the end)")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="write each process's output to DIR/<process>.log")
+    p.add_argument("--gcs-local-port", type=int, default=None, metavar="PORT",
+                   help="the MAVLink gateway's own UDP port on the GCS link (default: an "
+                        "ephemeral one; PX4 SITL uses 18570)")
+    p.add_argument("--api-local-port", type=int, default=None, metavar="PORT",
+                   help="the same on the API link (PX4 SITL uses 14580)")
     p.add_argument("--state-dir", type=Path, default=None,
                    help="what the vehicle keeps across restarts: parameters and the signing "
                         "key a GCS set (default $XDG_STATE_HOME/canopy, else "
@@ -120,6 +125,14 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print("canopy up: --duration must be > 0", file=sys.stderr)
         return 2
+    gateway_args: tuple[str, ...] = ()
+    for name in ("gcs", "api"):
+        port = getattr(args, f"{name}_local_port")
+        if port is not None:
+            if not 0 < port < 65536:
+                print(f"canopy up: --{name}-local-port must be in 1..65535", file=sys.stderr)
+                return 2
+            gateway_args += (f"--{name}-local-port", str(port))
     config = StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
                          vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
                          controller=args.controller, log_level=args.log_level,
@@ -128,7 +141,8 @@ def _cmd_up(args: argparse.Namespace) -> int:
                          backoff_initial_s=args.restart_backoff[0],
                          backoff_max_s=args.restart_backoff[1],
                          spawn=tuple(args.spawn) if args.spawn else None,
-                         record_dir=args.record, state_dir=args.state_dir)
+                         record_dir=args.record, state_dir=args.state_dir,
+                         extra_args={"ground_station": gateway_args} if gateway_args else {})
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     try:
@@ -138,16 +152,20 @@ def _cmd_up(args: argparse.Namespace) -> int:
         supervisor.shutdown()
         return 1
     try:
-        if not supervisor.wait_until_alive(timeout_s=30.0):
+        if not supervisor.wait_until_alive(timeout_s=30.0) and not supervisor.fatal_errors():
             logger.warning("not every process announced itself within 30 s")
-        supervisor.run(duration_s=args.duration, status_period_s=args.status_period)
+        if not supervisor.fatal_errors():
+            supervisor.run(duration_s=args.duration, status_period_s=args.status_period)
         lines = supervisor.summary_lines()
     finally:
         supervisor.shutdown()
+    fatal = supervisor.fatal_errors()
+    for line in fatal:
+        print(f"canopy up: {line}", file=sys.stderr)
     print("canopy up: summary")
     for line in lines:
         print("  " + line)
-    return 0
+    return 1 if fatal else 0
 
 
 def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

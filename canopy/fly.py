@@ -40,13 +40,19 @@ from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
 
-REPORT_SCHEMA_VERSION = 2
-"""Version of ``report.json``'s layout (2: metrics on the truth against the planned reference)."""
+REPORT_SCHEMA_VERSION = 3
+"""Version of ``report.json``'s layout (2: metrics on the truth against the planned reference;
+3: whether the flight log is complete, ``log_*``)."""
 
 REPORT_KEYS = (
     "schema_version", "scenario", "controller", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
-    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "policy", "git_rev")
+    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "policy", "git_rev",
+    "log_complete", "log_incomplete_from_sim_s", "log_rows_dropped", "log_error")
+"""The report's keys. ``log_complete`` is False when the recorder lost rows (a full disk) or
+did not finish; ``log_incomplete_from_sim_s`` is then the sim time from which rows are
+missing, s (the metrics cover only what was recorded), ``log_rows_dropped`` how many were
+lost and ``log_error`` why."""
 
 
 def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
@@ -73,7 +79,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
                  policy: str | None = None) -> dict[str, Any]:
     """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
     from canopy.metrics import flight_metrics
-    from canopy.recorder import read_flight_log
+    from canopy.recorder import read_flight_log, read_recorder_status
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
@@ -104,6 +110,15 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
                                      orbit_centres=_orbit_centres(mission),
                                      targets_total=int(status.get("targets_total") or 0)))
     report["collisions"] = collisions
+    recorder = read_recorder_status(run_dir / "flight")
+    report.update(log_complete=recorder["complete"],
+                  log_incomplete_from_sim_s=recorder["incomplete_from_sim_s"],
+                  log_rows_dropped=recorder["rows_dropped"], log_error=recorder["last_error"])
+    if not recorder["complete"] and report["log_incomplete_from_sim_s"] is None:
+        # The recorder died or left no status: what it wrote ends at its last chunk.
+        last = [float(log[t]["t_sim_s"][-1].as_py()) for t in ("truth", "states")
+                if log is not None and log[t].num_rows]
+        report["log_incomplete_from_sim_s"] = max(last) if last else 0.0
     if failure is None and collisions:
         failure = f"collision ({collisions})"
     report["failure"] = failure
@@ -159,7 +174,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     try:
         supervisor.start()
         if not supervisor.wait_until_alive(60.0):
-            failure = "the stack did not come up within 60 s"
+            fatal = supervisor.fatal_errors()
+            failure = f"the stack cannot run: {'; '.join(fatal)}" if fatal else \
+                "the stack did not come up within 60 s"
         else:
             extra = {} if cruise_speed_m_s is None else {"cruise_speed_m_s": cruise_speed_m_s}
             reply = request(endpoint, keys, "submit", path=str(mission_path.resolve()),
@@ -186,6 +203,10 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     if show:
         print(f"\n{mission.name} with {controller}: "
               f"{'completed' if report['completed'] else 'FAILED: ' + str(report['failure'])}")
+        if not report["log_complete"]:
+            print(f"WARNING: the flight log is incomplete from t_sim "
+                  f"{report['log_incomplete_from_sim_s']:.2f} s ({report['log_error']}); the "
+                  f"metrics cover only what was recorded")
         print(f"report: {run_dir / 'report.json'}")
     return 0 if report["completed"] else 1
 

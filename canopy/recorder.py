@@ -32,14 +32,25 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
 - ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
   x/y/z_m, yaw_rad, type_mask, frame;
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
+
+A write that fails (a full disk, a file-size limit: ``ENOSPC``, ``EFBIG``; the recorder
+ignores ``SIGXFSZ`` so a size limit is an error, not its death) loses that chunk's rows of
+that table, never the recorder: it counts them, logs the error and keeps recording. Its
+status file ``recorder-status.json`` (:data:`STATUS_FILE`, written at start, after every
+failed write and at the end) says whether the log is complete and, if not, from which sim
+time on rows are missing (:func:`read_recorder_status`); ``canopy fly``'s report carries it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import logging
+import math
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -82,6 +93,11 @@ QUIET_S = 0.2
 
 DRAIN_LIMIT_S = 2.0
 """At stop: the longest the recorder keeps draining before its final write, s (wall)."""
+
+STATUS_FILE = "recorder-status.json"
+"""The recorder's status file in the flight log folder (see :func:`read_recorder_status`)."""
+
+STATUS_VERSION = 1
 
 
 def state_row(s: VehicleState) -> dict[str, Any]:
@@ -133,22 +149,73 @@ def event_row(t_sim_s: float, kind: str, text: str) -> dict[str, Any]:
     return {"t_sim_s": t_sim_s, "kind": kind, "text": text}
 
 
+def write_table_chunk(folder: Path, table: str, chunk: int,
+                      rows: Sequence[dict[str, Any]]) -> None:
+    """Write one table's rows as ``<table>-<chunk>.parquet`` in ``folder``.
+
+    The file is written to a temporary name and renamed when complete (a reader never sees
+    a partial file); a failed write leaves no file behind.
+
+    Raises:
+        OSError: The write failed (full disk, file-size limit, ...).
+    """
+    final = Path(folder) / f"{table}-{chunk:06d}.parquet"
+    tmp = final.with_suffix(".parquet.tmp")
+    try:
+        pq.write_table(pa.Table.from_pylist(list(rows)), tmp)
+        os.replace(tmp, final)
+    except BaseException:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            logger.warning("could not remove %s", tmp)
+        raise
+
+
 def write_chunk(folder: Path, chunk: int, rows: Mapping[str, Sequence[dict[str, Any]]]) -> int:
     """Write each non-empty table of ``rows`` as ``<table>-<chunk>.parquet`` in ``folder``.
 
     Each file is written to a temporary name and renamed when complete (a reader never sees
     a partial file). Returns the number of rows written.
+
+    Raises:
+        OSError: A write failed (the tables before it are written).
     """
     written = 0
     for table, table_rows in rows.items():
         if not table_rows:
             continue
-        final = Path(folder) / f"{table}-{chunk:06d}.parquet"
-        tmp = final.with_suffix(".parquet.tmp")
-        pq.write_table(pa.Table.from_pylist(list(table_rows)), tmp)
-        os.replace(tmp, final)
+        write_table_chunk(folder, table, chunk, table_rows)
         written += len(table_rows)
     return written
+
+
+def read_recorder_status(folder: Path) -> dict[str, Any]:
+    """What the recorder says of the flight log in ``folder``.
+
+    Returns:
+        ``{"complete": bool, "incomplete_from_sim_s": float | None, "rows_written": int,
+        "rows_dropped": int, "write_errors": int, "last_error": str | None, "finished":
+        bool}``. ``complete`` is False when rows were lost (``incomplete_from_sim_s``: the sim
+        time of the first lost row, s), and also when the recorder did not finish (crashed,
+        killed) or left no readable status (then ``incomplete_from_sim_s`` is None: unknown).
+    """
+    path = Path(folder) / STATUS_FILE
+    try:
+        body = json.loads(path.read_text())
+        if not isinstance(body, dict) or body.get("v") != STATUS_VERSION:
+            raise ValueError(f"not a version-{STATUS_VERSION} recorder status")
+    except (OSError, ValueError) as exc:
+        return {"complete": False, "incomplete_from_sim_s": None, "rows_written": None,
+                "rows_dropped": None, "write_errors": None, "finished": False,
+                "last_error": f"no readable {STATUS_FILE} ({exc})"}
+    status = {k: body.get(k) for k in ("complete", "incomplete_from_sim_s", "rows_written",
+                                       "rows_dropped", "write_errors", "last_error",
+                                       "finished")}
+    if not status["finished"]:
+        status["complete"] = False
+        status["last_error"] = status["last_error"] or "the recorder did not finish"
+    return status
 
 
 def last_chunk_index(folder: Path) -> int:
@@ -188,6 +255,12 @@ class FlightRecorder:
         self._armed: bool | None = None
         self.rejected = 0
         self.rows_written = 0
+        self.rows_dropped = 0
+        self.write_errors = 0
+        self.incomplete_from_sim_s: float | None = None
+        self.last_error: str | None = None
+        self.finished = False
+        self._write_status()
 
     def stop(self) -> None:
         """Make :meth:`run` return (thread- and signal-safe)."""
@@ -238,13 +311,62 @@ class FlightRecorder:
         self._rows["events"].append(event_row(self._t_sim_s, kind, text))
 
     # ------------------------------------------------------------------ writing
+    @property
+    def complete(self) -> bool:
+        """No row was lost so far."""
+        return self.rows_dropped == 0
+
     def flush(self) -> None:
-        """Write every non-empty table as one new chunk file (atomic rename)."""
+        """Write every non-empty table as one new chunk file (atomic rename).
+
+        A table whose write fails loses this chunk's rows (counted, logged, and the status
+        file updated); the other tables and later chunks are still written.
+        """
         if not any(self._rows.values()):
             return
         self._chunk += 1
-        self.rows_written += write_chunk(self.out_dir, self._chunk, self._rows)
-        self._rows.clear()
+        rows, self._rows = self._rows, defaultdict(list)
+        for table, table_rows in rows.items():
+            if not table_rows:
+                continue
+            try:
+                write_table_chunk(self.out_dir, table, self._chunk, table_rows)
+            except OSError as exc:
+                self._lost(table, table_rows, exc)
+            else:
+                self.rows_written += len(table_rows)
+
+    def _lost(self, table: str, rows: Sequence[dict[str, Any]], exc: OSError) -> None:
+        first = min((r["t_sim_s"] for r in rows if math.isfinite(r["t_sim_s"])),
+                    default=self._t_sim_s)
+        if self.incomplete_from_sim_s is None or first < self.incomplete_from_sim_s:
+            self.incomplete_from_sim_s = float(first)
+        self.rows_dropped += len(rows)
+        self.write_errors += 1
+        self.last_error = f"{table}-{self._chunk:06d}.parquet: {exc}"
+        log = logger.error if self.write_errors <= 5 or self.write_errors % 100 == 0 \
+            else logger.debug
+        log("flight log write failed (%s): %d %s rows lost; the log is incomplete from "
+            "t_sim %.2f s (%d rows lost so far); still recording", self.last_error, len(rows),
+            table, self.incomplete_from_sim_s, self.rows_dropped)
+        self._write_status()
+
+    def _write_status(self) -> None:
+        """Write :data:`STATUS_FILE` (atomic); a failure is logged, never raised."""
+        body = {"v": STATUS_VERSION, "complete": self.complete,
+                "incomplete_from_sim_s": self.incomplete_from_sim_s,
+                "rows_written": self.rows_written, "rows_dropped": self.rows_dropped,
+                "write_errors": self.write_errors, "last_error": self.last_error,
+                "finished": self.finished}
+        path = self.out_dir / STATUS_FILE
+        tmp = path.with_suffix(".json.tmp")
+        try:
+            tmp.write_text(json.dumps(body) + "\n")
+            os.replace(tmp, path)
+        except OSError as exc:
+            logger.error("cannot write the recorder status %s: %s", path, exc)
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
 
     def run(self) -> None:
         """Record until :meth:`stop`; flush every ``flush_period_s``, and once more at the end."""
@@ -266,6 +388,8 @@ class FlightRecorder:
             else:
                 time.sleep(0.005)
         self.flush()
+        self.finished = True
+        self._write_status()
 
     def _drain(self, limit: int) -> int:
         """Record up to ``limit`` queued samples; return how many there were."""
@@ -316,6 +440,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "recorder")
     die_with_supervisor()
+    # A file-size limit must fail a write (EFBIG, counted and survived), not kill the process.
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     session = open_session(zenoh_config_from_args(args))
     try:
         recorder = FlightRecorder(session, keys_from_args(args), args.out, args.flush_period)
@@ -325,7 +451,13 @@ def main(argv: list[str] | None = None) -> int:
         recorder.run()
         token.undeclare()
         recorder.close()
-        logger.info("recorder stopped: %d rows written", recorder.rows_written)
+        if recorder.complete:
+            logger.info("recorder stopped: %d rows written", recorder.rows_written)
+        else:
+            logger.error("recorder stopped: %d rows written, %d lost in %d failed writes; "
+                         "the log is incomplete from t_sim %.2f s", recorder.rows_written,
+                         recorder.rows_dropped, recorder.write_errors,
+                         recorder.incomplete_from_sim_s)
     finally:
         session.close()
     return 0

@@ -6,7 +6,11 @@
 - Each child is a separate OS process (``python -m sim_bridge|onboard|ground_station``). Its
   liveliness token (``<ns>/<vid>/alive/<process>``) tells the supervisor it is up; a child
   that exits while the stack runs is restarted with exponential back-off (configurable, on
-  by default); the back-off resets after the child stayed up ``healthy_after_s``.
+  by default); the back-off resets after the child stayed up ``healthy_after_s``. A child
+  that exits with :data:`~protocol.process.EXIT_CONFIG` (it cannot run as configured, e.g.
+  its MAVLink UDP port is taken) is not restarted: its last error line is kept
+  (:meth:`Supervisor.fatal_errors`), :meth:`Supervisor.wait_until_alive` returns at once,
+  and ``canopy up`` / ``canopy fly`` stop with that message.
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
   any still alive after ``stop_timeout_s``; children also get SIGTERM from the kernel if the
   supervisor itself dies (see :func:`protocol.process.die_with_supervisor`).
@@ -17,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,7 +38,7 @@ from protocol.conditions import DEFAULT_CONDITIONS
 from protocol.errors import ProtocolError
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
-from protocol.process import SUPERVISOR_PID_ENV
+from protocol.process import EXIT_CONFIG, SUPERVISOR_PID_ENV
 from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
 
 logger = logging.getLogger(__name__)
@@ -129,6 +134,7 @@ class ChildStatus:
     next_start_at: float | None = None
     backoff_s: float = 0.0
     log_file: IO[bytes] | None = None
+    fatal: str | None = None
 
     @property
     def pid(self) -> int | None:
@@ -221,6 +227,13 @@ class Supervisor:
                 child.last_exit = proc.returncode
                 child.process = None
                 uptime = now - child.started_at
+                if proc.returncode == EXIT_CONFIG:
+                    child.fatal = self._last_error_line(child) or (
+                        f"{child.name} exited with {EXIT_CONFIG}: it cannot run as configured "
+                        "(see its output)")
+                    logger.error("%s cannot run as configured; not restarting it: %s",
+                                 child.name, child.fatal)
+                    continue
                 if not self.config.restart:
                     logger.error("%s exited with %s; restart is off", child.name, proc.returncode)
                     continue
@@ -237,23 +250,52 @@ class Supervisor:
                 child.restarts += 1
                 self._spawn(child)
 
+    def _last_error_line(self, child: ChildStatus) -> str | None:
+        """The last ERROR line of a child's log file, without its time stamp (None: no log)."""
+        if self.config.log_dir is None:
+            return None
+        path = self.config.log_dir / f"{child.name}.log"
+        try:
+            with open(path, "rb") as f:
+                f.seek(max(0, path.stat().st_size - 16384))
+                lines = f.read().decode(errors="replace").splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            if " ERROR " in line:  # "<time> ERROR   [process] logger: message"
+                text = line.split(" ERROR ", 1)[1].strip()
+                return re.sub(r"^\[[^\]]*\] [\w.]+: ", "", text)
+        return None
+
+    def fatal_errors(self) -> list[str]:
+        """Why each child that cannot run as configured stopped (one line each)."""
+        return [f"{c.name}: {c.fatal}" for c in self.children.values() if c.fatal is not None]
+
     def wait_until_alive(self, timeout_s: float) -> bool:
-        """Block until every child's liveliness token is seen, or the timeout; True if all up."""
+        """Block until every child's liveliness token is seen, or the timeout; True if all up.
+
+        Returns False at once when a child exited unable to run (:meth:`fatal_errors`).
+        """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.poll()
             with self._lock:
                 if all(c.alive_token for c in self.children.values()):
                     return True
+            if any(c.fatal is not None for c in self.children.values()):
+                return False
             time.sleep(0.05)
         return False
 
     def run(self, duration_s: float | None = None, status_period_s: float = 0.0) -> None:
-        """Watch the children until :meth:`request_stop` or ``duration_s`` of wall time."""
+        """Watch the children until :meth:`request_stop`, ``duration_s`` of wall time, or a
+        child that cannot run as configured (:meth:`fatal_errors`)."""
         end = None if duration_s is None else time.monotonic() + duration_s
         next_status = time.monotonic() + status_period_s if status_period_s > 0 else None
         while not self._stop.is_set():
             self.poll()
+            if self.fatal_errors():
+                break
             now = time.monotonic()
             if end is not None and now >= end:
                 break

@@ -6,9 +6,10 @@ import argparse
 import logging
 import sys
 
-from ground_station.gateway import GatewayConfig
+from ground_station.gateway import GatewayConfig, GatewayPortError
 from ground_station.node import GroundStationNode
 from protocol.process import (
+    EXIT_CONFIG,
     add_common_arguments,
     add_state_dir_argument,
     die_with_supervisor,
@@ -32,6 +33,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="UDP port of the GCS profile (udpout, rate-limited; default 14550)")
     parser.add_argument("--api-port", type=int, default=14540,
                         help="UDP port of the API profile (udpout, full rate; default 14540)")
+    parser.add_argument("--gcs-local-port", type=int, default=None,
+                        help="the GCS link's own UDP port (default: an ephemeral one; PX4 "
+                             "SITL uses 18570)")
+    parser.add_argument("--api-local-port", type=int, default=None,
+                        help="the API link's own UDP port (default: an ephemeral one; PX4 "
+                             "SITL uses 14580)")
     parser.add_argument("--no-gateway", action="store_true", help="run no MAVLink UDP gateway")
     add_state_dir_argument(parser)
     parser.add_argument("--leg-budget", type=float, default=1.0,
@@ -53,13 +60,18 @@ def main(argv: list[str] | None = None) -> int:
                 secret = state.link_secret()
             except (OSError, StateFileError) as exc:
                 logger.error("no local-link secret (%s): SETUP_SIGNING will be refused", exc)
-        gateway = None if args.no_gateway else GatewayConfig(gcs_port=args.gcs_port,
-                                                             api_port=args.api_port,
-                                                             local_link_secret=secret)
-        node = GroundStationNode(session, keys, gateway=gateway,
-                                 plan_options={"leg_budget_s": args.leg_budget,
-                                               "seed": args.plan_seed},
-                                 feedforward=args.feedforward, state=state)
+        gateway = None if args.no_gateway else GatewayConfig(
+            gcs_port=args.gcs_port, api_port=args.api_port,
+            gcs_local_port=args.gcs_local_port, api_local_port=args.api_local_port,
+            local_link_secret=secret)
+        try:
+            node = GroundStationNode(session, keys, gateway=gateway,
+                                     plan_options={"leg_budget_s": args.leg_budget,
+                                                   "seed": args.plan_seed},
+                                     feedforward=args.feedforward, state=state)
+        except GatewayPortError as exc:
+            logger.error("cannot start: %s", exc.strerror)
+            return EXIT_CONFIG
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()

@@ -7,7 +7,10 @@ Runs inside the ground-station process. Two UDP "udpout" links, as PX4 SITL offe
   status texts, heartbeats, missions, FTP, ...) always pass.
 - API profile -> ``127.0.0.1:14540`` (MAVSDK, scripts): every frame, full rate.
 
-Each link is one UDP socket bound to an ephemeral loopback port: frames from
+Each link is one UDP socket bound to a loopback port — an ephemeral one by default, or a fixed
+one (``gcs_local_port`` / ``api_local_port``; PX4 SITL uses 18570 and 14580) so tools can
+filter on or connect to a known address; a fixed port that is taken fails the gateway with a
+:class:`GatewayPortError` naming it. Frames from
 ``<ns>/<vid>/mavlink/down`` are sent to the tool's port, and whatever the tool sends back to
 that socket is split into single frames and published on ``<ns>/<vid>/mavlink/up`` unchanged
 (one frame per sample). Frames are never decoded here beyond their header (magic, length,
@@ -23,6 +26,7 @@ from anywhere else (or without a secret) it is dropped, counted and logged
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import logging
 import selectors
@@ -137,6 +141,8 @@ class GatewayConfig:
         gcs_port: The GCS profile's port (QGroundControl / MAVProxy default 14550).
         api_port: The API profile's port (MAVSDK default 14540).
         gcs_max_rate_hz: Largest rate per telemetry message type on the GCS link, Hz.
+        gcs_local_port: The GCS link's own UDP port (None: an ephemeral one).
+        api_local_port: The API link's own UDP port (None: an ephemeral one).
         local_link_secret: The host's local-link secret (:mod:`protocol.state_dir`), to tag
             a SETUP_SIGNING from the loopback link (None: every SETUP_SIGNING is refused).
     """
@@ -145,15 +151,30 @@ class GatewayConfig:
     gcs_port: int | None = 14550
     api_port: int | None = 14540
     gcs_max_rate_hz: float = 10.0
+    gcs_local_port: int | None = None
+    api_local_port: int | None = None
     local_link_secret: bytes | None = None
 
 
+class GatewayPortError(OSError):
+    """A UDP port the gateway must bind is taken (or cannot be bound); names the port."""
+
+
 class _Link:
-    def __init__(self, name: str, host: str, port: int, max_rate_hz: float | None) -> None:
+    def __init__(self, name: str, host: str, port: int, max_rate_hz: float | None,
+                 local_port: int | None = None) -> None:
         self.name = name
         self.address = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, 0))
+        try:
+            self.sock.bind((host, local_port or 0))
+        except OSError as exc:
+            self.sock.close()
+            what = "is already in use (another stack or tool holds it)" \
+                if exc.errno == errno.EADDRINUSE else f"cannot be bound ({exc.strerror})"
+            raise GatewayPortError(
+                exc.errno, f"MAVLink UDP gateway: the {name} link's port udp "
+                f"{host}:{local_port} {what}; choose another with --{name}-local-port") from None
         self.sock.setblocking(False)
         self.min_interval_s = None if max_rate_hz is None else 1.0 / max_rate_hz
         self.last_sent_s: dict[int, float] = {}
@@ -183,11 +204,17 @@ class MavlinkUdpGateway:
                  config: GatewayConfig | None = None) -> None:
         self.config = config if config is not None else GatewayConfig()
         self._links: list[_Link] = []
-        if self.config.gcs_port is not None:
-            self._links.append(_Link("gcs", self.config.host, self.config.gcs_port,
-                                     self.config.gcs_max_rate_hz))
-        if self.config.api_port is not None:
-            self._links.append(_Link("api", self.config.host, self.config.api_port, None))
+        c = self.config
+        try:
+            if c.gcs_port is not None:
+                self._links.append(_Link("gcs", c.host, c.gcs_port, c.gcs_max_rate_hz,
+                                         c.gcs_local_port))
+            if c.api_port is not None:
+                self._links.append(_Link("api", c.host, c.api_port, None, c.api_local_port))
+        except GatewayPortError:
+            for link in self._links:
+                link.sock.close()
+            raise
         self._lock = threading.Lock()
         self.frames_up = 0
         self.bytes_dropped_up = 0
@@ -204,7 +231,8 @@ class MavlinkUdpGateway:
                                         daemon=True)
         self._thread.start()
         logger.info("MAVLink UDP gateway: %s", ", ".join(
-            f"{link.name} -> udp {link.address[0]}:{link.address[1]}" for link in self._links))
+            f"{link.name} udp {link.sock.getsockname()[1]} -> {link.address[0]}:"
+            f"{link.address[1]}" for link in self._links))
 
     def _on_down(self, sample: zenoh.Sample) -> None:
         frame = sample.payload.to_bytes()

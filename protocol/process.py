@@ -82,6 +82,11 @@ def install_stop_handlers(on_stop: Callable[[], None]) -> None:
     signal.signal(signal.SIGINT, handler)
 
 
+EXIT_CONFIG = 78
+"""Exit status of a process that cannot run as configured (sysexits ``EX_CONFIG``: a port it
+must bind is taken, a file it needs is unusable). Its last error line says why; the
+supervisor does not restart it (the same configuration would fail again) but reports it."""
+
 SUPERVISOR_PID_ENV = "CANOPY_SUPERVISOR_PID"
 """Environment variable through which the supervisor gives its children its pid."""
 

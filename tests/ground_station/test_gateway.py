@@ -152,3 +152,30 @@ def test_that_a_setup_signing_over_udp_reaches_only_the_local_key_tagged(
         ground.close()
         vehicle.close()
         api.close()
+
+
+def test_that_a_taken_local_port_fails_the_gateway_with_a_message_naming_it(
+        namespace: str, free_port: Callable[..., int]) -> None:
+    import socket
+
+    import pytest
+
+    from ground_station.gateway import GatewayPortError
+
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", 0))
+    busy = holder.getsockname()[1]
+    session = open_session(ZenohConfig(listen=(), connect=()))
+    try:
+        with pytest.raises(GatewayPortError, match=rf"gcs link's port udp 127\.0\.0\.1:{busy} "
+                                                   r"is already in use.*--gcs-local-port"):
+            MavlinkUdpGateway(session, Keys(namespace=namespace), GatewayConfig(
+                gcs_port=free_port(), api_port=free_port(), gcs_local_port=busy))
+        free = free_port(socket.SOCK_DGRAM)
+        gateway = MavlinkUdpGateway(session, Keys(namespace=namespace), GatewayConfig(
+            gcs_port=free_port(), api_port=None, gcs_local_port=free))
+        assert gateway._links[0].sock.getsockname() == ("127.0.0.1", free)
+        gateway.close()
+    finally:
+        session.close()
+        holder.close()

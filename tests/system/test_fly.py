@@ -145,3 +145,50 @@ def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
         # not behaviour (a CI run saw pointing 0.304 vs 0.347 deg).
         floor = 0.1 if key.endswith("_deg") else 0.2 if key.endswith("_s") else 2e-3
         assert abs(a - b) <= 0.10 * max(abs(a), abs(b)) + floor, key
+
+
+
+def test_that_a_flight_goes_on_when_the_recorder_disk_is_full_and_the_report_says_so(
+        tmp_path: Path, zenoh_endpoint: str) -> None:
+    """Mid-flight, the recorder gets a 16 kB file-size limit (``prlimit``: as if its disk
+    filled up; a chunk of more than a few hundred rows no longer fits)."""
+    import resource
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "canopy", "fly", "scan", "--controller", "pid", "--speed", "max",
+         "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "240"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        flight = out / "flight"
+        deadline = time.monotonic() + 120
+        while len(list(flight.glob("truth-*.parquet"))) < 3:
+            assert time.monotonic() < deadline and proc.poll() is None, "the recorder never wrote"
+            time.sleep(0.1)
+        recorder = int(subprocess.run(["pgrep", "-f", f"canopy.recorder.*{out}"],
+                                      capture_output=True, text=True, check=False)
+                       .stdout.split()[0])
+        resource.prlimit(recorder, resource.RLIMIT_FSIZE, (16_000, 16_000))
+        stdout, _ = proc.communicate(timeout=280)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=60)
+    report = json.loads((out / "report.json").read_text())
+    assert set(report) == set(REPORT_KEYS)
+    assert proc.returncode == 0 and report["completed"] is True, (report, stdout[-2000:])
+    assert report["log_complete"] is False and report["log_rows_dropped"] > 1000
+    assert "File too large" in report["log_error"]
+    t0 = report["log_incomplete_from_sim_s"]
+    truth = read_flight_log(flight)["truth"]
+    steps = np.asarray(truth["step_id"].to_pylist())
+    times = np.asarray(truth["t_sim_s"].to_pylist())
+    # Nothing before t0 was lost: every tick before it is in the log, without a gap.
+    before = steps[times < t0]
+    assert len(before) > 100 and np.all(np.diff(np.sort(before)) == 1)
+    assert before.min() == steps.min() and len(before) == pytest.approx(t0 * 100, abs=2)
+    assert "the flight log is incomplete from t_sim" in stdout
+    recorder_log = (out / "logs" / "canopy.recorder.log").read_text()
+    assert "the log is incomplete from t_sim" in recorder_log  # it ran to the end
+    print(f"log incomplete from t_sim {t0} s; {report['log_rows_dropped']} rows lost; "
+          f"{len(steps)} truth rows kept ({len(before)} before it)")
