@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test lint bench acceptance clean
+.PHONY: demo test lint bench fuzz acceptance clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,15 @@ lint: $(DEVSTAMP)
 bench: $(STAMP)
 	$(VENV)/bin/canopy bench sim
 	$(VENV)/bin/canopy bench
+
+# Fuzz the running stack while it hovers: 10^5 frames at the UDP gateway (random bytes,
+# truncated and bit-flipped frames, every common.xml message with random fields and targets)
+# and invalid payloads on every Zenoh key it subscribes to; with signing on (every frame
+# refused, hover error < 5 cm), then without (no process dies, every acceptance logged, every
+# rejection counted). `make test` runs a 10^4 version. Results in runs/fuzz-*/fuzz.json.
+fuzz: $(DEVSTAMP)
+	$(PY) -m canopy.fuzz --frames 100000 --out runs/fuzz-signed
+	$(PY) -m canopy.fuzz --frames 100000 --no-signing --out runs/fuzz-unsigned
 
 # Long runs (not CI): the scenario benchmark over 3 seeds and three flight conditions (90
 # flights), and the shipped policy's evaluation under paper and mismatch. The README reports

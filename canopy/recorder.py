@@ -451,6 +451,8 @@ def main(argv: list[str] | None = None) -> int:
         recorder.run()
         token.undeclare()
         recorder.close()
+        if recorder.rejected:
+            logger.info("recorder skipped %d samples it could not decode", recorder.rejected)
         if recorder.complete:
             logger.info("recorder stopped: %d rows written", recorder.rows_written)
         else:

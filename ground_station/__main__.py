@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()
         node.close()
+        if node.gateway is not None:
+            logger.info("ground_station stopped; gateway %s", " ".join(
+                f"{k}={v}" for k, v in node.gateway.stats().items()))
     finally:
         session.close()
     return 0

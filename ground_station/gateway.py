@@ -216,10 +216,13 @@ class MavlinkUdpGateway:
                 link.sock.close()
             raise
         self._lock = threading.Lock()
+        self.datagrams_up = 0
+        self.bytes_up = 0
         self.frames_up = 0
         self.bytes_dropped_up = 0
         self.setup_signing_relayed = 0
         self.setup_signing_refused = 0
+        self._last_drop_log_s = -1e9
         self._up = session.declare_publisher(keys.mavlink_up)
         self._local = session.declare_publisher(keys.mavlink_local)
         self._down = session.declare_subscriber(keys.mavlink_down, self._on_down)
@@ -254,11 +257,17 @@ class MavlinkUdpGateway:
                     if self._stop.is_set():
                         return
                     continue
+                self.datagrams_up += 1
+                self.bytes_up += len(datagram)
                 frames, dropped = split_frames(datagram)
                 if dropped:
                     self.bytes_dropped_up += dropped
-                    logger.warning("dropped %d bytes that were not MAVLink frames from %s",
-                                   dropped, link.name)
+                    now = time.monotonic()
+                    if now - self._last_drop_log_s >= 5.0:
+                        self._last_drop_log_s = now
+                        logger.warning("dropped %d bytes that were not MAVLink frames from %s "
+                                       "(%d so far)", dropped, link.name,
+                                       self.bytes_dropped_up)
                 for frame in frames:
                     self._relay_up(frame, link, str(_source[0]))
 
@@ -281,8 +290,11 @@ class MavlinkUdpGateway:
                            else "not from a loopback address")
 
     def stats(self) -> dict[str, int]:
-        """Counters: frames relayed each way, rate-limited and failed sends, junk bytes."""
-        out = {"frames_up": self.frames_up, "bytes_dropped_up": self.bytes_dropped_up,
+        """Counters: datagrams and bytes in, frames relayed each way, rate-limited and failed
+        sends, junk bytes, SETUP_SIGNINGs relayed and refused (``bytes_up`` = the bytes of
+        the frames relayed + ``bytes_dropped_up``)."""
+        out = {"datagrams_up": self.datagrams_up, "bytes_up": self.bytes_up,
+               "frames_up": self.frames_up, "bytes_dropped_up": self.bytes_dropped_up,
                "setup_signing_relayed": self.setup_signing_relayed,
                "setup_signing_refused": self.setup_signing_refused}
         for link in self._links:

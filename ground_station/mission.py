@@ -348,8 +348,9 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
         forest = load_forest(forest_path)
     except ForestFileError as exc:
         raise MissionFileError(source, [("forest", str(exc))]) from None
-    except OSError as exc:
-        raise MissionFileError(source, [("forest", f"cannot read {forest_path}: {exc}")]) from None
+    except (OSError, ValueError) as exc:  # ValueError: a path the OS refuses (a NUL byte)
+        raise MissionFileError(source, [("forest", f"cannot read {str(forest_path)!r}: "
+                                                   f"{exc}")]) from None
     tasks = tuple(_task(t) for t in model.task)
     mission = Mission(
         name=model.name, forest_path=forest_path, forest=forest, inflation_m=model.inflation_m,

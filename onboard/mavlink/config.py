@@ -75,6 +75,8 @@ class EndpointStats:
             answered with the unchanged PARAM_VALUE (an unknown id with a STATUSTEXT only).
         setup_signing_refused: SETUP_SIGNINGs that did not come over the gateway's loopback
             link (:data:`protocol.keys.Keys.mavlink_local` with a valid tag).
+        local_link_refused: Payloads on the local link with a wrong tag (or no secret),
+            refused unread (so ``received == handled + dropped + local_link_refused``).
         persist_errors: Parameter or signing-key writes to the state directory that failed
             (the change still applies to the running autopilot).
         sent: Frames returned for sending.
@@ -90,6 +92,7 @@ class EndpointStats:
     rejected_setpoints: int = 0
     rejected_params: int = 0
     setup_signing_refused: int = 0
+    local_link_refused: int = 0
     persist_errors: int = 0
     sent: int = 0
 

@@ -286,15 +286,18 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
 
         The tag (HMAC-SHA256 with :attr:`local_link_secret`) is checked in constant time; a
         payload with a wrong tag, or any while there is no secret, is refused and counted
-        (``setup_signing_refused``), never handled.
+        (``local_link_refused``), never handled.
         """
         secret = self.local_link_secret
         frame = untag_local_frame(secret, payload) if secret is not None else None
         if frame is None:
             self.stats.received += 1
-            self.stats.setup_signing_refused += 1
-            logger.warning("refused a frame on the local link: %s",
-                           "no local-link secret" if secret is None else "wrong tag")
+            self.stats.local_link_refused += 1
+            if t_wall_s - self._last_drop_log_s >= 5.0:
+                self._last_drop_log_s = t_wall_s
+                logger.warning("refused a frame on the local link (%s); %d so far",
+                               "no local-link secret" if secret is None else "wrong tag",
+                               self.stats.local_link_refused)
             return []
         return self.on_frame(frame, t_wall_s, local_link=True)
 

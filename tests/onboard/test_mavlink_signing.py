@@ -134,7 +134,7 @@ def test_that_setup_signing_from_anywhere_but_the_local_link_is_refused_and_coun
     forged = tag_local_frame(b"\x00" * 32, frame)
     assert endpoint.on_local_frame(forged, WALL0 + 2) == []
     assert endpoint.on_local_frame(frame, WALL0 + 2) == []  # no tag at all
-    assert endpoint.stats.setup_signing_refused == 3
+    assert endpoint.stats.setup_signing_refused == 1 and endpoint.stats.local_link_refused == 2
     assert endpoint.signing_key is None
     # Commands still work unsigned.
     assert _acks(gcs, endpoint.on_frame(gcs.arm(), WALL0 + 3)) == [(400, 0)]

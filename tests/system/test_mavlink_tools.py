@@ -27,6 +27,7 @@ os.environ["MAVLINK20"] = "1"  # before mavutil picks its dialect
 
 from pymavlink import mavutil
 
+from canopy.fuzz import INVALID_FRAME_KINDS, MESSAGE_TYPES, FrameFuzzer, FuzzConfig, run_fuzz
 from canopy.supervisor import StackConfig, Supervisor
 from onboard.mavlink import signing_key_from_passphrase
 from protocol.codec import decode_vehicle_state
@@ -198,23 +199,6 @@ def test_that_a_pymavlink_client_flies_offboard_and_the_loss_failsafe_holds(
             client.close()
 
 
-def _garbage(rng: np.random.Generator, templates: list[bytes]) -> bytes:
-    kind = int(rng.integers(5))
-    if kind == 0:
-        return rng.bytes(int(rng.integers(0, 280)))
-    frame = bytearray(templates[int(rng.integers(len(templates)))])
-    if kind == 1:  # bit flips: bad CRC (or a wrong length)
-        for _ in range(int(rng.integers(1, 4))):
-            frame[int(rng.integers(len(frame)))] ^= int(rng.integers(1, 256))
-    elif kind == 2:  # truncated
-        frame = frame[: int(rng.integers(0, len(frame)))]
-    elif kind == 3:  # an unknown message id
-        frame[7:10] = rng.integers(200, 256, size=3, dtype=np.uint8).tobytes()
-    else:  # random bytes with a valid-looking header
-        frame = frame[:10] + bytearray(rng.bytes(len(frame) - 10))
-    return bytes(frame)
-
-
 def test_that_ten_thousand_garbled_frames_leave_onboard_alive_and_hovering(
         zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
     with _stack(zenoh_endpoint, namespace, tmp_path, speed=2.0) as (sup, api_port, _gcs):
@@ -226,23 +210,15 @@ def test_that_ten_thousand_garbled_frames_leave_onboard_alive_and_hovering(
             time.sleep(1.0)
             client.pump()
             before = client.latest["SYS_STATUS"].errors_comm
-            mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=191)
-            nan = float("nan")
-            templates = [
-                mav.command_long_encode(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0).pack(mav),
-                mav.command_long_encode(1, 1, 176, 0, 129, 4, 6, 0, 0, 0, 0).pack(mav),
-                mav.set_position_target_local_ned_encode(
-                    0, 1, 1, 1, 2552, 2.0, 2.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav),
-                mav.set_position_target_local_ned_encode(
-                    0, 1, 1, 1, 2552, nan, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav),
-                mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 0.0, 9).pack(mav),
-            ]
+            # The generator of `canopy.fuzz` (`make fuzz` sends 10^5 through the UDP gateway):
+            # random bytes, truncated and bit-flipped frames, and valid frames of every
+            # common.xml message type with random fields and target ids.
+            fuzzer = FrameFuzzer(42, targeted=0.0)
             session = open_session(ZenohConfig.for_client(zenoh_endpoint))
             pub = session.declare_publisher(Keys(namespace=namespace).mavlink_up)
-            rng = np.random.default_rng(42)
             client.record = {"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"}
-            for _ in range(10_000):
-                pub.put(_garbage(rng, templates))
+            for _kind, frame in fuzzer.frames(10_000):
+                pub.put(frame)
             pub.undeclare()
             errors: list[float] = []
             end = time.monotonic() + 3.0
@@ -256,13 +232,31 @@ def test_that_ten_thousand_garbled_frames_leave_onboard_alive_and_hovering(
             assert sup.children["onboard"].restarts == 0
             assert client.heartbeat().custom_mode == LOITER and client.heartbeat().base_mode & 128
             assert max(errors) < 0.05, f"hover error {max(errors):.3f} m"
-            assert status.errors_comm - before >= 9_000
-            print(f"hover error under the garbage burst: max {max(errors) * 100:.2f} cm, "
-                  f"{len(errors)} samples; SYS_STATUS errors_comm {status.errors_comm}")
+            invalid = sum(n for kind, n in fuzzer.counts.items() if kind in INVALID_FRAME_KINDS)
+            assert len(fuzzer.types_sent) == len(MESSAGE_TYPES)  # every common.xml message
+            assert status.errors_comm - before >= invalid  # each invalid frame counted
+            print(f"hover error under the fuzz burst: max {max(errors) * 100:.2f} cm, "
+                  f"{len(errors)} samples; {fuzzer.counts}; SYS_STATUS errors_comm "
+                  f"{status.errors_comm - before} more")
         finally:
             client.close()
             if session is not None:
                 session.close()
+
+
+def test_that_with_signing_ten_thousand_fuzzed_frames_at_the_gateway_are_all_refused(
+        tmp_path: Path) -> None:
+    """`make fuzz` at 10^4 frames (10^5 there): through the UDP gateway, with invalid
+    payloads on every Zenoh key the stack subscribes to, while hovering with signing on."""
+    result = run_fuzz(FuzzConfig(frames=10_000, signing=True, zenoh_payloads=300, seed=3,
+                                 out=tmp_path / "fuzz"), progress=lambda _line: None)
+    print(f"signed fuzz: {result.frames_sent}, {result.message_types_sent} message types, "
+          f"hover error max {result.hover_error_max_m} m over {result.hover_samples} states, "
+          f"onboard {result.onboard}, gateway {result.gateway}")
+    assert result.failures == []
+    assert result.message_types_sent == len(MESSAGE_TYPES)
+    assert result.onboard["handled"] == result.client_frames  # no fuzzed frame obeyed
+    assert result.hover_error_max_m is not None and result.hover_error_max_m < 0.05
 
 
 def test_that_with_signing_only_correctly_signed_commands_are_obeyed(
