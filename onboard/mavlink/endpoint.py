@@ -235,8 +235,6 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
             self._last_mode_armed = (tick.mode, tick.armed)
             self.emit(self._heartbeat(), out)
         if t_wall_s >= self._next_any_due_s or state.t_sim_s >= self._next_any_due_sim_s:
-            if self._signing_key is not None:
-                self._bump_signing_timestamp(t_wall_s)
             self._stream(t_wall_s, out)
         return out
 
@@ -244,8 +242,6 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         """Send due telemetry when no vehicle state is arriving (HEARTBEAT keeps flowing)."""
         out: Frames = []
         if t_wall_s >= self._next_any_due_s:
-            if self._signing_key is not None:
-                self._bump_signing_timestamp(t_wall_s)
             self._stream(t_wall_s, out)
         return out
 

@@ -42,6 +42,7 @@ class StreamsMixin:
     _next_due_s: dict[int, float]
     _next_any_due_s: float
     _next_any_due_sim_s: float
+    _signing_key: bytes | None
 
     def emit(self, msg: MavMessage | None, out: Frames) -> None:  # pragma: no cover
         """Encode ``msg`` onto ``out`` (implemented by the endpoint)."""
@@ -101,7 +102,7 @@ class StreamsMixin:
 
     # ------------------------------------------------------------------ streams
     def _stream(self, t_wall_s: float, out: Frames) -> None:
-        if self.config.signing_key is not None:
+        if self._signing_key is not None:  # the key in force (configured or SETUP_SIGNING)
             self._bump_signing_timestamp(t_wall_s)
         next_wall = next_sim = math.inf
         have_state = self._state is not None
