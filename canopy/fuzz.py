@@ -106,8 +106,9 @@ def random_field(rng: np.random.Generator, ftype: str, length: int) -> Any:
 
 
 NEVER_TARGETED = frozenset({mavlink.MAVLINK_MSG_ID_SETUP_SIGNING})
-"""Never addressed to the vehicle on purpose: from the gateway's loopback link a SETUP_SIGNING
-is obeyed (as it should be), and a random key would end an unsigned run's coverage."""
+"""Never addressed to the vehicle (``target_system`` 2..255): from the gateway's loopback link
+a SETUP_SIGNING is obeyed (as it should be), and a random key would end an unsigned run's
+coverage (the vehicle still decodes, checks and counts each one)."""
 
 _COMMAND_IDS = tuple(int(c) for c in MavCmd)
 _PARAM_IDS = ("MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_DL_LOSS_T", "COM_FAIL_ACT_T",
@@ -130,7 +131,9 @@ def random_message(rng: np.random.Generator, cls: type[mavlink.MAVLink_message],
     deep = targeted and rng.random() < 0.5
     for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
         length = lengths[name]
-        if targeted and name == "target_system":
+        if name == "target_system" and cls.id in NEVER_TARGETED:
+            values.append(int(rng.integers(2, 256)))
+        elif targeted and name == "target_system":
             values.append(target[0])
         elif targeted and name == "target_component":
             values.append(target[1])
@@ -367,6 +370,7 @@ def run_fuzz(config: FuzzConfig, progress: Callable[[str], None] = print) -> Fuz
     from canopy.supervisor import StackConfig, Supervisor
     from onboard.mavlink import signing_key_from_passphrase
     from protocol.codec import decode_vehicle_state
+    from protocol.errors import ProtocolError
     from protocol.frames import ned_to_enu
     from protocol.keys import Keys
     from protocol.session import ZenohConfig, free_loopback_port, open_session
@@ -422,7 +426,10 @@ def run_fuzz(config: FuzzConfig, progress: Callable[[str], None] = print) -> Fuz
 
         def on_truth(sample: Any) -> None:
             if hovering[0]:
-                s = decode_vehicle_state(sample.payload.to_bytes())
+                try:
+                    s = decode_vehicle_state(sample.payload.to_bytes())
+                except ProtocolError:  # our own fuzz payloads on the truth key
+                    return
                 truth.append(s.pos_world_m)
 
         subs = [session.declare_subscriber(keys.mavlink_down, on_down),

@@ -45,6 +45,9 @@ from protocol.state_dir import tag_local_frame
 
 logger = logging.getLogger(__name__)
 
+RECEIVE_BUFFER_BYTES = 1 << 20
+"""UDP receive buffer asked for each link's socket, bytes (about 10 000 typical frames)."""
+
 _SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
 _SIGNATURE_LEN = 13
 
@@ -166,6 +169,9 @@ class _Link:
         self.name = name
         self.address = (host, port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        # Room for bursts while the relay thread waits for the CPU (the kernel drops what
+        # does not fit, uncounted by us; it caps the size at net.core.rmem_max).
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         try:
             self.sock.bind((host, local_port or 0))
         except OSError as exc:

@@ -59,7 +59,10 @@ def test_that_targeted_messages_are_addressed_to_the_vehicle_and_reach_its_handl
     commands = set()
     for _ in range(4 * len(MESSAGE_TYPES)):
         msg = _decode(fuzzer.valid_frame())
-        if msg.get_msgId() in NEVER_TARGETED or not hasattr(msg, "target_system"):
+        if msg.get_msgId() in NEVER_TARGETED:
+            assert msg.target_system not in (0, 1)
+            continue
+        if not hasattr(msg, "target_system"):
             continue
         assert msg.target_system == 1, msg
         if msg.get_type() == "COMMAND_LONG":
