@@ -186,7 +186,8 @@ def test_that_a_flight_goes_on_when_the_recorder_disk_is_full_and_the_report_say
     # Nothing before t0 was lost: every tick before it is in the log, without a gap.
     before = steps[times < t0]
     assert len(before) > 100 and np.all(np.diff(np.sort(before)) == 1)
-    assert before.min() == steps.min() and len(before) == pytest.approx(t0 * 100, abs=2)
+    assert before.min() == steps.min()
+    assert t0 - times[times < t0].max() <= 0.01 + 1e-9  # ... up to the tick before t0
     assert "the flight log is incomplete from t_sim" in stdout
     recorder_log = (out / "logs" / "canopy.recorder.log").read_text()
     assert "the log is incomplete from t_sim" in recorder_log  # it ran to the end
