@@ -157,12 +157,27 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--log-dir", type=Path, default=None,
                    help="write each process's output to DIR/<process>.log")
     _add_secure(p)
+    p.add_argument("--gcs-local-port", type=int, default=None, metavar="PORT",
+                   help="the MAVLink gateway's own UDP port on the GCS link (default: an "
+                        "ephemeral one; PX4 SITL uses 18570)")
+    p.add_argument("--api-local-port", type=int, default=None, metavar="PORT",
+                   help="the same on the API link (PX4 SITL uses 14580)")
+    p.add_argument("--state-dir", type=Path, default=None,
+                   help="what the vehicle keeps across restarts: parameters and the signing "
+                        "key a GCS set (default $XDG_STATE_HOME/canopy, else "
+                        "~/.local/state/canopy)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
 def up_config(args: argparse.Namespace) -> StackConfig:
     """The stack ``canopy up`` runs, from its parsed arguments (already validated)."""
     from canopy.supervisor import StackConfig
+
+    gateway_args: tuple[str, ...] = ()
+    for name in ("gcs", "api"):
+        port = getattr(args, f"{name}_local_port")
+        if port is not None:
+            gateway_args += (f"--{name}-local-port", str(port))
 
     return StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
                        vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
@@ -172,7 +187,8 @@ def up_config(args: argparse.Namespace) -> StackConfig:
                        backoff_initial_s=args.restart_backoff[0],
                        backoff_max_s=args.restart_backoff[1],
                        spawn=tuple(args.spawn) if args.spawn else None,
-                       record_dir=args.record,
+                       record_dir=args.record, state_dir=args.state_dir,
+                       extra_args={"ground_station": gateway_args} if gateway_args else {},
                        secure=args.secure or args.certs is not None, certs_dir=args.certs,
                        ros2_domain=(args.ros_domain or 0) if args.ros2 else None,
                        foxglove_port=args.foxglove)
@@ -193,6 +209,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     if args.ros_domain is not None and not args.ros2:
         print("canopy up: --ros-domain needs --ros2", file=sys.stderr)
         return 2
+    for name in ("gcs", "api"):
+        port = getattr(args, f"{name}_local_port")
+        if port is not None and not 0 < port < 65536:
+            print(f"canopy up: --{name}-local-port must be in 1..65535", file=sys.stderr)
+            return 2
     config = up_config(args)
     if config.is_secure and (args.ros2 or args.foxglove is not None):
         print("canopy up: the live views (--ros2, --foxglove) are not available on the secure "
@@ -207,16 +228,20 @@ def _cmd_up(args: argparse.Namespace) -> int:
         supervisor.shutdown()
         return 1
     try:
-        if not supervisor.wait_until_alive(timeout_s=30.0):
+        if not supervisor.wait_until_alive(timeout_s=30.0) and not supervisor.fatal_errors():
             logger.warning("not every process announced itself within 30 s")
-        supervisor.run(duration_s=args.duration, status_period_s=args.status_period)
+        if not supervisor.fatal_errors():
+            supervisor.run(duration_s=args.duration, status_period_s=args.status_period)
         lines = supervisor.summary_lines()
     finally:
         supervisor.shutdown()
+    fatal = supervisor.fatal_errors()
+    for line in fatal:
+        print(f"canopy up: {line}", file=sys.stderr)
     print("canopy up: summary")
     for line in lines:
         print("  " + line)
-    return 0
+    return 1 if fatal else 0
 
 
 def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -304,7 +329,9 @@ def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ops = p.add_subparsers(dest="op", required=True)
     send = ops.add_parser("send", help="submit a mission file; print the plan summary")
     send.add_argument("file", type=Path, help="mission TOML file")
-    send.add_argument("--wait", action="store_true", help="show progress until it ends")
+    send.add_argument("--wait", action="store_true",
+                      help="show progress until it ends; exit 1 if the stack stops answering "
+                           "(within 5 s) or the mission is gone (the ground station restarted)")
     send.add_argument("--timeout", type=float, default=None, help="give up after N s")
     _add_cruise_speed(send)
     _add_stack_target(send)
@@ -342,10 +369,12 @@ def _cmd_mission(args: argparse.Namespace) -> int:
             if not reply["ok"]:
                 print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
                 return 2 if "invalid mission" in (reply["error"] or "") else 1
-            print(f"mission {reply['status']['mission']!r} accepted; planning")
+            name, mission_id = reply["status"]["mission"], reply["status"].get("mission_id")
+            print(f"mission {name!r} accepted; planning")
             if not args.wait:
                 return 0
-            status = wait_for_mission(endpoint, keys, timeout_s=args.timeout, security=security)
+            status = wait_for_mission(endpoint, keys, timeout_s=args.timeout, security=security,
+                                      mission_id=mission_id, mission=name)
             if status["failure"]:
                 print(f"mission failed: {status['failure']}")
             return 0 if status["phase"] == "completed" else 1

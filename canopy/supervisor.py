@@ -8,7 +8,11 @@
   and the live Foxglove server ``canopy.foxglove_bridge``). Its liveliness token
   (``<ns>/<vid>/alive/<process>``, the module's last name) tells the supervisor it is up; a child
   that exits while the stack runs is restarted with exponential back-off (configurable, on
-  by default); the back-off resets after the child stayed up ``healthy_after_s``.
+  by default); the back-off resets after the child stayed up ``healthy_after_s``. A child
+  that exits with :data:`~protocol.process.EXIT_CONFIG` (it cannot run as configured, e.g.
+  its MAVLink UDP port is taken) is not restarted: its last error line is kept
+  (:meth:`Supervisor.fatal_errors`), :meth:`Supervisor.wait_until_alive` returns at once,
+  and ``canopy up`` / ``canopy fly`` stop with that message.
 - Secure mode (``canopy up --secure``, or an endpoint that is not loopback): the hub listens
   on ``tls/…`` (same host and port), every child gets ``--certs DIR`` and its role's
   certificate, the hub and every child enforce the access control of
@@ -24,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -40,7 +45,7 @@ from protocol.conditions import DEFAULT_CONDITIONS
 from protocol.errors import ProtocolError
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
-from protocol.process import SUPERVISOR_PID_ENV
+from protocol.process import EXIT_CONFIG, SUPERVISOR_PID_ENV
 from protocol.security import (
     ROLE_SUPERVISOR,
     Security,
@@ -86,6 +91,9 @@ class StackConfig:
             (None: no ROS 2 view).
         foxglove_port: Serve the live Foxglove view (:mod:`canopy.foxglove_bridge`) on
             ``ws://127.0.0.1:<port>`` (None: no Foxglove server).
+        state_dir: The stack's state directory, given to onboard and the ground station
+            (what a vehicle keeps across restarts, :mod:`protocol.state_dir`; None: their
+            default, ``$XDG_STATE_HOME/canopy``, the environment passed through).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -145,6 +153,7 @@ class StackConfig:
                         vehicle_ids=(self.vehicle_id,))
     ros2_domain: int | None = None
     foxglove_port: int | None = None
+    state_dir: Path | None = None
 
     @property
     def processes(self) -> tuple[str, ...]:
@@ -178,6 +187,8 @@ class StackConfig:
             argv += ["--ros-domain", str(self.ros2_domain)]
         elif process == "canopy.foxglove_bridge":
             argv += ["--port", str(self.foxglove_port)]
+        if self.state_dir is not None and process in ("onboard", "ground_station"):
+            argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))
         return argv
 
@@ -195,6 +206,7 @@ class ChildStatus:
     next_start_at: float | None = None
     backoff_s: float = 0.0
     log_file: IO[bytes] | None = None
+    fatal: str | None = None
 
     @property
     def pid(self) -> int | None:
@@ -302,6 +314,13 @@ class Supervisor:
                 child.last_exit = proc.returncode
                 child.process = None
                 uptime = now - child.started_at
+                if proc.returncode == EXIT_CONFIG:
+                    child.fatal = self._last_error_line(child) or (
+                        f"{child.name} exited with {EXIT_CONFIG}: it cannot run as configured "
+                        "(see its output)")
+                    logger.error("%s cannot run as configured; not restarting it: %s",
+                                 child.name, child.fatal)
+                    continue
                 if not self.config.restart:
                     logger.error("%s exited with %s; restart is off", child.name, proc.returncode)
                     continue
@@ -318,23 +337,52 @@ class Supervisor:
                 child.restarts += 1
                 self._spawn(child)
 
+    def _last_error_line(self, child: ChildStatus) -> str | None:
+        """The last ERROR line of a child's log file, without its time stamp (None: no log)."""
+        if self.config.log_dir is None:
+            return None
+        path = self.config.log_dir / f"{child.name}.log"
+        try:
+            with open(path, "rb") as f:
+                f.seek(max(0, path.stat().st_size - 16384))
+                lines = f.read().decode(errors="replace").splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            if " ERROR " in line:  # "<time> ERROR   [process] logger: message"
+                text = line.split(" ERROR ", 1)[1].strip()
+                return re.sub(r"^\[[^\]]*\] [\w.]+: ", "", text)
+        return None
+
+    def fatal_errors(self) -> list[str]:
+        """Why each child that cannot run as configured stopped (one line each)."""
+        return [f"{c.name}: {c.fatal}" for c in self.children.values() if c.fatal is not None]
+
     def wait_until_alive(self, timeout_s: float) -> bool:
-        """Block until every child's liveliness token is seen, or the timeout; True if all up."""
+        """Block until every child's liveliness token is seen, or the timeout; True if all up.
+
+        Returns False at once when a child exited unable to run (:meth:`fatal_errors`).
+        """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.poll()
             with self._lock:
                 if all(c.alive_token for c in self.children.values()):
                     return True
+            if any(c.fatal is not None for c in self.children.values()):
+                return False
             time.sleep(0.05)
         return False
 
     def run(self, duration_s: float | None = None, status_period_s: float = 0.0) -> None:
-        """Watch the children until :meth:`request_stop` or ``duration_s`` of wall time."""
+        """Watch the children until :meth:`request_stop`, ``duration_s`` of wall time, or a
+        child that cannot run as configured (:meth:`fatal_errors`)."""
         end = None if duration_s is None else time.monotonic() + duration_s
         next_status = time.monotonic() + status_period_s if status_period_s > 0 else None
         while not self._stop.is_set():
             self.poll()
+            if self.fatal_errors():
+                break
             now = time.monotonic()
             if end is not None and now >= end:
                 break

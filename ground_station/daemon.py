@@ -5,7 +5,8 @@
   flown), then plans it in a worker process (OMPL holds the GIL; a ``spawn`` worker, since
   Zenoh must not be forked); ``status`` reports progress; ``abort`` holds, then lands.
 - Once planned, a :class:`~ground_station.executor.MissionExecutor` flies it through MAVLink
-  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would.
+  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would; when the
+  vehicle's signing key is in the state directory (set by a SETUP_SIGNING), it signs with it.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import multiprocessing
 import os
 import threading
 import time
+import uuid
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -61,12 +64,23 @@ def plan_summary(plan: MissionPlan) -> dict[str, Any]:
 
 
 class MissionDaemon:
-    """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close()."""
+    """Serves mission requests and flies missions. Call :meth:`run` in a thread; then close().
+
+    Args:
+        session: An open Zenoh session.
+        keys: Key expressions of the vehicle.
+        plan_options: Keyword arguments of :func:`~ground_station.plan.plan_mission`.
+        feedforward: Stream the reference's velocity and acceleration too.
+        signing_key: Called when a mission starts flying: the vehicle's signing key, or None
+            (the executor's frames are then unsigned).
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  plan_options: dict[str, Any] | None = None,
-                 feedforward: bool = True) -> None:
+                 feedforward: bool = True,
+                 signing_key: Callable[[], bytes | None] | None = None) -> None:
         self.keys = keys
+        self._signing_key = signing_key
         self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
@@ -83,6 +97,7 @@ class MissionDaemon:
         self.plan: MissionPlan | None = None
         self.executor: MissionExecutor | None = None
         self.phase = "idle"
+        self.mission_id: str | None = None
         self.failure: str | None = None
         self.rejected_requests = 0
         self._plan_out: Path | None = None
@@ -97,6 +112,7 @@ class MissionDaemon:
                       "targets_total": 0, "t_sim_s": 0.0, "paused": False,
                       "failure": self.failure, "events": []}
         status["mission"] = self.mission.name if self.mission is not None else None
+        status["mission_id"] = self.mission_id
         if self.plan is not None:
             status["plan"] = plan_summary(self.plan)
         return status
@@ -146,6 +162,7 @@ class MissionDaemon:
         except MissionFileError as exc:
             return False, str(exc)
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self.mission_id = uuid.uuid4().hex[:12]
         self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
         if self._pool is None:
@@ -154,7 +171,8 @@ class MissionDaemon:
                                              initializer=die_with_parent,
                                              initargs=(os.getpid(),))
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
-        logger.info("mission %r accepted; planning %d task(s)", mission.name, len(mission.tasks))
+        logger.info("mission %r (id %s) accepted; planning %d task(s)", mission.name,
+                    self.mission_id, len(mission.tasks))
         return True, None
 
     def _collect_plan(self) -> None:
@@ -175,8 +193,12 @@ class MissionDaemon:
                 self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
             except OSError as exc:
                 logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
-        self.executor = MissionExecutor(value,
-                                        feedforward=self.feedforward)
+        client = VehicleClient()
+        key = self._signing_key() if self._signing_key is not None else None
+        if key is not None:
+            client.use_signing(key, time.time())
+            logger.info("the mission's MAVLink frames are signed (the vehicle's key)")
+        self.executor = MissionExecutor(value, client, feedforward=self.feedforward)
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
 

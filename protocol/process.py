@@ -23,6 +23,7 @@ from protocol.security import (
     process_common_name,
 )
 from protocol.session import DEFAULT_ENDPOINT, LOOPBACK_ANY_PORT, ZenohConfig
+from protocol.state_dir import VehicleStateDir, default_state_dir
 
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
@@ -40,6 +41,20 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         choices=["debug", "info", "warning", "error"], help="log level")
     add_certs_arguments(parser, "this process's certificate name in DIR (default: its role's, "
                                 "e.g. sim or onboard.<vid>)")
+
+
+def add_state_dir_argument(parser: argparse.ArgumentParser) -> None:
+    """Add --state-dir (the stack's state directory, :mod:`protocol.state_dir`)."""
+    parser.add_argument("--state-dir", type=Path, default=None,
+                        help="the stack's state directory: what a vehicle keeps across "
+                             "restarts (default $XDG_STATE_HOME/canopy, else "
+                             "~/.local/state/canopy)")
+
+
+def vehicle_state_dir_from_args(args: argparse.Namespace) -> VehicleStateDir:
+    """This vehicle's state folder, from --state-dir (or the default) and the keys."""
+    root = args.state_dir if args.state_dir is not None else default_state_dir()
+    return VehicleStateDir(root, args.namespace, args.vehicle_id)
 
 
 def add_certs_arguments(parser: argparse.ArgumentParser, cert_help: str) -> None:
@@ -122,6 +137,11 @@ def install_stop_handlers(on_stop: Callable[[], None]) -> None:
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
 
+
+EXIT_CONFIG = 78
+"""Exit status of a process that cannot run as configured (sysexits ``EX_CONFIG``: a port it
+must bind is taken, a file it needs is unusable). Its last error line says why; the
+supervisor does not restart it (the same configuration would fail again) but reports it."""
 
 SUPERVISOR_PID_ENV = "CANOPY_SUPERVISOR_PID"
 """Environment variable through which the supervisor gives its children its pid."""

@@ -18,6 +18,7 @@ What each role may do (:func:`grants`), keys from :class:`protocol.keys.Keys`:
 ``<ns>/<vid>/vehicle/motors``, ``…/down``   put: ``onboard.<vid>`` (of that vehicle only)
 ``<ns>/<vid>/gs/reference``                 put: ``ground``
 ``<ns>/<vid>/mavlink/up``                   put: ``ground``, ``supervisor``, ``operator``
+``<ns>/<vid>/mavlink/local``                put: ``ground`` (the UDP gateway's SETUP_SIGNING)
 ``<ns>/gs/mission``                         declare the queryable and reply: ``ground``;
                                             query: ``supervisor``, ``operator``
 ``<ns>/<vid>/alive/<process>``              liveliness token: that process's role only
@@ -241,6 +242,7 @@ def grants(namespace: str, vehicle_ids: Sequence[str]) -> list[Grant]:
             Grant(("put",), (keys.vehicle_motors, keys.mavlink_down), (onboard,)),
             Grant(("put",), (keys.gs_reference,), (ROLE_GROUND,)),
             Grant(("put",), (keys.mavlink_up,), (ROLE_GROUND, ROLE_SUPERVISOR, ROLE_OPERATOR)),
+            Grant(("put",), (keys.mavlink_local,), (ROLE_GROUND,)),  # the gateway's SETUP_SIGNING
             Grant(("liveliness_token",), (keys.alive("sim_bridge"),), (ROLE_SIM,)),
             Grant(("liveliness_token",), (keys.alive("onboard"),), (onboard,)),
             Grant(("liveliness_token",), (keys.alive("ground_station"),), (ROLE_GROUND,)),
