@@ -18,6 +18,7 @@ from canopy.fuzz import (
 )
 from protocol.codec import decode_motor_command, decode_planned_reference, decode_vehicle_state
 from protocol.errors import ProtocolError
+from protocol.px4 import MavCmd
 
 
 def _decode(frame: bytes) -> mavlink.MAVLink_message:
@@ -67,7 +68,8 @@ def test_that_targeted_messages_are_addressed_to_the_vehicle_and_reach_its_handl
         assert msg.target_system == 1, msg
         if msg.get_type() == "COMMAND_LONG":
             commands.add(msg.command)
-    assert commands & {400, 21, 176}  # some handled command ids among the random ones
+    # some command ids the vehicle handles (protocol.px4.MavCmd) among the random ones
+    assert commands & {int(c) for c in MavCmd}
 
 
 @pytest.mark.parametrize(("message", "decode"), [
