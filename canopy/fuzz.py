@@ -567,9 +567,11 @@ def _check(result: FuzzResult, config: FuzzConfig, sent: dict[str, int]) -> None
     zenoh_to_vehicle = (result.zenoh_payloads_sent.get(_key_ending(result, "mavlink/up"), 0)
                         + result.zenoh_payloads_sent.get(_key_ending(result, "mavlink/local"), 0))
     from_gateway = gw["frames_up"] + gw["setup_signing_relayed"]
-    if ob["received"] != from_gateway + zenoh_to_vehicle:
+    from_daemon = gw.get("daemon_frames_up", 0)  # the mission daemon's own (idle heartbeats)
+    if ob["received"] != from_gateway + from_daemon + zenoh_to_vehicle:
         f.append(f"onboard received {ob['received']} frames, the gateway relayed "
-                 f"{from_gateway} and the fuzzer put {zenoh_to_vehicle} on the bus")
+                 f"{from_gateway}, the mission daemon sent {from_daemon} and the fuzzer put "
+                 f"{zenoh_to_vehicle} on the bus")
     dropped = ob["undecodable"] + ob["unknown"] + ob["bad_signature"] + ob["invalid"]
     if ob["received"] != ob["handled"] + dropped + ob["local_link_refused"]:
         f.append(f"onboard counters do not add up: {ob}")

@@ -77,8 +77,8 @@ def main(argv: list[str] | None = None) -> int:
         node.run()
         node.close()
         if node.gateway is not None:
-            logger.info("ground_station stopped; gateway %s", " ".join(
-                f"{k}={v}" for k, v in node.gateway.stats().items()))
+            logger.info("ground_station stopped; gateway %s daemon_frames_up=%d", " ".join(
+                f"{k}={v}" for k, v in node.gateway.stats().items()), node.daemon.frames_up)
     finally:
         session.close()
     return 0

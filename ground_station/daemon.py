@@ -91,6 +91,7 @@ class MissionDaemon:
         self._pool: ProcessPoolExecutor | None = None
         self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
         self._idle_heartbeat_wall = -math.inf
+        self._idle_key: bytes | None = None  # the signing key of the idle heartbeats
         self._first_look_done = False  # was the vehicle already flying when this process began?
         self._planning: Future[tuple[str, Any]] | None = None
         self.mission: Mission | None = None
@@ -100,6 +101,7 @@ class MissionDaemon:
         self.mission_id: str | None = None
         self.failure: str | None = None
         self.rejected_requests = 0
+        self.frames_up = 0  # frames this daemon put on mavlink/up (missions, idle heartbeats)
         self._plan_out: Path | None = None
 
     # ------------------------------------------------------------------ status
@@ -222,12 +224,12 @@ class MissionDaemon:
                 if executor is not None:
                     executor.on_frame(sample.payload.to_bytes(), now)
                     for frame in executor.tick(now):
-                        self._up.put(frame)
+                        self._send_up(frame)
             if self._planning is not None:
                 self._collect_plan()
             if executor is not None:
                 for frame in executor.tick(now):
-                    self._up.put(frame)
+                    self._send_up(frame)
                 for reference in executor.take_references():
                     self._reference.put(encode(reference))
             if (executor is None or executor.progress.phase in FINAL_PHASES) and (
@@ -235,7 +237,11 @@ class MissionDaemon:
                 # A GCS says it is there even without a mission (a restarted ground station
                 # too): the vehicle's GCS-loss failsafe judges the link, not the mission.
                 self._idle_heartbeat_wall = now
-                self._up.put(self._idle_client.heartbeat())
+                key = self._signing_key() if self._signing_key is not None else None
+                if key != self._idle_key:  # a vehicle that signs hears only signed heartbeats
+                    self._idle_key = key
+                    self._idle_client.use_signing(key, time.time())
+                self._send_up(self._idle_client.heartbeat())
             if not busy:
                 time.sleep(LOOP_PERIOD_S)
 
@@ -257,7 +263,12 @@ class MissionDaemon:
                             "lost; the vehicle was told to land")
             logger.warning("vehicle armed in the air at start-up (z %.2f m): %s",
                            tel.pos_world_m[2], self.failure)
-            self._up.put(client.land())
+            self._send_up(client.land())
+
+    def _send_up(self, frame: bytes) -> None:
+        """One frame to the vehicle on ``mavlink/up`` (counted: :attr:`frames_up`)."""
+        self.frames_up += 1
+        self._up.put(frame)
 
     def close(self) -> None:
         """Undeclare everything and stop the planning worker."""
