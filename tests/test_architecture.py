@@ -77,12 +77,14 @@ _ANGLE_WRAP = re.compile(  # (a + π) % 2π − π, (a + 180) % 360 − 180, rem
     r"%\(2(\.0)?\*(math|np|numpy)\.pi\)-(math|np|numpy)\.pi|%360(\.0)?-180"
     r"|remainder\([^)]*2(\.0)?\*(math|np)\.pi|ceil\(\(\w+-(math|np)\.pi\)/")
 _PX4_MODE = re.compile(r"[A-Za-z_]\w*\)?<<(16|24)\b|>>(16|24)\)&0x[Ff][Ff]")
+_FLAT_EARTH = re.compile(r"6378137|6\.378137e6")  # the earth radius of lat/lon <-> metres
 
 CONCEPT_HOMES = {
     "quaternion product": (_QUAT_PRODUCT, "protocol/frames.py"),
     "yaw from quaternion": (_YAW_FROM_QUAT, "protocol/frames.py"),
     "angle wrap": (_ANGLE_WRAP, "protocol/frames.py"),
     "PX4 custom-mode encoding": (_PX4_MODE, "protocol/px4.py"),
+    "flat-earth geodetic conversion": (_FLAT_EARTH, "protocol/geodetic.py"),
 }
 
 
@@ -122,6 +124,7 @@ def test_that_each_concept_is_defined_only_in_its_home(concept: str) -> None:
     ("angle wrap", "abs(math.remainder(yaw - b, 2 * math.pi))"),
     ("PX4 custom-mode encoding", "main, sub = (mode >> 16) & 0xFF, (mode >> 24) & 0xFF"),
     ("PX4 custom-mode encoding", "return (main << 16) | (sub << 24)"),
+    ("flat-earth geodetic conversion", "north = math.radians(lat - lat0) * 6378137.0"),
 ])
 def test_that_the_concept_checks_catch_a_known_copy(concept: str, copy: str) -> None:
     pattern, _ = CONCEPT_HOMES[concept]

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from onboard.mavlink.telemetry import DEFAULT_STREAM_INTERVALS_S
+from protocol.geodetic import PX4_SITL_ORIGIN
 
 Frames = list[bytes]
 
@@ -31,9 +32,9 @@ class EndpointConfig:
 
     system_id: int = 1
     component_id: int = 1
-    origin_lat_deg: float = 47.397742
-    origin_lon_deg: float = 8.545594
-    origin_alt_m: float = 488.0
+    origin_lat_deg: float = PX4_SITL_ORIGIN.lat_deg
+    origin_lon_deg: float = PX4_SITL_ORIGIN.lon_deg
+    origin_alt_m: float = PX4_SITL_ORIGIN.alt_m
     signing_key: bytes | None = None
     unsigned_allowed_ids: frozenset[int] = frozenset()
     stream_intervals_s: Mapping[int, float] = field(

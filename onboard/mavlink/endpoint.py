@@ -21,7 +21,8 @@ in its own module of :mod:`onboard.mavlink`:
   EXTENDED_SYS_STATE 5 Hz, ATTITUDE and ATTITUDE_QUATERNION 50 Hz, LOCAL_POSITION_NED 30 Hz,
   GLOBAL_POSITION_INT 50 Hz (flat-earth from a fixed, configurable geodetic origin), GPS_RAW_INT
   5 Hz, VFR_HUD 4 Hz, POSITION_TARGET_LOCAL_NED 10 Hz, HOME_POSITION 0.5 Hz. Rates change with
-  ``SET_MESSAGE_INTERVAL``; any stream is sent once on ``REQUEST_MESSAGE``.
+  ``SET_MESSAGE_INTERVAL``; any stream is sent once on ``REQUEST_MESSAGE``, and so is
+  GPS_GLOBAL_ORIGIN (the geodetic origin, :mod:`protocol.geodetic`; on request only).
 - **Commands** (:mod:`~onboard.mavlink.commands`, COMMAND_LONG and COMMAND_INT) each answered
   by COMMAND_ACK; anything outside the dispatch table UNSUPPORTED. The legacy SET_MODE message
   is answered with a COMMAND_ACK for DO_SET_MODE.

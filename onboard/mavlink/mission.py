@@ -36,9 +36,9 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from onboard.mavlink.telemetry import GeodeticOrigin, local_of_geodetic
 from onboard.mission import MissionStep, StepKind
 from protocol import frames
+from protocol.geodetic import GeodeticOrigin, local_of_geodetic
 from protocol.px4 import (
     GLOBAL_AMSL_FRAMES,
     GLOBAL_RELATIVE_FRAMES,

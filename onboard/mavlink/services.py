@@ -28,7 +28,7 @@ from onboard.mavlink.commands import MavMessage
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
 from onboard.mavlink.params import ParamTable
 from onboard.mavlink.setpoints import InvalidFieldError
-from onboard.mavlink.telemetry import GeodeticOrigin
+from protocol.geodetic import GeodeticOrigin
 from protocol.px4 import param_id_str
 
 logger = logging.getLogger(__name__)

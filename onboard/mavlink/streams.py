@@ -18,6 +18,7 @@ from onboard.mavlink import telemetry as tm
 from onboard.mavlink.commands import MavMessage
 from onboard.mavlink.config import EndpointConfig, EndpointStats, Frames
 from onboard.mavlink.modes import heartbeat_fields
+from protocol.geodetic import GeodeticOrigin, geodetic
 from protocol.messages import VehicleState
 from protocol.px4 import (
     MAV_AUTOPILOT_PX4,
@@ -37,7 +38,7 @@ class StreamsMixin:
     _tick: Tick | None
     _t_sim_s: float
     _first_pos_world_m: tuple[float, float, float] | None
-    _origin: tm.GeodeticOrigin
+    _origin: GeodeticOrigin
     _intervals_s: dict[int, float | None]
     _next_due_s: dict[int, float]
     _next_any_due_s: float
@@ -53,7 +54,7 @@ class StreamsMixin:
 
     def _init_streams(self) -> None:
         c = self.config
-        self._origin = tm.GeodeticOrigin(c.origin_lat_deg, c.origin_lon_deg, c.origin_alt_m)
+        self._origin = GeodeticOrigin(c.origin_lat_deg, c.origin_lon_deg, c.origin_alt_m)
         self._intervals_s = dict(c.stream_intervals_s)
         self._next_due_s = {msg_id: 0.0 for msg_id in self._intervals_s}
         self._next_any_due_s = 0.0
@@ -72,6 +73,7 @@ class StreamsMixin:
             tm.MSG_HOME_POSITION: self._home_position,
             tm.MSG_AUTOPILOT_VERSION: self._autopilot_version,
             tm.MSG_MISSION_CURRENT: self._mission_current,
+            tm.MSG_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
         }
 
     def can_build(self, msg_id: int) -> bool:
@@ -241,12 +243,19 @@ class StreamsMixin:
         home = self._home_world_m()
         if home is None:
             return None
-        lat, lon, alt_mm = tm.geodetic(home, self._origin)
+        lat, lon, alt_mm = geodetic(home, self._origin)
         n, e, d = tm.ned(home)
         return self._mav.home_position_encode(
             lat, lon, alt_mm, n, e, d, [1.0, 0.0, 0.0, 0.0],
             0.0, 0.0, 0.0, round(self._t_sim_s * 1e6),
         )
+
+    def _gps_global_origin(self) -> MavMessage:
+        """GPS_GLOBAL_ORIGIN (on request only): the fixed origin of world ENU, the one every
+        lat/lon of telemetry and missions is converted about (a ground station encodes its
+        mission items with it)."""
+        lat, lon, alt_mm = self._origin.to_e7()
+        return self._mav.gps_global_origin_encode(lat, lon, alt_mm, round(self._t_sim_s * 1e6))
 
     def _autopilot_version(self) -> MavMessage:
         return self._mav.autopilot_version_encode(

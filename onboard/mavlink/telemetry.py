@@ -3,19 +3,19 @@
 Each ``*_fields`` function turns a vehicle state (world ENU, body FLU) into the NED/FRD fields
 of one MAVLink message, in the order of pymavlink's ``*_encode`` after ``time_boot_ms``; the
 endpoint (:mod:`onboard.mavlink.endpoint`) adds the time and encodes. All frame conversions go
-through :mod:`protocol.frames`.
+through :mod:`protocol.frames`, latitude/longitude through :mod:`protocol.geodetic`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from onboard.controllers.base import Reference
 from protocol import frames
+from protocol.geodetic import GeodeticOrigin, geodetic
 from protocol.messages import VehicleState
 from protocol.px4 import SetpointFields, type_mask_of
 
@@ -34,6 +34,7 @@ MSG_AUTOPILOT_VERSION: int = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 MSG_HOME_POSITION: int = mavlink.MAVLINK_MSG_ID_HOME_POSITION
 MSG_EXTENDED_SYS_STATE: int = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 MSG_MISSION_CURRENT: int = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+MSG_GPS_GLOBAL_ORIGIN: int = mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
 
 DEFAULT_STREAM_INTERVALS_S: Mapping[int, float] = {
     MSG_HEARTBEAT: 1.0,
@@ -86,17 +87,7 @@ CAPABILITIES: int = (
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0  # 0.1.0, "dev" type 0
 
-EARTH_RADIUS_M = 6378137.0
 UINT16_MAX = 0xFFFF
-
-
-@dataclass(frozen=True, slots=True)
-class GeodeticOrigin:
-    """Where world ENU (0, 0, 0) lies on the earth (flat-earth telemetry)."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
 
 
 def u16(value: int) -> int:
@@ -160,26 +151,6 @@ def position_target_fields(ref: Reference) -> tuple[float, ...]:
 def local_position_ned_fields(s: VehicleState) -> tuple[float, ...]:
     """LOCAL_POSITION_NED: x, y, z, m; vx, vy, vz, m/s."""
     return ned(s.pos_world_m) + ned(s.vel_world_m_s)
-
-
-def geodetic(pos_world_m: Vec3, origin: GeodeticOrigin) -> tuple[int, int, int]:
-    """(lat degE7, lon degE7, alt AMSL mm) of a world ENU position (flat earth)."""
-    n, e, _ = ned(pos_world_m)
-    lat = origin.lat_deg + math.degrees(n / EARTH_RADIUS_M)
-    lon = origin.lon_deg + math.degrees(
-        e / (EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg)))
-    )
-    alt_mm = (origin.alt_m + pos_world_m[2]) * 1000.0
-    return round(lat * 1e7), round(lon * 1e7), round(alt_mm)
-
-
-def local_of_geodetic(lat_e7: int, lon_e7: int, origin: GeodeticOrigin) -> tuple[float, float]:
-    """World ENU (east, north), m, of a latitude/longitude in degE7: the inverse of
-    :func:`geodetic` (flat earth about the fixed origin, as PX4 SITL's local frame)."""
-    north = math.radians(lat_e7 / 1e7 - origin.lat_deg) * EARTH_RADIUS_M
-    east = math.radians(lon_e7 / 1e7 - origin.lon_deg) * (
-        EARTH_RADIUS_M * math.cos(math.radians(origin.lat_deg)))
-    return east, north
 
 
 def heading_cdeg(s: VehicleState) -> int:

@@ -192,6 +192,9 @@ def test_that_telemetry_is_converted_to_ned_frd_and_stamped_with_sim_time() -> N
     hp = of_type(home, "HOME_POSITION")[0]
     assert (hp.latitude, hp.longitude, hp.altitude) == (473977420, 85455940, round(
         (488.0 + REST_Z) * 1000))
+    origin = of_type(rig.gcs.decode(rig.endpoint.on_frame(
+        rig.gcs.cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, 49), rig.wall)), "GPS_GLOBAL_ORIGIN")[0]
+    assert (origin.latitude, origin.longitude, origin.altitude) == (473977420, 85455940, 488000)
 
 
 def test_that_sys_status_reports_prearm_and_geofence_health() -> None:

@@ -19,8 +19,8 @@ from onboard.mavlink.mission import (
     item_refusal,
     step_of,
 )
-from onboard.mavlink.telemetry import GeodeticOrigin, geodetic
 from onboard.mission import Action, MissionLimits, MissionRunner, MissionStep, StepKind
+from protocol.geodetic import GeodeticOrigin, geodetic
 from protocol.px4 import MavCmd, MissionResult
 
 GCS = (255, 190)
