@@ -2,12 +2,13 @@
 
 It turns telemetry frames from the vehicle into a :class:`Telemetry` snapshot (ENU, sim time)
 and builds the command and setpoint frames a mission needs: GCS heartbeat, parameter set and
-read, arm/disarm, take-off, land, PX4-encoded mode changes (OFFBOARD, HOLD) and
-SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED: position + yaw, or position + velocity +
-acceleration feed-forward + yaw. Every number of the profile
-(modes, masks, commands, the crash signal) comes from :mod:`protocol.px4`. No sockets,
-no Zenoh, no clocks: the caller passes wall time in where a timeout needs it and sends the
-frames it gets back.
+read, arm/disarm, take-off, land, PX4-encoded mode changes (OFFBOARD, HOLD, AUTO.MISSION),
+SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED (position + yaw, or position + velocity +
+acceleration feed-forward + yaw), and the ground side of a mission upload (MISSION_COUNT,
+MISSION_ITEM_INT, MISSION_START, REQUEST_MESSAGE for the vehicle's GPS_GLOBAL_ORIGIN). Every
+number of the profile (modes, masks, commands, the crash signal) comes from
+:mod:`protocol.px4`. No sockets, no Zenoh, no clocks: the caller passes wall time in where a
+timeout needs it and sends the frames it gets back.
 
 Identity: system 245, component 190, as MAVSDK uses; the vehicle is system 1, component 1.
 Sim time is read from the vehicle's ``time_boot_ms`` (the vehicle stamps it with sim time),
@@ -20,6 +21,7 @@ import logging
 import math
 import os
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -31,14 +33,17 @@ from protocol.frames import (
     yaw_enu_to_ned_rad,
     yaw_ned_to_enu_rad,
 )
+from protocol.geodetic import GeodeticOrigin
 from protocol.px4 import (
     MAV_FRAME_LOCAL_NED,
     PX4_AUTO_LOITER,
+    PX4_AUTO_MISSION,
     PX4_OFFBOARD,
     TYPE_MASK_FULL,
     TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
     TYPE_MASK_POSITION_YAW,
     MavCmd,
+    MissionType,
     Px4Main,
     Px4Mode,
     decode_px4_custom_mode,
@@ -73,6 +78,11 @@ class Telemetry:
             :data:`SIM_RESTART_BACKSTEP_S` (its simulator restarted: a new timeline).
         status_texts: STATUSTEXT strings received (newest last), for people.
         params: PARAM_VALUEs received, id → value.
+        origin: The geodetic origin of the vehicle's world frame (GPS_GLOBAL_ORIGIN), or None
+            before one arrives.
+        mission_seq / mission_total / mission_state: The last MISSION_CURRENT: the item being
+            flown (the count once complete), the item count and ``MISSION_STATE``
+            (:class:`protocol.px4.MissionState`); None before the first.
     """
 
     t_sim_s: float = 0.0
@@ -89,11 +99,44 @@ class Telemetry:
     sim_restarts: int = 0
     status_texts: list[str] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
+    origin: GeodeticOrigin | None = None
+    mission_seq: int | None = None
+    mission_total: int | None = None
+    mission_state: int | None = None
 
     @property
     def in_offboard(self) -> bool:
         """True while the vehicle reports OFFBOARD."""
         return self.px4_main_mode == Px4Main.OFFBOARD
+
+    @property
+    def mode(self) -> Px4Mode:
+        """The PX4 (main, sub) mode of the last HEARTBEAT."""
+        return Px4Mode(self.px4_main_mode, self.px4_sub_mode)
+
+
+class MissionItemInt(NamedTuple):
+    """The fields of one MISSION_ITEM_INT after the target (see the MAVLink message).
+
+    Attributes:
+        seq: Index in the mission, 0-based.
+        frame: ``MAV_FRAME`` of x/y/z.
+        command: ``MAV_CMD`` of the item.
+        param1, param2, param3, param4: The command's parameters (units per command).
+        x, y: Latitude / longitude, degE7 (global frames).
+        z: Altitude, m (AMSL in ``MAV_FRAME_GLOBAL_INT``).
+    """
+
+    seq: int
+    frame: int
+    command: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
 
 
 SIM_RESTART_BACKSTEP_S = 1.0
@@ -159,6 +202,11 @@ class VehicleClient:
             self.acks[msg.command] = msg.result
         elif kind == "PARAM_VALUE":
             tel.params[param_id_str(msg.param_id)] = float(msg.param_value)
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            tel.origin = GeodeticOrigin.from_e7(msg.latitude, msg.longitude, msg.altitude)
+        elif kind == "MISSION_CURRENT":
+            tel.mission_seq, tel.mission_total = int(msg.seq), int(msg.total)
+            tel.mission_state = int(msg.mission_state)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             tel.status_texts.append(text.rstrip("\0"))
@@ -224,6 +272,39 @@ class VehicleClient:
     def set_mode_hold(self) -> bytes:
         """Switch to AUTO.LOITER (hold position)."""
         return self.set_mode(PX4_AUTO_LOITER)
+
+    def set_mode_mission(self) -> bytes:
+        """Switch to AUTO.MISSION (fly the uploaded mission on from its current item)."""
+        return self.set_mode(PX4_AUTO_MISSION)
+
+    def request_message(self, msg_id: int) -> bytes:
+        """MAV_CMD_REQUEST_MESSAGE: have the vehicle send message ``msg_id`` once."""
+        return self.command_long(MavCmd.REQUEST_MESSAGE, float(msg_id))
+
+    def request_origin(self) -> bytes:
+        """REQUEST_MESSAGE of GPS_GLOBAL_ORIGIN (the answer lands in ``telemetry.origin``)."""
+        return self.request_message(mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+
+    def mission_start(self, first: int, last: int) -> bytes:
+        """MAV_CMD_MISSION_START: fly the mission from item ``first`` to ``last``."""
+        return self.command_long(MavCmd.MISSION_START, float(first), float(last))
+
+    def mission_count(self, count: int) -> bytes:
+        """MISSION_COUNT of a mission upload (mission type MISSION)."""
+        return self._pack(self._mav.mission_count_encode(
+            self.target_system, self.target_component, count, MissionType.MISSION))
+
+    def mission_item_int(self, item: MissionItemInt) -> bytes:
+        """MISSION_ITEM_INT (mission type MISSION, autocontinue, not current)."""
+        return self._pack(self._mav.mission_item_int_encode(
+            self.target_system, self.target_component, item.seq, item.frame, item.command, 0,
+            1, item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z,
+            MissionType.MISSION))
+
+    def addressed_to_us(self, msg: mavlink2.MAVLink_message) -> bool:
+        """True if ``msg`` (with target fields) is addressed to this ground station."""
+        return bool(msg.target_system == self._mav.srcSystem
+                    and msg.target_component in (0, self._mav.srcComponent))
 
     def param_set(self, name: str, value: float) -> bytes:
         """PARAM_SET of a REAL32 parameter."""

@@ -5,15 +5,20 @@ A request is a msgpack map ``{"v": 1, "op": OP, ...}``:
 - ``{"op": "submit", "path": "/abs/path/mission.toml"}`` — plan, then fly it (optional
   ``"plan_out": "/abs/path/plan.json"``: where to write the plan once made; optional
   ``"cruise_speed_m_s": float``: overrides the mission file's cruise speed, m/s, checked
-  against the same bounds);
+  against the same bounds; optional ``"via"``, one of :data:`VIA` — how the plan is flown:
+  ``"offboard"`` (the default) streams the planned reference as offboard setpoints,
+  ``"mission"`` uploads the plan as a MAVLink mission and the vehicle flies it in
+  AUTO.MISSION);
 - ``{"op": "status"}`` — the current (or last) mission's progress;
 - ``{"op": "abort"}`` — hold, then land.
 
 A reply is ``{"v": 1, "ok": bool, "error": str | None, "status": {...}}`` where ``status``
 holds ``phase`` (``idle``, ``planning``, ``waiting``, ``arming``, ``taking_off``,
 ``starting_offboard``, ``following``, ``landing``, ``aborting``, ``completed``, ``aborted``,
-``failed``), ``mission``, ``label``, ``targets_inspected``, ``targets_total``, ``t_sim_s``,
-``paused``, ``failure``, ``events`` and, once planned, ``plan`` (the plan summary).
+``failed``; a mission flown ``via`` ``"mission"`` has ``uploading`` and ``starting_mission``
+instead of ``taking_off`` and ``starting_offboard``), ``mission``, ``via``, ``label``,
+``targets_inspected``, ``targets_total``, ``t_sim_s``, ``paused``, ``failure``, ``events``
+and, once planned, ``plan`` (the plan summary).
 """
 
 from __future__ import annotations
@@ -27,6 +32,9 @@ from protocol.errors import ProtocolError
 
 MISSION_API_VERSION = 1
 OPS = ("submit", "status", "abort")
+VIA = ("offboard", "mission")
+"""How a submitted plan is flown: offboard setpoint streaming (the default) or an uploaded
+MAVLink mission."""
 
 
 def encode_request(op: str, **fields: Any) -> bytes:
@@ -58,6 +66,9 @@ def decode_request(payload: bytes) -> dict[str, Any]:
             or not math.isfinite(speed)):
         raise ProtocolError("mission request: 'cruise_speed_m_s' must be a finite number, "
                             f"got {speed!r}")
+    if op == "submit" and body.get("via", VIA[0]) not in VIA:
+        raise ProtocolError(f"mission request: 'via' must be one of {VIA}, "
+                            f"got {body.get('via')!r}")
     return body
 
 

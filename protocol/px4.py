@@ -255,7 +255,9 @@ acceleration (e.g. 455, 504), neither with a velocity (3527), acceleration alone
 MAV_FRAME_LOCAL_NED: int = mavlink.MAV_FRAME_LOCAL_NED
 MAV_FRAME_BODY_NED: int = mavlink.MAV_FRAME_BODY_NED
 SETPOINT_FRAMES = (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED)
-GLOBAL_AMSL_FRAMES: tuple[int, ...] = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+MAV_FRAME_GLOBAL_INT: int = mavlink.MAV_FRAME_GLOBAL_INT
+"""Latitude/longitude degE7, altitude m AMSL: the frame the ground station uploads items in."""
+GLOBAL_AMSL_FRAMES: tuple[int, ...] = (mavlink.MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT)
 GLOBAL_RELATIVE_FRAMES: tuple[int, ...] = (
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 )

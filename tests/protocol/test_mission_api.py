@@ -15,6 +15,8 @@ def test_that_requests_and_replies_round_trip() -> None:
     assert decode_request(encode_request("status"))["op"] == "status"
     assert decode_request(encode_request("submit", path="/m.toml", cruise_speed_m_s=1.0))[
         "cruise_speed_m_s"] == 1.0
+    assert decode_request(encode_request("submit", path="/m.toml", via="mission"))[
+        "via"] == "mission"
     reply = decode_reply(encode_reply(False, {"phase": "idle"}, "nope"))
     assert reply == {"v": 1, "ok": False, "error": "nope", "status": {"phase": "idle"}}
 
@@ -28,7 +30,11 @@ def test_that_requests_and_replies_round_trip() -> None:
      (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "cruise_speed_m_s": "fast"}),
       "'cruise_speed_m_s' must be a finite number"),
      (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "cruise_speed_m_s": True}),
-      "'cruise_speed_m_s' must be a finite number")],
+      "'cruise_speed_m_s' must be a finite number"),
+     (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "via": "radio"}),
+      "'via' must be one of"),
+     (msgpack.packb({"v": 1, "op": "submit", "path": "/m.toml", "via": None}),
+      "'via' must be one of")],
 )
 def test_that_bad_requests_are_refused_naming_the_problem(payload: bytes, fragment: str) -> None:
     with pytest.raises(ProtocolError, match=fragment):
