@@ -16,7 +16,7 @@ import argparse
 import logging
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID
 from protocol.session import DEFAULT_ENDPOINT
@@ -299,6 +299,16 @@ def _add_cruise_speed(p: argparse.ArgumentParser) -> None:
                         "(same bounds as the file's value)")
 
 
+def _add_via(p: argparse.ArgumentParser) -> None:
+    from protocol.mission_api import VIA
+
+    p.add_argument("--via", choices=VIA, default=VIA[0],
+                   help="offboard (default): the ground station streams the planned reference "
+                        "as offboard setpoints; mission: it uploads the plan as a MAVLink "
+                        "mission (straight legs, view-pose holds) and the vehicle flies it in "
+                        "AUTO.MISSION (orbits and scans need offboard)")
+
+
 def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("mission", help="send, watch or abort a mission on the running stack")
     ops = p.add_subparsers(dest="op", required=True)
@@ -307,6 +317,7 @@ def _add_mission(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     send.add_argument("--wait", action="store_true", help="show progress until it ends")
     send.add_argument("--timeout", type=float, default=None, help="give up after N s")
     _add_cruise_speed(send)
+    _add_via(send)
     _add_stack_target(send)
     for name, text in (("status", "print the mission status"), ("abort", "hold, then land")):
         _add_stack_target(ops.add_parser(name, help=text))
@@ -336,13 +347,15 @@ def _cmd_mission(args: argparse.Namespace) -> int:
             if not args.file.is_file():
                 print(f"canopy mission send: no such file: {args.file}", file=sys.stderr)
                 return 2
-            extra = {} if args.cruise_speed is None else {"cruise_speed_m_s": args.cruise_speed}
+            extra: dict[str, Any] = {"via": args.via}
+            if args.cruise_speed is not None:
+                extra["cruise_speed_m_s"] = args.cruise_speed
             reply = request(endpoint, keys, "submit", path=str(args.file.resolve()),
                             security=security, **extra)
             if not reply["ok"]:
                 print(f"canopy mission send: refused: {reply['error']}", file=sys.stderr)
                 return 2 if "invalid mission" in (reply["error"] or "") else 1
-            print(f"mission {reply['status']['mission']!r} accepted; planning")
+            print(f"mission {reply['status']['mission']!r} accepted (via {args.via}); planning")
             if not args.wait:
                 return 0
             status = wait_for_mission(endpoint, keys, timeout_s=args.timeout, security=security)
@@ -497,6 +510,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_conditions(p)
     _add_policy(p)
     _add_cruise_speed(p)
+    _add_via(p)
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
@@ -516,7 +530,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
                seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
                conditions=args.conditions, policy=args.policy, cruise_speed_m_s=args.cruise_speed,
-               secure=args.secure or args.certs is not None, certs_dir=args.certs)
+               secure=args.secure or args.certs is not None, certs_dir=args.certs, via=args.via)
 
 
 def _cmd_scenarios(_args: argparse.Namespace) -> int:

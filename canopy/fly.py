@@ -5,6 +5,12 @@ The run folder (default ``runs/<scenario>-<controller>-<time>/``) holds ``report
 ``canopy plot`` needs nothing else), ``figures/`` and ``logs/`` (each process's output).
 Exit codes: 0 the mission completed, 1 it failed (collision, timeout, planning failure,
 the report says which), 2 bad input.
+
+``--via mission`` flies the plan as an uploaded MAVLink mission instead of offboard streaming
+(:mod:`ground_station.mission_upload`); the report says ``via`` and, since such a flight has no
+planned time-indexed reference, its metrics are those of
+:func:`canopy.metrics.mission_flight_metrics`, with ``metrics_null_reason`` saying which are
+null and why (None for an offboard flight).
 """
 
 from __future__ import annotations
@@ -41,14 +47,15 @@ from protocol.session import DEFAULT_ENDPOINT
 
 logger = logging.getLogger(__name__)
 
-REPORT_SCHEMA_VERSION = 2
-"""Version of ``report.json``'s layout (2: metrics on the truth against the planned reference)."""
+REPORT_SCHEMA_VERSION = 3
+"""Version of ``report.json``'s layout (2: metrics on the truth against the planned reference;
+3: ``via`` and ``metrics_null_reason``)."""
 
 REPORT_KEYS = (
-    "schema_version", "scenario", "controller", "conditions", "completed", "failure",
+    "schema_version", "scenario", "controller", "via", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
-    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "end_pos_world_m",
-    "end_on_ground", "policy", "git_rev")
+    "realtime_factor", *METRIC_KEYS, "metrics_null_reason", "planning_s", "cruise_speed_m_s",
+    "end_pos_world_m", "end_on_ground", "policy", "git_rev")
 
 
 def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
@@ -72,14 +79,17 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
                  failure: str | None, wall_s: float,
                  conditions: str = DEFAULT_CONDITIONS,
-                 policy: str | None = None) -> dict[str, Any]:
-    """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
-    from canopy.metrics import flight_metrics
+                 policy: str | None = None, via: str = "offboard") -> dict[str, Any]:
+    """Every key of :data:`REPORT_KEYS` (None where not applicable).
+
+    ``via``: how the plan was flown (``offboard`` or ``mission``, see the module docstring).
+    """
+    from canopy.metrics import MISSION_NULL_REASON, flight_metrics, mission_flight_metrics
     from canopy.recorder import read_flight_log
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
-                  controller=controller, wall_s=round(wall_s, 2),
+                  controller=controller, via=via, wall_s=round(wall_s, 2),
                   policy=policy_info(controller, policy), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
@@ -105,10 +115,17 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
         end = [float(states[f"{axis}_m"][last].as_py()) for axis in ("x", "y", "z")]
         report["end_pos_world_m"] = end
         report["end_on_ground"] = end[2] < LANDED_ALT_M
-        report.update(flight_metrics(log, plan, mission.forest,
-                                     body_radius_m=CRAZYFLIE_21.collision_radius_m,
-                                     orbit_centres=_orbit_centres(mission),
-                                     targets_total=int(status.get("targets_total") or 0)))
+        if via == "mission":
+            report.update(mission_flight_metrics(
+                log, plan, mission.forest, body_radius_m=CRAZYFLIE_21.collision_radius_m,
+                targets_total=int(status.get("targets_total") or 0)))
+        else:
+            report.update(flight_metrics(log, plan, mission.forest,
+                                         body_radius_m=CRAZYFLIE_21.collision_radius_m,
+                                         orbit_centres=_orbit_centres(mission),
+                                         targets_total=int(status.get("targets_total") or 0)))
+    elif via == "mission":
+        report["metrics_null_reason"] = MISSION_NULL_REASON
     report["collisions"] = collisions
     if failure is None and collisions:
         failure = f"collision ({collisions})"
@@ -127,11 +144,12 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         timeout_s: float | None = None, show: bool = True,
         conditions: str = DEFAULT_CONDITIONS, policy: str | None = None,
         cruise_speed_m_s: float | None = None, secure: bool = False,
-        certs_dir: Path | None = None) -> int:
+        certs_dir: Path | None = None, via: str = "offboard") -> int:
     """Fly one scenario or mission file; return the exit code.
 
     ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
     ``secure``/``certs_dir``: the secure bus (see :class:`canopy.supervisor.StackConfig`).
+    ``via``: ``offboard`` (streamed setpoints) or ``mission`` (an uploaded MAVLink mission).
     """
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -168,7 +186,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
             failure = "the stack did not come up within 60 s"
         else:
             stack = _StackTarget(config.bus_endpoint, keys, config.security())
-            extra = {} if cruise_speed_m_s is None else {"cruise_speed_m_s": cruise_speed_m_s}
+            extra: dict[str, Any] = {"via": via}
+            if cruise_speed_m_s is not None:
+                extra["cruise_speed_m_s"] = cruise_speed_m_s
             reply = stack.request("submit", path=str(mission_path.resolve()),
                                   plan_out=str((flight_dir / "plan.json").resolve()), **extra)
             if not reply["ok"]:
@@ -182,7 +202,8 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
     report = build_report(mission, run_dir, controller=controller, status=status,
-                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy)
+                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy,
+                          via=via)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1))
     try:
         from canopy.figures import plot_flight
@@ -191,7 +212,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     except Exception as exc:  # a figure must never hide the report
         logger.error("figures failed: %s", exc)
     if show:
-        print(f"\n{mission.name} with {controller}: "
+        print(f"\n{mission.name} with {controller} via {via}: "
               f"{'completed' if report['completed'] else 'FAILED: ' + str(report['failure'])}")
         print(f"report: {run_dir / 'report.json'}")
     return 0 if report["completed"] else 1

@@ -31,6 +31,23 @@ Definitions (the README's table headers use these names):
   while the reference turned and in the 3 s after).
 - ``fallback_engaged``: whether the runtime-assurance backup answered any tick of the
   flight; ``time_on_primary_s``: sim time the primary controller flew while airborne.
+
+A flight **via a MAVLink mission** (:func:`mission_flight_metrics`; ``plan.json`` holds the
+uploaded items, ``mission_items``) has no planned time-indexed reference: the vehicle makes
+its own between the items. The reference-time metrics (``tracking_err_*``,
+``yaw_tracking_err_rmse_deg``) are None and ``metrics_null_reason`` says why; the others are
+measured against the uploaded items, with the reference the vehicle flew (the ``motors``
+table) telling only *when* it flew what:
+
+- ``cross_track_rmse_m`` / ``cross_track_max_m``: distance from the truth to the polyline
+  through the uploaded items' positions, while the vehicle's reference moves horizontally
+  (a leg between items; not the take-off climb, holds, turns in place or the landing);
+- ``view_pose_err_m`` / ``view_pose_err_deg`` / ``view_pose_settle_s``: as above, per
+  view-pose item; its dwell is every tick the vehicle's reference is at the item's pose
+  (within :data:`ITEM_POSE_TOL_M` and :data:`ITEM_YAW_TOL_DEG`: the degE7 rounding of the
+  upload), and the settle window starts where the previous target's dwell ended;
+- ``min_clearance_m``, ``fallback_engaged``, ``time_on_primary_s``: as for any flight; the
+  orbit and scan metrics do not apply (such missions are refused).
 """
 
 from __future__ import annotations
@@ -55,6 +72,19 @@ METRIC_KEYS = (
     "pointing_err_rmse_deg", "altitude_err_max_m", "yaw_coverage_deg", "fallback_engaged",
     "time_on_primary_s")
 """Every key :func:`flight_metrics` returns."""
+MISSION_NULL_REASON = (
+    "flown via a MAVLink mission: the vehicle generated its own reference between the uploaded "
+    "items, so there is no planned time-indexed reference to track (tracking_err_*, "
+    "yaw_tracking_err_rmse_deg are null); cross-track and view-pose errors are measured "
+    "against the uploaded items")
+"""``metrics_null_reason`` of a mission flight."""
+ITEM_POSE_TOL_M = 0.01
+"""The vehicle's reference is at an uploaded item within this, m (degE7 rounds <= 0.6 cm)."""
+ITEM_YAW_TOL_DEG = 0.1
+"""... and at its yaw within this, deg (the param is a float32 in degrees)."""
+MOVING_M = 1e-6
+"""The vehicle's reference moves along a leg when it moves more than this horizontally from
+one tick to the next, m."""
 
 ARRIVAL_M = 0.10
 """A view pose is reached when the truth is first this close to it, m."""
@@ -138,21 +168,11 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
         Every key of :data:`METRIC_KEYS` (None where it does not apply).
     """
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
-    truth = log.get("truth")
-    if truth is None or truth.num_rows == 0:
+    truth = _Truth.of(log)
+    if truth is None:
         return out
-    t = _col(truth, "t_sim_s")
-    order = np.argsort(t, kind="stable")
-    t = t[order]
-    pos = np.column_stack([_col(truth, k)[order] for k in ("x_m", "y_m", "z_m")])
-    quat_xyzw = np.column_stack([_col(truth, k)[order] for k in ("qx", "qy", "qz", "qw")])
-    yaw = np.degrees(np.asarray(yaw_rad_from_quat_xyzw(quat_xyzw), dtype=np.float64))
-    airborne = pos[:, 2] > AIRBORNE_M
-    if forest.trunks and airborne.any():
-        trunks = InflatedTrunks.from_forest(forest, 0.0)
-        clearance = horizontal_clearance_m(pos[airborne], trunks) - body_radius_m
-        out["min_clearance_m"] = float(clearance.min())
-    out.update(_fallback(log.get("motors"), t, airborne))
+    t, pos, yaw = truth.t, truth.pos, truth.yaw_deg
+    out.update(truth.common(log, forest, body_radius_m))
     table = log.get("reference")
     if table is None or table.num_rows == 0:
         return out
@@ -193,6 +213,146 @@ def flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Fores
     return out
 
 
+class _Truth:
+    """The truth of a flight, in time order: sim time (s), position (world ENU, m), yaw
+    (ENU, deg), step ids."""
+
+    def __init__(self, truth: pa.Table) -> None:
+        t = _col(truth, "t_sim_s")
+        order = np.argsort(t, kind="stable")
+        self.t = t[order]
+        self.pos = np.column_stack([_col(truth, k)[order] for k in ("x_m", "y_m", "z_m")])
+        quat_xyzw = np.column_stack([_col(truth, k)[order] for k in ("qx", "qy", "qz", "qw")])
+        self.yaw_deg = np.degrees(np.asarray(yaw_rad_from_quat_xyzw(quat_xyzw),
+                                             dtype=np.float64))
+        self.step_id = _col(truth, "step_id")[order].astype(np.int64) \
+            if "step_id" in truth.column_names else np.round(self.t / CONTROL_DT_S).astype(
+                np.int64)
+        self.airborne = self.pos[:, 2] > AIRBORNE_M
+
+    @classmethod
+    def of(cls, log: dict[str, pa.Table]) -> _Truth | None:
+        truth = log.get("truth")
+        return None if truth is None or truth.num_rows == 0 else cls(truth)
+
+    def common(self, log: dict[str, pa.Table], forest: Forest,
+               body_radius_m: float) -> dict[str, Any]:
+        """``min_clearance_m`` and the fallback metrics: those of any flight."""
+        out: dict[str, Any] = {}
+        if forest.trunks and self.airborne.any():
+            trunks = InflatedTrunks.from_forest(forest, 0.0)
+            clearance = horizontal_clearance_m(self.pos[self.airborne], trunks) - body_radius_m
+            out["min_clearance_m"] = float(clearance.min())
+        out.update(_fallback(log.get("motors"), self.t, self.airborne))
+        return out
+
+
+def mission_flight_metrics(log: dict[str, pa.Table], plan: dict[str, Any], forest: Forest, *,
+                           body_radius_m: float, targets_total: int = 0) -> dict[str, Any]:
+    """The metrics of a flight via a MAVLink mission (see the module docstring).
+
+    Args:
+        log: The flight log tables (``truth`` and ``motors`` are used).
+        plan: ``plan.json`` with its ``mission_items`` (world ENU m, yaw ENU degrees).
+        forest: The forest flown in.
+        body_radius_m: The vehicle's collision radius, m.
+        targets_total: The mission's number of inspection targets.
+
+    Returns:
+        Every key of :data:`METRIC_KEYS` and ``metrics_null_reason``.
+    """
+    out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
+    out["metrics_null_reason"] = MISSION_NULL_REASON
+    truth = _Truth.of(log)
+    if truth is None:
+        return out
+    out.update(truth.common(log, forest, body_radius_m))
+    items = [it for it in plan.get("mission_items") or [] if it.get("pos_world_m") is not None]
+    motors = log.get("motors")
+    if not items or motors is None or motors.num_rows == 0 or \
+            "ref_x_m" not in motors.column_names:
+        out["metrics_null_reason"] = MISSION_NULL_REASON + (
+            "; the flight log has no uploaded items or no reference flown by the vehicle, so "
+            "the item metrics are null too")
+        return out
+    # The reference the vehicle flew at each truth tick (the command answering that state).
+    step = _col(motors, "step_id").astype(np.int64)
+    order = np.argsort(step, kind="stable")
+    step = step[order]
+    has = np.asarray(motors["has_reference"].to_pylist(), dtype=bool)[order]
+    ref_all = np.column_stack([_col(motors, k)[order] for k in ("ref_x_m", "ref_y_m", "ref_z_m")])
+    ref_yaw_all = np.degrees(_col(motors, "ref_yaw_rad")[order])
+    at = np.clip(np.searchsorted(step, truth.step_id), 0, len(step) - 1)
+    on = (step[at] == truth.step_id) & has[at]
+    ref, ref_yaw = ref_all[at], ref_yaw_all[at]
+    prev = np.clip(at - 1, 0, None)
+    moved = np.linalg.norm(ref_all[at, :2] - ref_all[prev, :2], axis=1) > MOVING_M
+    leg = on & moved & (at > 0) & has[prev]
+    polyline = np.asarray([it["pos_world_m"] for it in items], dtype=float)
+    if leg.any() and len(polyline) >= 2:
+        cross = distance_to_polyline_m(truth.pos[leg], polyline)
+        out.update(cross_track_rmse_m=_rmse(cross), cross_track_max_m=_max(cross))
+    if targets_total:
+        out.update(_mission_view_poses(items, truth, on, ref, ref_yaw, targets_total))
+    return out
+
+
+def _mission_view_poses(items: list[dict[str, Any]], truth: _Truth,  # noqa: PLR0917
+                        on: npt.NDArray[np.bool_], ref: FloatArray, ref_yaw: FloatArray,
+                        targets_total: int) -> dict[str, Any]:
+    """Per target: the dwell at its view-pose item (the vehicle's reference at its pose)."""
+    err_m: list[float | None] = []
+    err_deg: list[float | None] = []
+    settle: list[float | None] = []
+    window_from = -np.inf  # the settle window starts where the previous dwell ended
+    for k in range(targets_total):
+        item = next((it for it in items if it.get("target") == k), None)
+        if item is None or item.get("yaw_deg") is None:
+            err_m.append(None)
+            err_deg.append(None)
+            settle.append(None)
+            continue
+        pose = np.asarray(item["pos_world_m"], dtype=float)
+        pose_yaw = float(item["yaw_deg"])
+        dwell = on & (np.linalg.norm(ref - pose, axis=1) <= ITEM_POSE_TOL_M) & (
+            np.abs(_wrap_deg(ref_yaw - pose_yaw)) <= ITEM_YAW_TOL_DEG)
+        if not dwell.any():
+            err_m.append(None)
+            err_deg.append(None)
+            settle.append(None)
+            continue
+        end = float(truth.t[dwell].max())
+        window = (truth.t > window_from) & (truth.t <= end)
+        window_from = end
+        e_m, e_deg, s = _pose_errors(truth.pos, truth.yaw_deg, truth.t, dwell, window,
+                                     pose, pose_yaw)
+        err_m.append(e_m)
+        err_deg.append(e_deg)
+        settle.append(s)
+    return {"view_pose_err_m": err_m, "view_pose_err_deg": err_deg,
+            "view_pose_settle_s": settle}
+
+
+def _pose_errors(p: FloatArray, y: FloatArray, t: FloatArray,  # noqa: PLR0917
+                 dwell: npt.NDArray[np.bool_], window: npt.NDArray[np.bool_],
+                 pose: FloatArray, pose_yaw: float,
+                 ) -> tuple[float | None, float | None, float | None]:
+    """One view pose: the p95 position and yaw errors over ``dwell`` and the settle time,
+    from the first arrival within :data:`ARRIVAL_M` in ``window`` to staying within
+    :data:`SETTLED_M` and :data:`SETTLED_DEG` until its end (None if it never settles)."""
+    e_m = np.linalg.norm(p[dwell] - pose, axis=1)
+    e_deg = np.abs(_wrap_deg(y[dwell] - pose_yaw))
+    d_m = np.linalg.norm(p[window] - pose, axis=1)
+    d_deg = np.abs(_wrap_deg(y[window] - pose_yaw))
+    tw = t[window]
+    arrived = np.flatnonzero(d_m < ARRIVAL_M)
+    bad = np.flatnonzero((d_m >= SETTLED_M) | (d_deg >= SETTLED_DEG))
+    if len(arrived) == 0 or (len(bad) and bad[-1] == len(tw) - 1):
+        return _p95(e_m), _p95(e_deg), None
+    settled_at = tw[bad[-1] + 1] if len(bad) else tw[0]
+    return _p95(e_m), _p95(e_deg), max(0.0, float(settled_at - tw[arrived[0]]))
+
+
 def _fallback(motors: pa.Table | None, t_truth: FloatArray,
               airborne: npt.NDArray[np.bool_]) -> dict[str, Any]:
     """``fallback_engaged`` and ``time_on_primary_s`` from the motor commands."""
@@ -218,23 +378,13 @@ def _view_poses(ref: ReferenceOnTruth, p: FloatArray, y: FloatArray, t: FloatArr
             err_deg.append(None)
             settle.append(None)
             continue
-        pose, pose_yaw = ref.pos[dwell][-1], ref.yaw_deg[dwell][-1]
-        e_m = np.linalg.norm(p[dwell] - pose, axis=1)
-        e_deg = np.abs(_wrap_deg(y[dwell] - pose_yaw))
-        err_m.append(_p95(e_m))
-        err_deg.append(_p95(e_deg))
+        pose, pose_yaw = ref.pos[dwell][-1], float(ref.yaw_deg[dwell][-1])
         # From the start of the approach (the segment before the hold) to the release.
         first = int(ref.segment[dwell][0])
         window = (ref.segment >= first - 1) & (t <= t[dwell].max())
-        d_m = np.linalg.norm(p[window] - pose, axis=1)
-        d_deg = np.abs(_wrap_deg(y[window] - pose_yaw))
-        tw = t[window]
-        arrived = np.flatnonzero(d_m < ARRIVAL_M)
-        bad = np.flatnonzero((d_m >= SETTLED_M) | (d_deg >= SETTLED_DEG))
-        if len(arrived) == 0 or (len(bad) and bad[-1] == len(tw) - 1):
-            settle.append(None)
-            continue
-        settled_at = tw[bad[-1] + 1] if len(bad) else tw[0]
-        settle.append(max(0.0, float(settled_at - tw[arrived[0]])))
+        e_m, e_deg, s = _pose_errors(p, y, t, dwell, window, pose, pose_yaw)
+        err_m.append(e_m)
+        err_deg.append(e_deg)
+        settle.append(s)
     return {"view_pose_err_m": err_m, "view_pose_err_deg": err_deg,
             "view_pose_settle_s": settle}

@@ -5,7 +5,10 @@
   flown), then plans it in a worker process (OMPL holds the GIL; a ``spawn`` worker, since
   Zenoh must not be forked); ``status`` reports progress; ``abort`` holds, then lands.
 - Once planned, a :class:`~ground_station.executor.MissionExecutor` flies it through MAVLink
-  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would.
+  over ``mavlink/up`` / ``mavlink/down``, exactly as a stock offboard client would; a submit
+  with ``"via": "mission"`` has a :class:`~ground_station.mission_upload.MissionUploadExecutor`
+  upload it as a MAVLink mission instead (a mission with orbits or scans is refused at
+  submit), and ``plan.json`` then holds the uploaded items (``mission_items``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,11 @@ import zenoh
 
 from ground_station.executor import FINAL_PHASES, GCS_HEARTBEAT_PERIOD_S, MissionExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
+from ground_station.mission_upload import (
+    MissionUploadExecutor,
+    items_to_json,
+    mission_refusal,
+)
 from ground_station.plan import MissionPlan, plan_mission, plan_to_json
 from ground_station.vehicle_client import VehicleClient
 from protocol.codec import encode
@@ -81,7 +89,8 @@ class MissionDaemon:
         self._planning: Future[tuple[str, Any]] | None = None
         self.mission: Mission | None = None
         self.plan: MissionPlan | None = None
-        self.executor: MissionExecutor | None = None
+        self.executor: MissionExecutor | MissionUploadExecutor | None = None
+        self.via = "offboard"
         self.phase = "idle"
         self.failure: str | None = None
         self.rejected_requests = 0
@@ -97,6 +106,7 @@ class MissionDaemon:
                       "targets_total": 0, "t_sim_s": 0.0, "paused": False,
                       "failure": self.failure, "events": []}
         status["mission"] = self.mission.name if self.mission is not None else None
+        status["via"] = self.via
         if self.plan is not None:
             status["plan"] = plan_summary(self.plan)
         return status
@@ -124,7 +134,8 @@ class MissionDaemon:
                 speed = request.get("cruise_speed_m_s")
                 ok, error = self._submit(request["path"],
                                          plan_out if isinstance(plan_out, str) else None,
-                                         cruise_speed_m_s=None if speed is None else float(speed))
+                                         cruise_speed_m_s=None if speed is None else float(speed),
+                                         via=str(request.get("via", "offboard")))
             elif op == "abort":
                 if self.executor is not None and self.executor.progress.phase not in \
                         FINAL_PHASES:
@@ -138,14 +149,19 @@ class MissionDaemon:
             query.reply(self.keys.mission, encode_reply(ok, self.status(), error))
 
     def _submit(self, path: str, plan_out: str | None = None, *,
-                cruise_speed_m_s: float | None = None) -> tuple[bool, str | None]:
+                cruise_speed_m_s: float | None = None,
+                via: str = "offboard") -> tuple[bool, str | None]:
         if self._busy():
             return False, "a mission is already running; abort it first"
         try:
             mission = load_mission(Path(path), cruise_speed_m_s=cruise_speed_m_s)
         except MissionFileError as exc:
             return False, str(exc)
+        refusal = mission_refusal(mission) if via == "mission" else None
+        if refusal is not None:
+            return False, f"{path}: {refusal}"
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self.via = via
         self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
         if self._pool is None:
@@ -169,14 +185,19 @@ class MissionDaemon:
                          self.failure)
             return
         self.plan = value
+        executor: MissionExecutor | MissionUploadExecutor = \
+            MissionUploadExecutor(value) if self.via == "mission" else \
+            MissionExecutor(value, feedforward=self.feedforward)
         if self._plan_out is not None:
+            document = plan_to_json(value)
+            if isinstance(executor, MissionUploadExecutor):
+                document.update(via="mission", mission_items=items_to_json(executor.items))
             try:
                 self._plan_out.parent.mkdir(parents=True, exist_ok=True)
-                self._plan_out.write_text(json.dumps(plan_to_json(value), indent=1))
+                self._plan_out.write_text(json.dumps(document, indent=1))
             except OSError as exc:
                 logger.error("cannot write the plan to %s: %s", self._plan_out, exc)
-        self.executor = MissionExecutor(value,
-                                        feedforward=self.feedforward)
+        self.executor = executor
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
 

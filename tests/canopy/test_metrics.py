@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from canopy.metrics import METRIC_KEYS, flight_metrics
+from canopy.metrics import METRIC_KEYS, flight_metrics, mission_flight_metrics
 from protocol.forest import Bounds, Forest, Trunk
 
 DT = 0.01
@@ -170,3 +170,56 @@ def test_that_an_empty_log_gives_every_key_as_none() -> None:
     sut = flight_metrics({"truth": pa.table({})}, {"legs": []}, FOREST, body_radius_m=0.06,
                          orbit_centres=[])
     assert sut == dict.fromkeys(METRIC_KEYS)
+
+
+def _flown(t: np.ndarray, ref: np.ndarray, ref_yaw_rad: np.ndarray) -> pa.Table:
+    """The ``motors`` table of a mission flight: the reference the vehicle flew each tick."""
+    steps = np.round(t / DT).astype(int)
+    return pa.table({"step_id": steps, "t_sim_s": t, "ref_x_m": ref[:, 0], "ref_y_m": ref[:, 1],
+                     "ref_z_m": ref[:, 2], "ref_yaw_rad": ref_yaw_rad,
+                     "has_reference": np.ones(len(t), bool), "fallback": np.zeros(len(t), bool)})
+
+
+def test_that_a_mission_flight_is_measured_against_its_uploaded_items() -> None:
+    # Items: take-off (0, 0, 1), then a view pose (4, 0, 1) facing north held 2 s. The vehicle's
+    # reference climbs 1 s, moves along x 8 s, holds 2 s; the truth flies 3 cm to the side
+    # and holds 2 cm off the pose with a 1° yaw error.
+    t = np.round(np.arange(0.0, 11.0 + DT / 2, DT), 6)
+    climb, leg = t < 1.0, (t >= 1.0) & (t < 9.0)
+    x = np.where(climb, 0.0, np.where(leg, 0.5 * (t - 1.0), 4.0))
+    ref = np.column_stack([x, np.zeros_like(t), np.where(climb, t, 1.0)])
+    ref_yaw = np.where(t >= 9.0, math.pi / 2, 0.0)
+    side = np.where(t >= 9.05, 0.02, 0.03)
+    truth = _truth(t, ref + np.column_stack([np.zeros_like(t), side, np.zeros_like(t)]),
+                   ref_yaw + np.where(t >= 9.0, math.radians(1.0), 0.0))
+    truth = truth.append_column("step_id", pa.array(np.round(t / DT).astype(int)))
+    plan = {"legs": [], "mission_items": [
+        {"seq": 0, "pos_world_m": [0.0, 0.0, 1.0], "yaw_deg": 0.0, "target": -1},
+        {"seq": 1, "pos_world_m": None, "yaw_deg": None, "target": -1},  # DO_CHANGE_SPEED
+        {"seq": 2, "pos_world_m": [4.0, 0.0, 1.0], "yaw_deg": 90.0, "target": 0}]}
+    log = {"truth": truth, "reference": pa.table({}), "motors": _flown(t, ref, ref_yaw)}
+    sut = mission_flight_metrics(log, plan, FOREST, body_radius_m=0.06, targets_total=1)
+    assert set(sut) == {*METRIC_KEYS, "metrics_null_reason"}
+    for key in ("tracking_err_rmse_m", "tracking_err_p95_m", "tracking_err_max_m",
+                "yaw_tracking_err_rmse_deg", "radial_err_rmse_m", "yaw_coverage_deg"):
+        assert sut[key] is None, key
+    assert "MAVLink mission" in sut["metrics_null_reason"]
+    assert "tracking_err_" in sut["metrics_null_reason"]
+    # only while the reference moves horizontally: not the climb, not the hold
+    assert sut["cross_track_rmse_m"] == pytest.approx(0.03, abs=1e-9)
+    assert sut["cross_track_max_m"] == pytest.approx(0.03, abs=1e-9)
+    assert sut["view_pose_err_m"] == [pytest.approx(0.02, abs=1e-9)]
+    assert sut["view_pose_err_deg"] == [pytest.approx(1.0, abs=1e-6)]
+    # first within 0.10 m at x = 4 − √(0.1² − 0.03²) (t = 8.81 s); within 5 cm and 3° once the
+    # yaw has turned (t = 9.00 s)
+    assert sut["view_pose_settle_s"] == [pytest.approx(0.19, abs=1e-6)]
+    assert sut["min_clearance_m"] is not None and sut["fallback_engaged"] is False
+
+
+def test_that_a_mission_flight_without_its_items_says_so() -> None:
+    t = np.round(np.arange(0.0, 1.0 + DT / 2, DT), 6)
+    pos = np.column_stack([t, np.zeros_like(t), np.ones_like(t)])
+    log = {"truth": _truth(t, pos, np.zeros_like(t)), "motors": _flown(t, pos, np.zeros_like(t))}
+    sut = mission_flight_metrics(log, {"legs": []}, FOREST, body_radius_m=0.06, targets_total=1)
+    assert sut["cross_track_rmse_m"] is None and sut["view_pose_err_m"] is None
+    assert "no uploaded items" in sut["metrics_null_reason"]
