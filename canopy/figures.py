@@ -64,7 +64,9 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     ``top_view.png``: trunks and inflated trunks, targets with their yaw arrows and visiting
     order, the planned legs, and the flown path coloured by the position error to the current
     reference, with body +x arrows at the inspected targets. ``timeseries.png``: x, y, z and
-    yaw against the reference over sim time, and the position and yaw errors.
+    yaw against the reference over sim time, and the position and yaw errors. A flight via a
+    MAVLink mission has no planned reference: its path is coloured by the distance to the
+    polyline through the uploaded items (``plan.json``'s ``mission_items``) instead.
     """
     import json
 
@@ -112,6 +114,18 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
         err = np.where(active, np.linalg.norm(pos - ref[idx], axis=1), np.nan)
     else:
         err = np.full(len(t), np.nan)
+    items = [it["pos_world_m"] for it in plan.get("mission_items") or []
+             if it.get("pos_world_m") is not None]
+    via_items = not have_ref and len(items) >= 2
+    if via_items:
+        from ground_station.geometry import distance_to_polyline_m
+
+        # the climb to the first item and the descent from the last belong to the path too
+        path = np.asarray([[*items[0][:2], 0.0], *items, [*items[-1][:2], 0.0]], dtype=float)
+        airborne = pos[:, 2] > 0.15
+        err = np.full(len(t), np.nan)
+        err[airborne] = distance_to_polyline_m(pos[airborne], path)
+    err_label = "distance to the uploaded items (m)" if via_items else "position error (m)"
 
     # ---------------------------------------------------------------- top view
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
@@ -128,7 +142,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     lines = LineCollection(list(segments), cmap="viridis", lw=2.0)
     lines.set_array(colour)
     ax.add_collection(lines)
-    fig.colorbar(lines, ax=ax, fraction=0.046, pad=0.04, label="position error (m)")
+    fig.colorbar(lines, ax=ax, fraction=0.046, pad=0.04, label=err_label)
     n = 0
     for leg in plan["legs"]:
         if leg.get("hold_pose_m") is None:
@@ -152,7 +166,8 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
-    ax.set_title(f"{plan.get('mission', '')}: planned (dashed), flown (colour = error); "
+    what = "distance to the mission items" if via_items else "error"
+    ax.set_title(f"{plan.get('mission', '')}: planned (dashed), flown (colour = {what}); "
                  "green target yaw, red body +x", fontsize=9)
     fig.tight_layout()
     top = out_dir / "top_view.png"
@@ -174,13 +189,13 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     if have_ref:
         axes[3].plot(ts, wrap_angle_deg(ref_yaw), label="reference (planned)", lw=0.8)
     axes[3].set_ylabel("yaw (deg)")
-    axes[4].plot(t, err, color="tab:red", label="position error (m)")
+    axes[4].plot(t, err, color="tab:red", label=err_label)
     if have_ref:
         yaw_err = np.where(active, np.abs(wrap_angle_deg(yaw - ref_yaw[idx])), np.nan)
         twin = axes[4].twinx()
         twin.plot(t, yaw_err, color="tab:purple", lw=0.8)
         twin.set_ylabel("yaw error (deg)", color="tab:purple")
-    axes[4].set_ylabel("pos error (m)", color="tab:red")
+    axes[4].set_ylabel("to the items (m)" if via_items else "pos error (m)", color="tab:red")
     axes[4].set_xlabel("sim time (s)")
     axes[0].legend(loc="upper right")
     fig.suptitle(f"{plan.get('mission', '')}: flown vs reference")
