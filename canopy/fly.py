@@ -6,6 +6,12 @@ The run folder (default ``runs/<scenario>-<controller>-<time>/``) holds ``report
 ``state/`` (the run's own state directory: nothing a GCS set in another run applies).
 Exit codes: 0 the mission completed, 1 it failed (collision, timeout, planning failure,
 the report says which), 2 bad input.
+
+``--via mission`` flies the plan as an uploaded MAVLink mission instead of offboard streaming
+(:mod:`ground_station.mission_upload`); the report says ``via`` and, since such a flight has no
+planned time-indexed reference, its metrics are those of
+:func:`canopy.metrics.mission_flight_metrics`, with ``metrics_null_reason`` saying which are
+null and why (None for an offboard flight).
 """
 
 from __future__ import annotations
@@ -44,13 +50,13 @@ logger = logging.getLogger(__name__)
 
 REPORT_SCHEMA_VERSION = 3
 """Version of ``report.json``'s layout (2: metrics on the truth against the planned reference;
-3: whether the flight log is complete, ``log_*``)."""
+3: ``via`` and ``metrics_null_reason``; whether the flight log is complete, ``log_*``)."""
 
 REPORT_KEYS = (
-    "schema_version", "scenario", "controller", "conditions", "completed", "failure",
+    "schema_version", "scenario", "controller", "via", "conditions", "completed", "failure",
     "collisions", "targets_total", "targets_inspected", "duration_sim_s", "wall_s",
-    "realtime_factor", *METRIC_KEYS, "planning_s", "cruise_speed_m_s", "end_pos_world_m",
-    "end_on_ground", "policy", "git_rev",
+    "realtime_factor", *METRIC_KEYS, "metrics_null_reason", "planning_s", "cruise_speed_m_s",
+    "end_pos_world_m", "end_on_ground", "policy", "git_rev",
     "log_complete", "log_incomplete_from_sim_s", "log_rows_dropped", "log_error")
 """The report's keys. ``end_pos_world_m`` is where the vehicle was at the end of the log
 (world ENU, m) and ``end_on_ground`` whether it was down. ``log_complete`` is False when the
@@ -80,14 +86,17 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
                  failure: str | None, wall_s: float,
                  conditions: str = DEFAULT_CONDITIONS,
-                 policy: str | None = None) -> dict[str, Any]:
-    """Every key of :data:`REPORT_KEYS` (None where not applicable)."""
-    from canopy.metrics import flight_metrics
+                 policy: str | None = None, via: str = "offboard") -> dict[str, Any]:
+    """Every key of :data:`REPORT_KEYS` (None where not applicable).
+
+    ``via``: how the plan was flown (``offboard`` or ``mission``, see the module docstring).
+    """
+    from canopy.metrics import MISSION_NULL_REASON, flight_metrics, mission_flight_metrics
     from canopy.recorder import read_flight_log, read_recorder_status
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
-                  controller=controller, wall_s=round(wall_s, 2),
+                  controller=controller, via=via, wall_s=round(wall_s, 2),
                   policy=policy_info(controller, policy), git_rev=git_rev(short=True),
                   targets_total=status.get("targets_total"),
                   targets_inspected=status.get("targets_inspected"),
@@ -113,10 +122,17 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
         end = [float(states[f"{axis}_m"][last].as_py()) for axis in ("x", "y", "z")]
         report["end_pos_world_m"] = end
         report["end_on_ground"] = end[2] < LANDED_ALT_M
-        report.update(flight_metrics(log, plan, mission.forest,
-                                     body_radius_m=CRAZYFLIE_21.collision_radius_m,
-                                     orbit_centres=_orbit_centres(mission),
-                                     targets_total=int(status.get("targets_total") or 0)))
+        if via == "mission":
+            report.update(mission_flight_metrics(
+                log, plan, mission.forest, body_radius_m=CRAZYFLIE_21.collision_radius_m,
+                targets_total=int(status.get("targets_total") or 0)))
+        else:
+            report.update(flight_metrics(log, plan, mission.forest,
+                                         body_radius_m=CRAZYFLIE_21.collision_radius_m,
+                                         orbit_centres=_orbit_centres(mission),
+                                         targets_total=int(status.get("targets_total") or 0)))
+    elif via == "mission":
+        report["metrics_null_reason"] = MISSION_NULL_REASON
     report["collisions"] = collisions
     recorder = read_recorder_status(run_dir / "flight")
     report.update(log_complete=recorder["complete"],
@@ -144,11 +160,12 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         timeout_s: float | None = None, show: bool = True,
         conditions: str = DEFAULT_CONDITIONS, policy: str | None = None,
         cruise_speed_m_s: float | None = None, secure: bool = False,
-        certs_dir: Path | None = None) -> int:
+        certs_dir: Path | None = None, via: str = "offboard") -> int:
     """Fly one scenario or mission file; return the exit code.
 
     ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
     ``secure``/``certs_dir``: the secure bus (see :class:`canopy.supervisor.StackConfig`).
+    ``via``: ``offboard`` (streamed setpoints) or ``mission`` (an uploaded MAVLink mission).
     """
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -190,7 +207,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
                 "the stack did not come up within 60 s"
         else:
             stack = _StackTarget(config.bus_endpoint, keys, config.security())
-            extra = {} if cruise_speed_m_s is None else {"cruise_speed_m_s": cruise_speed_m_s}
+            extra: dict[str, Any] = {"via": via}
+            if cruise_speed_m_s is not None:
+                extra["cruise_speed_m_s"] = cruise_speed_m_s
             reply = stack.request("submit", path=str(mission_path.resolve()),
                                   plan_out=str((flight_dir / "plan.json").resolve()), **extra)
             if not reply["ok"]:
@@ -204,7 +223,8 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
     report = build_report(mission, run_dir, controller=controller, status=status,
-                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy)
+                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy,
+                          via=via)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1))
     try:
         from canopy.figures import plot_flight
@@ -213,7 +233,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     except Exception as exc:  # a figure must never hide the report
         logger.error("figures failed: %s", exc)
     if show:
-        print(f"\n{mission.name} with {controller}: "
+        print(f"\n{mission.name} with {controller} via {via}: "
               f"{'completed' if report['completed'] else 'FAILED: ' + str(report['failure'])}")
         if not report["log_complete"]:
             print(f"WARNING: the flight log is incomplete from t_sim "
