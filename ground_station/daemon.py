@@ -44,6 +44,7 @@ from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.mission_api import decode_request, encode_reply
 from protocol.process import die_with_parent
+from protocol.state_dir import StateFileError, VehicleStateDir
 
 logger = logging.getLogger(__name__)
 
@@ -82,13 +83,18 @@ class MissionDaemon:
         feedforward: Stream the reference's velocity and acceleration too.
         signing_key: Called when a mission starts flying: the vehicle's signing key, or None
             (the executor's frames are then unsigned).
+        state: The vehicle's state folder: the daemon keeps a record of its mission's phase
+            there (``mission.json``), so that a restarted ground station knows that a mission
+            it was flying is lost and says so (None: no record).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  plan_options: dict[str, Any] | None = None,
                  feedforward: bool = True,
-                 signing_key: Callable[[], bytes | None] | None = None) -> None:
+                 *, signing_key: Callable[[], bytes | None] | None = None,
+                 state: VehicleStateDir | None = None) -> None:
         self.keys = keys
+        self._state_dir = state
         self._signing_key = signing_key
         self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
@@ -113,6 +119,9 @@ class MissionDaemon:
         self.rejected_requests = 0
         self.frames_up = 0  # frames this daemon put on mavlink/up (missions, idle heartbeats)
         self._plan_out: Path | None = None
+        self._lost_mission: str | None = None  # the name of a mission a restart lost
+        self._recorded_phase: str | None = None
+        self._recover_record()
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict[str, Any]:
@@ -123,7 +132,8 @@ class MissionDaemon:
             status = {"phase": self.phase, "label": "", "targets_inspected": 0,
                       "targets_total": 0, "t_sim_s": 0.0, "paused": False,
                       "failure": self.failure, "events": []}
-        status["mission"] = self.mission.name if self.mission is not None else None
+        status["mission"] = self.mission.name if self.mission is not None else \
+            self._lost_mission
         status["mission_id"] = self.mission_id
         status["via"] = self.via
         if self.plan is not None:
@@ -167,6 +177,42 @@ class MissionDaemon:
                     ok, error = False, "no mission is running"
             query.reply(self.keys.mission, encode_reply(ok, self.status(), error))
 
+    # ------------------------------------------------------------------ mission record
+    def _recover_record(self) -> None:
+        """At start-up: a recorded mission that had not ended was lost with the process that
+        flew it; report it as aborted (same id, so a waiting client hears of it) and record
+        that, so a second restart does not report it again."""
+        if self._state_dir is None:
+            return
+        try:
+            record = self._state_dir.load_mission_record()
+        except (OSError, StateFileError) as exc:
+            logger.error("the mission record could not be read: %s", exc)
+            return
+        if record is None or record["phase"] in (*FINAL_PHASES, "idle"):
+            return
+        self._lost_mission, self.mission_id = record["mission"], record["mission_id"]
+        self.via = str(record.get("via", "offboard"))
+        self.phase = "aborted"
+        self.failure = (f"the ground station restarted during mission {record['mission']!r} "
+                        f"(phase {record['phase']}): the mission was lost; the vehicle's "
+                        "failsafes hold, then land it")
+        logger.warning("%s", self.failure)
+        self._record("aborted")
+
+    def _record(self, phase: str) -> None:
+        """Keep the current mission's phase in the state folder (when it changed)."""
+        name = self.mission.name if self.mission is not None else self._lost_mission
+        if self._state_dir is None or name is None or self.mission_id is None or \
+                phase == self._recorded_phase:
+            return
+        self._recorded_phase = phase
+        try:
+            self._state_dir.save_mission_record(mission=name, mission_id=self.mission_id,
+                                                phase=phase, via=self.via)
+        except OSError as exc:
+            logger.error("the mission record could not be written: %s", exc)
+
     def _submit(self, path: str, plan_out: str | None = None, *,
                 cruise_speed_m_s: float | None = None,
                 via: str = "offboard") -> tuple[bool, str | None]:
@@ -192,6 +238,8 @@ class MissionDaemon:
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
         logger.info("mission %r (id %s) accepted; planning %d task(s)", mission.name,
                     self.mission_id, len(mission.tasks))
+        self._lost_mission = None
+        self._record("planning")
         return True, None
 
     def _collect_plan(self) -> None:
@@ -255,6 +303,7 @@ class MissionDaemon:
                     self._send_up(frame)
                 for reference in executor.take_references():
                     self._reference.put(encode(reference))
+            self._record(executor.progress.phase if executor is not None else self.phase)
             if (executor is None or executor.progress.phase in FINAL_PHASES) and (
                     now - self._idle_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S):
                 # A GCS says it is there even without a mission (a restarted ground station

@@ -40,7 +40,7 @@ class GroundStationNode:
         self.state = state
         self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
         self.daemon = MissionDaemon(session, keys, plan_options, feedforward,
-                                    signing_key=self._signing_key)
+                                    signing_key=self._signing_key, state=state)
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
                                                daemon=True)
         self._daemon_thread.start()

@@ -116,6 +116,36 @@ class VehicleStateDir:
         """``local-link.key``: the secret of the gateway → autopilot local link (0600)."""
         return self.path / "local-link.key"
 
+    @property
+    def mission_file(self) -> Path:
+        """``mission.json``: the ground station's record of its current mission."""
+        return self.path / "mission.json"
+
+    # ------------------------------------------------------------------ mission record
+    def load_mission_record(self) -> dict[str, Any] | None:
+        """The ground station's last mission record: ``mission`` (name), ``mission_id``,
+        ``phase``, ``via`` (None when there is none).
+
+        Raises:
+            StateFileError: The file is not a valid mission record (names the field).
+        """
+        body = _read_json(self.mission_file)
+        if body is None:
+            return None
+        problems = [(name, "must be a string") for name in ("mission", "mission_id", "phase")
+                    if not isinstance(body.get(name), str)]
+        if problems:
+            raise StateFileError(str(self.mission_file), problems)
+        return {k: body[k] for k in ("mission", "mission_id", "phase", "via") if k in body}
+
+    def save_mission_record(self, *, mission: str, mission_id: str, phase: str,
+                            via: str) -> None:
+        """Write the ground station's mission record (atomic). Raises OSError if it cannot."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        body = {"v": STATE_FORMAT_VERSION, "mission": mission, "mission_id": mission_id,
+                "phase": phase, "via": via}
+        _atomic_write(self.mission_file, json.dumps(body) + "\n")
+
     # ------------------------------------------------------------------ parameters
     def load_params(self) -> dict[str, float]:
         """The persisted parameters, id → value ({} when none were saved).

@@ -103,3 +103,16 @@ def test_that_a_killed_simulator_puts_the_vehicle_back_on_the_ground_and_aborts(
     assert truth["vz_m_s"][before].min() > -FREE_FALL_M_S
     assert truth["z_m"][after].max() < 0.05, "the restarted simulator's vehicle flew"
 
+
+
+def test_that_a_killed_ground_station_lands_the_vehicle_and_reports_the_lost_mission(
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    status, _ = _kill_mid_leg(forest_mission, mission_stack(controller="rl",
+                                                            backoff_initial_s=0.2),
+                              zenoh_endpoint, namespace, "ground_station")
+    assert status["phase"] == "aborted", status
+    assert "mission was lost" in (status["failure"] or ""), status
+    truth = _truth(tmp_path)
+    assert truth["collision_count"].max() == 0
+    assert truth["vz_m_s"].min() > -FREE_FALL_M_S, "an uncontrolled fall"
