@@ -31,7 +31,8 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   ``orbit``), target_index (−1 unless a view-pose hold);
 - ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
   x/y/z_m, yaw_rad, type_mask, frame;
-- ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``), text.
+- ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``, ``recorder``: a restarted
+  recorder's gap), text.
 
 A write that fails (a full disk, a file-size limit: ``ENOSPC``, ``EFBIG``; the recorder
 ignores ``SIGXFSZ`` so a size limit is an error, not its death) loses that chunk's rows of
@@ -145,7 +146,7 @@ def motors_row(m: MotorCommand) -> dict[str, Any]:
 
 
 def event_row(t_sim_s: float, kind: str, text: str) -> dict[str, Any]:
-    """One row of the ``events`` table: sim time (s), ``statustext``/``mode``/``armed``, text."""
+    """One row of the ``events`` table: sim time (s), kind (see the module docstring), text."""
     return {"t_sim_s": t_sim_s, "kind": kind, "text": text}
 
 
@@ -225,6 +226,18 @@ def last_chunk_index(folder: Path) -> int:
     return max(numbers, default=0)
 
 
+def _last_logged_sim_s(folder: Path) -> float | None:
+    """The newest sim time in a flight log folder's ``states`` chunks (None: none readable)."""
+    for path in sorted(Path(folder).glob("states-*.parquet"), reverse=True):
+        try:
+            times = pq.read_table(path, columns=["t_sim_s"])["t_sim_s"].to_pylist()
+        except (OSError, pa.ArrowException):
+            continue
+        if times:
+            return float(max(times))
+    return None
+
+
 class FlightRecorder:
     """Subscribes to the stack and writes Parquet chunks. Call :meth:`run`, then :meth:`close`."""
 
@@ -243,8 +256,10 @@ class FlightRecorder:
                           keys.gs_reference: self._on_reference,
                           keys.mavlink_up: self._on_up, keys.mavlink_down: self._on_down}
         self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        # A restarted recorder continues the numbering: it never overwrites a chunk.
+        # A restarted recorder continues the numbering: it never overwrites a chunk, and it
+        # marks the gap with an event (kind ``recorder``) at its first state.
         self._chunk = last_chunk_index(self.out_dir)
+        self._gap_from_sim_s = _last_logged_sim_s(self.out_dir) if self._chunk else None
         self._stop = threading.Event()
         self._parser_up = mavlink2.MAVLink(None)
         self._parser_up.robust_parsing = True
@@ -267,6 +282,12 @@ class FlightRecorder:
     def _on_state(self, payload: bytes) -> None:
         s = decode_vehicle_state(payload)
         self._t_sim_s = s.t_sim_s
+        if self._gap_from_sim_s is not None:
+            self._event("recorder", f"recorder restarted: nothing logged between t_sim "
+                                    f"{self._gap_from_sim_s:.2f} and {s.t_sim_s:.2f} s")
+            logger.warning("restarted: the log has a gap from t_sim %.2f to %.2f s",
+                           self._gap_from_sim_s, s.t_sim_s)
+            self._gap_from_sim_s = None
         self._rows["states"].append(state_row(s))
 
     def _on_truth(self, payload: bytes) -> None:

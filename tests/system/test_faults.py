@@ -29,9 +29,14 @@ FREE_FALL_M_S = 1.0
 """A descent faster than this, m/s, counts as an uncontrolled fall (landing is ≤ 0.3 m/s)."""
 
 
+KILL_CLOCK: list[tuple[float, float]] = []
+"""(wall s, sim s) pairs seen while waiting to kill, the last one at the kill."""
+
+
 def _kill_mid_leg(mission: Path, config: StackConfig, endpoint: str, namespace: str,
                   victim: str) -> tuple[dict, Supervisor]:
     keys = Keys(namespace=namespace)
+    KILL_CLOCK.clear()
     supervisor = Supervisor(config)
     with supervisor:
         assert supervisor.wait_until_alive(30.0)
@@ -40,6 +45,8 @@ def _kill_mid_leg(mission: Path, config: StackConfig, endpoint: str, namespace: 
         while True:
             status = request(endpoint, keys, "status")["status"]
             state = supervisor.latest_state()
+            if state is not None:
+                KILL_CLOCK.append((time.monotonic(), state.t_sim_s))
             if status["phase"] == "following" and state is not None and \
                     state.pos_world_m[2] > 0.8 and status["t_sim_s"] > 15.0:
                 break
@@ -116,3 +123,33 @@ def test_that_a_killed_ground_station_lands_the_vehicle_and_reports_the_lost_mis
     truth = _truth(tmp_path)
     assert truth["collision_count"].max() == 0
     assert truth["vz_m_s"].min() > -FREE_FALL_M_S, "an uncontrolled fall"
+
+
+def test_that_a_killed_recorder_restarts_a_new_segment_and_marks_the_gap(
+        tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
+        zenoh_endpoint: str, namespace: str) -> None:
+    status, _ = _kill_mid_leg(forest_mission, mission_stack(controller="rl",
+                                                            backoff_initial_s=0.2),
+                              zenoh_endpoint, namespace, "canopy.recorder")
+    assert status["phase"] == "completed", status  # the flight does not depend on its log
+    log = read_flight_log(tmp_path / "flight")
+    gaps = [e for e in log["events"].to_pylist() if e["kind"] == "recorder"]
+    assert len(gaps) == 1 and gaps[0]["text"].startswith("recorder restarted"), gaps
+    steps = np.sort(np.asarray(log["truth"]["step_id"].to_pylist()))
+    jumps = np.diff(steps)
+    assert np.all(jumps >= 1), "a tick logged twice: a chunk was overwritten or repeated"
+    gap_from_s = float(gaps[0]["text"].split("between t_sim ")[1].split(" and")[0])
+    wall_kill, sim_kill = KILL_CLOCK[-1]
+    # What was logged before the kill is intact up to its last chunk period (1 s of wall
+    # time) and a little slack: the sim time the stack had 2 s of wall before the kill.
+    sim_2s_before = min((sim for wall, sim in KILL_CLOCK if wall >= wall_kill - 2.0),
+                        default=sim_kill)
+    print(f"recorder kill at t_sim {sim_kill:.2f} s: logged up to {gap_from_s:.2f} s, "
+          f"{(jumps.max() - 1) * 0.01:.2f} s of sim time not logged across the restart")
+    assert gap_from_s >= sim_2s_before, (gap_from_s, sim_2s_before, sim_kill)
+    assert truth_ok(_truth(tmp_path))
+
+
+def truth_ok(truth: dict[str, np.ndarray]) -> bool:
+    """No collision and no uncontrolled fall in the logged truth."""
+    return bool(truth["collision_count"].max() == 0 and truth["vz_m_s"].min() > -FREE_FALL_M_S)
