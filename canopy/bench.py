@@ -17,6 +17,7 @@ step) and of the PID step, in this process.
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
@@ -36,6 +37,8 @@ from protocol.security import ROLE_SIM, Security, TlsIdentity
 from protocol.session import ZenohConfig, free_loopback_port, open_session
 from sim_bridge.node import SimNode, SimNodeConfig
 from sim_bridge.physics import VehicleSim
+
+logger = logging.getLogger(__name__)
 
 
 def measure_in_process(steps: int) -> float:
@@ -221,7 +224,7 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from canopy.fly import fly
+    from canopy.fly import EXIT_INTERRUPTED, fly
     from protocol.conditions import DEFAULT_CONDITIONS
     from protocol.session import DEFAULT_ENDPOINT
 
@@ -236,6 +239,10 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
         run_dir = out_dir / name / f"{scenario}-{controller}-s{seed}"
         code = fly(scenario, controller=controller, speed=speed, out_dir=run_dir, seed=seed,
                    endpoint=endpoint or DEFAULT_ENDPOINT, show=False, conditions=cond)
+        if code == EXIT_INTERRUPTED:  # Ctrl-C / SIGTERM: the whole bench stops, not one flight
+            logger.warning("interrupted: the bench stops after %d of %d flights", len(runs),
+                           len(grid))
+            raise SystemExit(EXIT_INTERRUPTED)
         report = json.loads((run_dir / "report.json").read_text())
         report["seed"] = seed
         ok = code == 0 and not report.get("fallback_engaged")

@@ -5,7 +5,8 @@ The run folder (default ``runs/<scenario>-<controller>-<time>/``) holds ``report
 ``canopy plot`` needs nothing else), ``figures/``, ``logs/`` (each process's output) and
 ``state/`` (the run's own state directory: nothing a GCS set in another run applies).
 Exit codes: 0 the mission completed, 1 it failed (collision, timeout, planning failure,
-the report says which), 2 bad input.
+the report says which), 2 bad input, 130 interrupted (SIGINT/SIGTERM: the vehicle was landed
+first; the report says so).
 
 ``--via mission`` flies the plan as an uploaded MAVLink mission instead of offboard streaming
 (:mod:`ground_station.mission_upload`); the report says ``via`` and, since such a flight has no
@@ -240,6 +241,8 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
                   f"{report['log_incomplete_from_sim_s']:.2f} s ({report['log_error']}); the "
                   f"metrics cover only what was recorded")
         print(f"report: {run_dir / 'report.json'}")
+    if report["failure"] == INTERRUPTED:
+        return EXIT_INTERRUPTED
     return 0 if report["completed"] else 1
 
 
@@ -256,6 +259,10 @@ class _StackTarget:
         return request(self.endpoint, self.keys, op, security=self.security, **fields)
 
 
+INTERRUPTED = "interrupted by the operator"
+"""The report's ``failure`` after SIGINT/SIGTERM."""
+EXIT_INTERRUPTED = 130
+"""``canopy fly``'s exit code after SIGINT/SIGTERM (a caller such as ``canopy bench`` stops)."""
 ABORT_LAND_TIMEOUT_S = 60.0
 """How long ``canopy fly`` waits, in wall time, for an aborted mission to end with the vehicle
 on the ground before it tears the stack down anyway, s."""
@@ -302,7 +309,7 @@ def _watch(stack: _StackTarget, supervisor: Supervisor, started: float, *,
         if supervisor.stop_requested:
             stack.request("abort")
             status = _until_landed(stack, supervisor, status)
-            return status, "interrupted by the operator"
+            return status, INTERRUPTED
         if state is not None and state.collision_count:
             stack.request("abort")
             return status, f"collision at t_sim {state.t_sim_s:.2f} s"

@@ -169,7 +169,7 @@ def test_that_sigterm_to_canopy_fly_lands_the_vehicle_before_the_stack_stops(
         finally:
             watcher.close()
         os.kill(proc.pid, signal.SIGTERM)  # the supervisor alone, as a terminal's Ctrl-C is now
-        assert proc.wait(timeout=120) == 1
+        assert proc.wait(timeout=120) == 130  # interrupted (after landing)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
