@@ -18,6 +18,9 @@ $(DEVSTAMP): $(STAMP) pyproject.toml
 	# MAVProxy's full dependency set is ~1 GB (vtk, opencv, wxPython); its console needs only
 	# pymavlink, pyserial and pexpect, installed above.
 	$(PY) -m pip install -q --no-deps mavproxy==1.8.75
+	# Stable-Baselines3 for its tests (the gymnasium face, the SB3 comparison): its own
+	# dependencies (torch, gymnasium, numpy, cloudpickle) are already pinned above.
+	$(PY) -m pip install -q --no-deps stable-baselines3==2.9.2
 	touch $(DEVSTAMP)
 
 demo: $(STAMP)
