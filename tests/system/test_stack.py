@@ -12,8 +12,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from canopy.recorder import read_flight_log
 from canopy.supervisor import StackConfig, Supervisor
 from protocol.airframe import CRAZYFLIE_21
 from protocol.codec import decode_vehicle_state, encode
@@ -184,13 +186,15 @@ def test_that_two_sim_processes_with_the_same_seed_and_commands_stream_identical
 
 def test_that_kill_9_of_the_supervisor_leaves_no_child_and_frees_the_port(
         zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    flight = tmp_path / "flight"
     cmd = [sys.executable, "-m", "canopy", "up", "--zenoh-endpoint", zenoh_endpoint,
            "--namespace", namespace, "--speed", "5", "--log-dir", str(tmp_path),
-           "--status-period", "0", "--log-level", "warning"]
+           "--status-period", "0", "--log-level", "warning", "--record", str(flight)]
     supervisor = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL)
     try:
-        _wait_for(lambda: len(_children(supervisor.pid)) == 3, 20, "three children")
+        _wait_for(lambda: len(_children(supervisor.pid)) == 4, 20, "four children")
+        _wait_for(lambda: len(list(flight.glob("states-*.parquet"))) >= 2, 30, "a logged flight")
         kids = _children(supervisor.pid)
         os.kill(supervisor.pid, signal.SIGKILL)
         supervisor.wait(timeout=5)
@@ -202,3 +206,6 @@ def test_that_kill_9_of_the_supervisor_leaves_no_child_and_frees_the_port(
     # the endpoint is free again: a new router can listen on it
     hub = open_session(ZenohConfig(mode="router", listen=(zenoh_endpoint,), connect=()))
     hub.close()
+    # and the log is intact: every file on disk whole (written under a temporary name)
+    steps = np.asarray(read_flight_log(flight)["states"]["step_id"].to_pylist())
+    assert len(steps) > 100 and np.all(np.diff(steps) == 1)
