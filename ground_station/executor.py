@@ -89,46 +89,38 @@ class Progress:
                 "paused": self.paused, "failure": self.failure, "events": self.events[-20:]}
 
 
-class MissionExecutor:
-    """Flies one plan. Not thread-safe: call from one loop."""
+class ExecutorBase:
+    """What both executors share: the plan, the client, the progress, and the start of a tick.
 
-    def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
-                 telemetry_timeout_s: float = 1.0,
-                 feedforward: bool = True) -> None:
+    The GCS heartbeat pacing, the telemetry-loss pause and resume, the crash failure and the
+    simulator-restart abort (:meth:`_tick_prelude`), the start-position check
+    (:meth:`_at_start`), the abort's hold-then-land (:meth:`abort`, ``_phase_aborting``) and
+    the command retry pacing. A subclass sets :attr:`PAUSE_EVENT` and
+    :attr:`CRASH_IGNORED_PHASES` and supplies its phases (``_phase_<name>``).
+
+    Args:
+        plan: The plan.
+        client: The MAVLink client (a new one by default).
+        telemetry_timeout_s: Wall time without a frame after which the link counts as lost, s.
+        segments_total: ``progress.segments_total``.
+    """
+
+    PAUSE_EVENT = "telemetry lost: pausing (vehicle holds)"
+    """The event of a telemetry loss."""
+    CRASH_IGNORED_PHASES: tuple[str, ...] = ("waiting", "arming")
+    """Phases in which a crash report does not fail the mission (the vehicle is on the ground)."""
+
+    def __init__(self, plan: MissionPlan, client: VehicleClient | None, *,
+                 telemetry_timeout_s: float, segments_total: int) -> None:
         self.plan = plan
-        self.feedforward = feedforward
         self.client = client if client is not None else VehicleClient()
         self.telemetry_timeout_s = telemetry_timeout_s
-        self.segments = build_segments(plan)
-        self.follower = ReferenceFollower(self.segments)
-        # Inspection targets: the gated holds, less the arrival gates of scans and orbits.
-        self._gated = {i for i, s in enumerate(self.segments)
-                       if s.release is not None and not s.label.endswith(ARRIVAL_SUFFIX)}
-        self.progress = Progress(segments_total=len(self.segments),
+        self.progress = Progress(segments_total=segments_total,
                                  targets_total=plan.targets_total)
         self._last_command_wall: float | None = None
         self._abort_hold_from_sim_s: float | None = None  # sim time the abort's hold began
         self._last_heartbeat_wall: float | None = None
         self._last_heartbeat_sim = 0.0
-        self._last_setpoint_wall: float | None = None
-        self._last_setpoint: ReferenceSample | None = None
-        self._telemetry_t_at_send = -1.0
-        self._offboard_stream_from: float | None = None
-        self._settled_since: float | None = None
-        self._trust_radius_settled = False
-        # The planned reference, published on gs/reference for the log (see take_references).
-        labels = list(plan.target_labels)
-        self._target_of_segment = [
-            labels.index(s.label) if i in self._gated and s.label in labels else -1
-            for i, s in enumerate(self.segments)]
-        self._references: list[PlannedReference] = []
-        self._reference_seq = 0
-        self._reference_t = -1.0
-
-    # ------------------------------------------------------------------ inputs
-    def on_frame(self, frame: bytes, wall_s: float) -> None:
-        """One MAVLink frame from the vehicle."""
-        self.client.feed(frame, wall_s)
 
     def abort(self, reason: str = "operator abort") -> None:
         """Hold, then land; the mission ends ``aborted``."""
@@ -155,6 +147,122 @@ class MissionExecutor:
             return True
         return False
 
+    def _on_link_change(self, wall_s: float) -> None:
+        """Called when the link is lost or back (after its event); nothing by default."""
+
+    def _tick_prelude(self, wall_s: float) -> tuple[list[bytes], bool]:
+        """The start of every tick: the frames to send, and whether the tick stops here.
+
+        Sends the GCS heartbeat when due; stops in a final phase; pauses or resumes on
+        telemetry loss or return; fails on a crash in flight; aborts on a simulator restart.
+        """
+        out: list[bytes] = []
+        tel = self.client.telemetry
+        prog = self.progress
+        # Proof of life for the vehicle's GCS-loss failsafe, which counts sim time: at least
+        # 1 Hz of wall time *and* 2 Hz of sim time (at --speed max the sim runs ~30x).
+        if self._last_heartbeat_wall is None or \
+                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S or \
+                tel.t_sim_s - self._last_heartbeat_sim >= GCS_HEARTBEAT_PERIOD_SIM_S:
+            self._last_heartbeat_wall = wall_s
+            self._last_heartbeat_sim = tel.t_sim_s
+            out.append(self.client.heartbeat())
+        if prog.phase in FINAL_PHASES:
+            return out, True
+        linked = tel.last_rx_wall_s is not None and \
+            wall_s - tel.last_rx_wall_s <= self.telemetry_timeout_s
+        if prog.phase != "waiting" and linked == prog.paused:
+            prog.paused = not linked
+            self._event(self.PAUSE_EVENT if prog.paused else "telemetry back: resuming")
+            self._on_link_change(wall_s)
+        prog.t_sim_s = tel.t_sim_s
+        if tel.crashed and prog.phase not in self.CRASH_IGNORED_PHASES:
+            self._fail("the vehicle reported a crash")
+            return out, True
+        if tel.sim_restarts and prog.phase != "waiting":
+            # A new timeline: the vehicle is back on the ground at its spawn point, disarmed by
+            # its autopilot; nothing of the plan's sim-time schedule holds any more.
+            prog.phase = "aborted"
+            prog.failure = ("the simulator restarted: the vehicle is back at its spawn point, "
+                            "disarmed; mission aborted")
+            self._event("aborted: the simulator restarted")
+            return out, True
+        return out, False
+
+    def _run_phase(self, wall_s: float) -> list[bytes]:
+        """Run the current phase's handler (``_phase_<phase>``); return its frames."""
+        frames: list[bytes] = getattr(self, f"_phase_{self.progress.phase}")(wall_s)
+        return frames
+
+    def _at_start(self) -> bool:
+        """Whether the vehicle has reported a position and a heartbeat at the mission start.
+
+        False while it has not yet, or when it is elsewhere (then the mission has failed).
+        """
+        tel = self.client.telemetry
+        if tel.pos_world_m is None or tel.last_heartbeat_wall_s is None:
+            return False
+        dx = tel.pos_world_m[0] - self.plan.start_m[0]
+        dy = tel.pos_world_m[1] - self.plan.start_m[1]
+        if math.hypot(dx, dy) > START_TOLERANCE_M:
+            self._fail(f"the vehicle is at ({tel.pos_world_m[0]:.2f}, {tel.pos_world_m[1]:.2f})"
+                       f" m, not at the mission start ({self.plan.start_m[0]:.2f}, "
+                       f"{self.plan.start_m[1]:.2f}) m")
+            return False
+        return True
+
+    def _phase_aborting(self, wall_s: float) -> list[bytes]:
+        tel = self.client.telemetry
+        if not tel.armed:
+            self.progress.phase = "aborted"
+            return []
+        if self._abort_hold_from_sim_s is None:  # first: hold where it is
+            self._abort_hold_from_sim_s = tel.t_sim_s
+            self._last_command_wall = wall_s
+            return [self.client.set_mode_hold()]
+        if tel.t_sim_s - self._abort_hold_from_sim_s >= ABORT_HOLD_SIM_S:  # then land
+            self.progress.phase = "landing"
+            self._last_command_wall = wall_s
+            return [self.client.land()]
+        return []
+
+
+class MissionExecutor(ExecutorBase):
+    """Flies one plan. Not thread-safe: call from one loop."""
+
+    def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
+                 telemetry_timeout_s: float = 1.0,
+                 feedforward: bool = True) -> None:
+        segments = build_segments(plan)
+        super().__init__(plan, client, telemetry_timeout_s=telemetry_timeout_s,
+                         segments_total=len(segments))
+        self.feedforward = feedforward
+        self.segments = segments
+        self.follower = ReferenceFollower(self.segments)
+        # Inspection targets: the gated holds, less the arrival gates of scans and orbits.
+        self._gated = {i for i, s in enumerate(self.segments)
+                       if s.release is not None and not s.label.endswith(ARRIVAL_SUFFIX)}
+        self._last_setpoint_wall: float | None = None
+        self._last_setpoint: ReferenceSample | None = None
+        self._telemetry_t_at_send = -1.0
+        self._offboard_stream_from: float | None = None
+        self._settled_since: float | None = None
+        self._trust_radius_settled = False
+        # The planned reference, published on gs/reference for the log (see take_references).
+        labels = list(plan.target_labels)
+        self._target_of_segment = [
+            labels.index(s.label) if i in self._gated and s.label in labels else -1
+            for i, s in enumerate(self.segments)]
+        self._references: list[PlannedReference] = []
+        self._reference_seq = 0
+        self._reference_t = -1.0
+
+    # ------------------------------------------------------------------ inputs
+    def on_frame(self, frame: bytes, wall_s: float) -> None:
+        """One MAVLink frame from the vehicle."""
+        self.client.feed(frame, wall_s)
+
+    # ------------------------------------------------------------------ helpers
     def _setpoint(self, sample: ReferenceSample, wall_s: float) -> bytes:
         self._last_setpoint = sample
         self._last_setpoint_wall = wall_s
@@ -194,57 +302,21 @@ class MissionExecutor:
     # ------------------------------------------------------------------ the machine
     def tick(self, wall_s: float) -> list[bytes]:
         """Advance the mission; return the frames to send to the vehicle."""
-        out: list[bytes] = []
-        tel = self.client.telemetry
+        out, stop = self._tick_prelude(wall_s)
+        if stop:
+            return out
         prog = self.progress
-        # Proof of life for the vehicle's GCS-loss failsafe, which counts sim time: at least
-        # 1 Hz of wall time *and* 2 Hz of sim time (at --speed max the sim runs ~30x).
-        if self._last_heartbeat_wall is None or \
-                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S or \
-                tel.t_sim_s - self._last_heartbeat_sim >= GCS_HEARTBEAT_PERIOD_SIM_S:
-            self._last_heartbeat_wall = wall_s
-            self._last_heartbeat_sim = tel.t_sim_s
-            out.append(self.client.heartbeat())
-        if prog.phase in FINAL_PHASES:
-            return out
-        linked = tel.last_rx_wall_s is not None and \
-            wall_s - tel.last_rx_wall_s <= self.telemetry_timeout_s
-        if prog.phase != "waiting" and linked == prog.paused:
-            prog.paused = not linked
-            self._event("telemetry lost: pausing (vehicle holds)" if prog.paused
-                        else "telemetry back: resuming")
-        prog.t_sim_s = tel.t_sim_s
-        if tel.crashed and prog.phase not in ("waiting", "arming"):
-            self._fail("the vehicle reported a crash")
-            return out
-        if tel.sim_restarts and prog.phase != "waiting":
-            # A new timeline: the vehicle is back on the ground at its spawn point, disarmed by
-            # its autopilot; nothing of the plan's sim-time schedule holds any more.
-            prog.phase = "aborted"
-            prog.failure = ("the simulator restarted: the vehicle is back at its spawn point, "
-                            "disarmed; mission aborted")
-            self._event("aborted: the simulator restarted")
-            return out
         if prog.paused:
             streaming = prog.phase in ("starting_offboard", "following")
             due = wall_s - (self._last_setpoint_wall or 0.0) >= SETPOINT_PERIOD_WALL_S
             if self._last_setpoint is not None and streaming and due:
                 out.append(self._setpoint(self._last_setpoint, wall_s))
             return out
-        handler = getattr(self, f"_phase_{prog.phase}")
-        out += handler(wall_s)
+        out += self._run_phase(wall_s)
         return out
 
     def _phase_waiting(self, wall_s: float) -> list[bytes]:
-        tel = self.client.telemetry
-        if tel.pos_world_m is None or tel.last_heartbeat_wall_s is None:
-            return []
-        dx = tel.pos_world_m[0] - self.plan.start_m[0]
-        dy = tel.pos_world_m[1] - self.plan.start_m[1]
-        if math.hypot(dx, dy) > START_TOLERANCE_M:
-            self._fail(f"the vehicle is at ({tel.pos_world_m[0]:.2f}, {tel.pos_world_m[1]:.2f})"
-                       f" m, not at the mission start ({self.plan.start_m[0]:.2f}, "
-                       f"{self.plan.start_m[1]:.2f}) m")
+        if not self._at_start():
             return []
         self._event("vehicle linked; arming")
         self.progress.phase = "arming"
@@ -374,20 +446,5 @@ class MissionExecutor:
             self._event("landed and disarmed")
             return []
         if self.client.acks.get(MavCmd.NAV_LAND) is None and self._retry_due(wall_s):
-            return [self.client.land()]
-        return []
-
-    def _phase_aborting(self, wall_s: float) -> list[bytes]:
-        tel = self.client.telemetry
-        if not tel.armed:
-            self.progress.phase = "aborted"
-            return []
-        if self._abort_hold_from_sim_s is None:  # first: hold where it is
-            self._abort_hold_from_sim_s = tel.t_sim_s
-            self._last_command_wall = wall_s
-            return [self.client.set_mode_hold()]
-        if tel.t_sim_s - self._abort_hold_from_sim_s >= ABORT_HOLD_SIM_S:  # then land
-            self.progress.phase = "landing"
-            self._last_command_wall = wall_s
             return [self.client.land()]
         return []

@@ -64,15 +64,7 @@ from typing import Any
 
 import numpy as np
 
-from ground_station.executor import (
-    ABORT_HOLD_SIM_S,
-    COMMAND_RETRY_S,
-    FINAL_PHASES,
-    GCS_HEARTBEAT_PERIOD_S,
-    GCS_HEARTBEAT_PERIOD_SIM_S,
-    START_TOLERANCE_M,
-    Progress,
-)
+from ground_station.executor import FINAL_PHASES, ExecutorBase
 from ground_station.mission import CircleTask, HelixTask, Mission, ScanTask
 from ground_station.plan import Hold, MissionPlan, Orbit, Scan, Turn
 from ground_station.reference import HOLD_POS_TOL_M, PAPER_RELEASE_M
@@ -280,7 +272,7 @@ def items_to_json(items: tuple[PlannedItem, ...]) -> list[dict[str, Any]]:
 # ----------------------------------------------------------------------------- the machine
 
 
-class MissionUploadExecutor:
+class MissionUploadExecutor(ExecutorBase):
     """Uploads one plan as a mission and follows the vehicle flying it. Not thread-safe.
 
     Args:
@@ -290,21 +282,19 @@ class MissionUploadExecutor:
             (progress pauses; the vehicle flies on), s.
     """
 
+    PAUSE_EVENT = "telemetry lost: pausing (the vehicle flies on)"
+    CRASH_IGNORED_PHASES = ("waiting", "uploading", "arming")
+
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
                  telemetry_timeout_s: float = 1.0) -> None:
-        self.plan = plan
-        self.client = client if client is not None else VehicleClient()
-        self.telemetry_timeout_s = telemetry_timeout_s
-        self.items = plan_items(plan)
+        items = plan_items(plan)
+        super().__init__(plan, client, telemetry_timeout_s=telemetry_timeout_s,
+                         segments_total=len(items))
+        self.items = items
         self.wire: tuple[MissionItemInt, ...] = ()
-        self.progress = Progress(segments_total=len(self.items),
-                                 targets_total=plan.targets_total)
         self._holds = {seq: it.target for seq, it in enumerate(self.items) if it.target >= 0}
         self.reached: set[int] = set()
         self._outbox: list[bytes] = []
-        self._last_heartbeat_wall: float | None = None
-        self._last_heartbeat_sim = 0.0
-        self._last_command_wall: float | None = None
         self._origin_requests = 0
         # the upload
         self._attempt = 0
@@ -316,7 +306,6 @@ class MissionUploadExecutor:
         self._ack: int | None = None
         # the flight
         self._aborted = False
-        self._abort_hold_from_sim_s: float | None = None
         self._left_mission: str | None = None
 
     # ------------------------------------------------------------------ inputs
@@ -351,33 +340,18 @@ class MissionUploadExecutor:
 
     def abort(self, reason: str = "operator abort") -> None:
         """Hold, then land; the mission ends ``aborted``."""
-        if self.progress.phase in FINAL_PHASES:
-            return
-        self._event(f"abort: {reason}")
-        self._aborted = True
-        self.progress.phase = "aborting"
-        self._last_command_wall = None
-        self._abort_hold_from_sim_s = None
+        if self.progress.phase not in FINAL_PHASES:
+            self._aborted = True
+        super().abort(reason)
 
     def take_references(self) -> list[Any]:
         """Nothing: a mission has no planned time-indexed reference (the vehicle makes its own)."""
         return []
 
     # ------------------------------------------------------------------ helpers
-    def _event(self, text: str) -> None:
-        logger.info("mission %s: %s", self.plan.mission, text)
-        self.progress.events.append(text)
-
-    def _fail(self, why: str) -> None:
-        self.progress.phase = "failed"
-        self.progress.failure = why
-        self._event(f"failed: {why}")
-
-    def _retry_due(self, wall_s: float) -> bool:
-        if self._last_command_wall is None or wall_s - self._last_command_wall >= COMMAND_RETRY_S:
-            self._last_command_wall = wall_s
-            return True
-        return False
+    def _on_link_change(self, wall_s: float) -> None:
+        """The wall-clock upload timers restart with the link."""
+        self._count_sent_wall = self._upload_heard_wall = wall_s
 
     def _texts(self) -> str:
         texts = "; ".join(self.client.telemetry.status_texts[-2:])
@@ -409,55 +383,19 @@ class MissionUploadExecutor:
     # ------------------------------------------------------------------ the machine
     def tick(self, wall_s: float) -> list[bytes]:
         """Advance the mission; return the frames to send to the vehicle."""
-        out: list[bytes] = []
-        tel = self.client.telemetry
-        prog = self.progress
-        # Proof of life for the vehicle's GCS-loss failsafe (as the offboard executor).
-        if self._last_heartbeat_wall is None or \
-                wall_s - self._last_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S or \
-                tel.t_sim_s - self._last_heartbeat_sim >= GCS_HEARTBEAT_PERIOD_SIM_S:
-            self._last_heartbeat_wall = wall_s
-            self._last_heartbeat_sim = tel.t_sim_s
-            out.append(self.client.heartbeat())
+        out, stop = self._tick_prelude(wall_s)
+        # the answers to the vehicle's requests, right after the heartbeat
         out += self._outbox
         self._outbox = []
-        if prog.phase in FINAL_PHASES:
+        if stop or self.progress.paused:
             return out
-        linked = tel.last_rx_wall_s is not None and \
-            wall_s - tel.last_rx_wall_s <= self.telemetry_timeout_s
-        if prog.phase != "waiting" and linked == prog.paused:
-            prog.paused = not linked
-            self._event("telemetry lost: pausing (the vehicle flies on)" if prog.paused
-                        else "telemetry back: resuming")
-            # wall-clock upload timers restart with the link
-            self._count_sent_wall = self._upload_heard_wall = wall_s
-        prog.t_sim_s = tel.t_sim_s
-        if tel.crashed and prog.phase not in ("waiting", "uploading", "arming"):
-            self._fail("the vehicle reported a crash")
-            return out
-        if tel.sim_restarts and prog.phase != "waiting":
-            prog.phase = "aborted"
-            prog.failure = ("the simulator restarted: the vehicle is back at its spawn point, "
-                            "disarmed; mission aborted")
-            self._event("aborted: the simulator restarted")
-            return out
-        if prog.paused:
-            return out
-        handler = getattr(self, f"_phase_{prog.phase}")
-        out += handler(wall_s)
+        out += self._run_phase(wall_s)
         return out
 
     def _phase_waiting(self, wall_s: float) -> list[bytes]:
+        if not self._at_start():
+            return []
         tel = self.client.telemetry
-        if tel.pos_world_m is None or tel.last_heartbeat_wall_s is None:
-            return []
-        dx = tel.pos_world_m[0] - self.plan.start_m[0]
-        dy = tel.pos_world_m[1] - self.plan.start_m[1]
-        if math.hypot(dx, dy) > START_TOLERANCE_M:
-            self._fail(f"the vehicle is at ({tel.pos_world_m[0]:.2f}, {tel.pos_world_m[1]:.2f})"
-                       f" m, not at the mission start ({self.plan.start_m[0]:.2f}, "
-                       f"{self.plan.start_m[1]:.2f}) m")
-            return []
         origin = tel.origin
         if origin is None:
             ack = self.client.acks.get(MavCmd.REQUEST_MESSAGE)
@@ -607,20 +545,5 @@ class MissionUploadExecutor:
                 self.progress.phase = "aborted" if self._aborted else "completed"
             return []
         if tel.mode not in (PX4_AUTO_LAND, PX4_AUTO_RTL) and self._retry_due(wall_s):
-            return [self.client.land()]
-        return []
-
-    def _phase_aborting(self, wall_s: float) -> list[bytes]:
-        tel = self.client.telemetry
-        if not tel.armed:
-            self.progress.phase = "aborted"
-            return []
-        if self._abort_hold_from_sim_s is None:  # first: hold where it is
-            self._abort_hold_from_sim_s = tel.t_sim_s
-            self._last_command_wall = wall_s
-            return [self.client.set_mode_hold()]
-        if tel.t_sim_s - self._abort_hold_from_sim_s >= ABORT_HOLD_SIM_S:  # then land
-            self.progress.phase = "landing"
-            self._last_command_wall = wall_s
             return [self.client.land()]
         return []
