@@ -1,11 +1,13 @@
-"""``canopy bench sim``: PyBullet stepping in-process vs the full lockstep loop over Zenoh.
+"""``canopy bench sim``: the in-process physics floor beside the ``canopy up`` lockstep loop.
 
 (a) :class:`~sim_bridge.physics.VehicleSim` stepped in this process with a constant hover
-command; (b) the real :class:`~sim_bridge.node.SimNode` loop in this process at ``--speed max``
-answered by the real onboard process (``python -m onboard``: autopilot and MAVLink endpoint,
-disarmed, so it answers with motors stopped) over Zenoh on a private loopback port. Both
-report control steps per second; the ratio is the transport's share. Best of ``repeats`` runs
-each (the 2-core box is noisy).
+command (no transport, no controller): the floor. (b) The whole stack as ``canopy up`` runs
+it (supervisor router, ``sim_bridge``, ``onboard``, ``ground_station``; ``--speed max``,
+flight conditions ``paper``) on a private loopback endpoint, once per controller, with the
+vehicle armed and hovering at 1 m so the controller computes every step; a stock Zenoh client
+counts ``vehicle/state`` samples (:func:`measure_stack`). Each is reported in control steps
+per second and × real time, with its ratio to the floor; best of ``repeats`` runs each (the
+2-core box is noisy).
 
 ``canopy bench controllers`` (:func:`bench_controllers`): the compute cost per call, median µs,
 of each part of the RL control step (observation, policy forward, action mapping, the whole
@@ -15,21 +17,25 @@ step) and of the PID step, in this process.
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
+import socket
+import tempfile
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 from tqdm import tqdm
 
 from protocol.airframe import CRAZYFLIE_21
+from protocol.codec import decode_motor_command, decode_vehicle_state
 from protocol.keys import Keys
+from protocol.messages import VehicleState
+from protocol.px4 import PX4_AUTO_LOITER, MavCmd
 from protocol.session import ZenohConfig, free_loopback_port, open_session
-from sim_bridge.node import SimNode, SimNodeConfig
 from sim_bridge.physics import VehicleSim
 
 
@@ -46,60 +52,248 @@ def measure_in_process(steps: int) -> float:
     return steps / elapsed
 
 
-def measure_lockstep(steps: int, timeout_s: float = 120.0) -> float:
-    """Control steps/s of the SimNode loop answered by a separate onboard process."""
-    port = free_loopback_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    keys = Keys(namespace=f"bench{os.getpid()}")
-    session = open_session(ZenohConfig(mode="peer", listen=(endpoint,), connect=()))
-    sim = VehicleSim()
-    node = SimNode(sim, session, keys, SimNodeConfig(speed=None, free_wheel=False,
-                                                     max_steps=steps + 100))
-    child = subprocess.Popen(
-        [sys.executable, "-m", "onboard", "--zenoh-endpoint", endpoint, "--listen", "none",
-         "--namespace", keys.namespace, "--log-level", "warning"],
-        stdin=subprocess.DEVNULL)
-    marks: dict[str, float] = {}
+@dataclass(frozen=True, slots=True)
+class StackRate:
+    """One measurement of the lockstep loop as ``canopy up`` runs it.
 
-    def watch() -> None:
-        # Time steps 100 .. 100 + steps (skip the start-up handshake).
-        while sim.step_id < 100 and not node_done.is_set():
-            time.sleep(0.0005)
-        marks["start"], marks["start_step"] = time.perf_counter(), sim.step_id
-        node_done.wait(timeout_s)
-        marks["end"], marks["end_step"] = time.perf_counter(), sim.step_id
+    Attributes:
+        steps_s: Control steps per second of wall time, counted by the outside client.
+        samples: ``vehicle/state`` samples the client counted in the timed window.
+        step_span: Step ids the window spans (last minus first; equals ``samples`` when no
+            state was lost or re-published).
+        altitude_m: Height above home at the end of the window, m (None: disarmed).
+        flying: What flew the last motor command seen after the window (``"rl"``, ``"pid"``,
+            ``"fallback"``; ``"none"`` when the autopilot flew no reference: disarmed).
+    """
 
-    node_done = threading.Event()
-    watcher = threading.Thread(target=watch, daemon=True)
-    watcher.start()
+    steps_s: float
+    samples: int
+    step_span: int
+    altitude_m: float | None
+    flying: str
+
+
+class _StateCounter:
+    """A ``vehicle/state`` callback that counts samples and stamps two of them.
+
+    It does the least work per sample it can (the counting client must not load the two
+    cores it measures): one increment and one comparison; only the two marked samples are
+    kept, decoded after the window.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._mark_at = -1
+        self.marks: list[tuple[float, bytes]] = []
+        self.done = threading.Event()
+        self._end_at = -1
+        self.latest: zenoh.Sample | None = None
+
+    def window(self, samples: int) -> None:
+        """Stamp the next sample and the one ``samples`` later (then :attr:`done`)."""
+        self.marks.clear()
+        self.done.clear()
+        self._end_at = self.count + 1 + samples
+        self._mark_at = self.count + 1
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        n = self.count = self.count + 1
+        self.latest = sample
+        if n == self._mark_at:
+            self.marks.append((time.perf_counter(), sample.payload.to_bytes()))
+            if n == self._end_at:
+                self.done.set()
+            else:
+                self._mark_at = self._end_at
+
+    def latest_state(self) -> VehicleState | None:
+        """The newest state seen (decoded now)."""
+        sample = self.latest
+        return None if sample is None else decode_vehicle_state(sample.payload.to_bytes())
+
+
+def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"bench sim: timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.01)
+
+
+def _take_off(session: zenoh.Session, keys: Keys, counter: _StateCounter,
+              timeout_s: float) -> float:
+    """Arm and take off to ``MIS_TAKEOFF_ALT`` (1 m) over ``mavlink/up``; wait for the hold.
+
+    Talks MAVLink over the bus as any client would (system 245, not a GCS, so the GCS-loss
+    failsafe stays unarmed); returns the home height, m.
+    """
+    from ground_station.vehicle_client import VehicleClient
+
+    client = VehicleClient()
+    lock = threading.Lock()
+
+    def on_down(sample: zenoh.Sample) -> None:
+        with lock:
+            client.feed(sample.payload.to_bytes(), time.time())
+
+    down = session.declare_subscriber(keys.mavlink_down, on_down)
+    up = session.declare_publisher(keys.mavlink_up)
     try:
-        node.run()
+        # The stub says bool; the object is a MatchingStatus (always truthy): read .matching.
+        _wait(lambda: bool(up.matching_status.matching),  # type: ignore[attr-defined]
+              timeout_s, "the onboard's mavlink/up")
+        _wait(lambda: counter.count > 20, timeout_s, "vehicle states")
+        home_z = None
+
+        def ack(command: int, frame: bytes) -> bool:
+            up.put(frame)
+            deadline = time.monotonic() + 1.0
+            while time.monotonic() < deadline:
+                with lock:
+                    result = client.acks.get(command)
+                if result is not None:
+                    return result == 0
+                time.sleep(0.01)
+            return False
+
+        deadline = time.monotonic() + timeout_s
+        while not ack(MavCmd.COMPONENT_ARM_DISARM, client.arm()):
+            if time.monotonic() > deadline:
+                raise RuntimeError("bench sim: the vehicle refused to arm")
+        state = counter.latest_state()
+        home_z = state.pos_world_m[2] if state is not None else 0.0
+        if not ack(MavCmd.NAV_TAKEOFF, client.takeoff()):
+            raise RuntimeError("bench sim: take-off refused")
+
+        def holding() -> bool:
+            with lock:
+                tel = client.telemetry
+                loiter = (tel.px4_main_mode, tel.px4_sub_mode) == tuple(PX4_AUTO_LOITER)
+            s = counter.latest_state()
+            return loiter and s is not None and abs(s.pos_world_m[2] - home_z - 1.0) < 0.03
+
+        _wait(holding, timeout_s, "the take-off to 1 m to finish")
+        return home_z
     finally:
-        node_done.set()
-        watcher.join(timeout=5)
-        child.terminate()
-        child.wait(timeout=10)
-        node.close()
-        session.close()
-        sim.close()
-    return (marks["end_step"] - marks["start_step"]) / (marks["end"] - marks["start"])
+        down.undeclare()
+        up.undeclare()
 
 
-def bench_sim(steps: int = 5000, repeats: int = 3) -> dict[str, float]:
-    """Run both measurements, print a table, return the numbers."""
-    in_process = []
-    lockstep = []
+def measure_stack(controller: str, steps: int, *, hover: bool = True,
+                  timeout_s: float = 120.0) -> StackRate:
+    """Control steps/s of the whole ``canopy up`` stack at ``--speed max``, seen from outside.
+
+    The stack (the supervisor's router in this process; ``sim_bridge``, ``onboard`` with
+    ``controller`` and ``ground_station`` as child processes, flight conditions ``paper``)
+    runs on a private loopback endpoint and namespace. A stock Zenoh *client* session
+    counts ``vehicle/state`` samples; with ``hover`` the vehicle is first armed and taken
+    off to 1 m over MAVLink, so the controller computes every step (disarmed, the autopilot
+    answers with motors stopped and no controller runs). The rate is ``steps`` samples over
+    the wall time between the first and the last of them.
+
+    Args:
+        controller: The onboard controller, ``rl`` or ``pid``.
+        steps: Samples in the timed window.
+        hover: Arm and hover at 1 m before timing (else time the disarmed vehicle).
+        timeout_s: Bound on each wait (start-up, take-off, the window), s.
+    """
+    from canopy.supervisor import StackConfig, Supervisor
+
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    keys = Keys(namespace=f"bench{os.getpid()}{controller}{time.monotonic_ns() % 10**6}")
+    api_port, gcs_port = (free_loopback_port(socket.SOCK_DGRAM) for _ in range(2))
+    with tempfile.TemporaryDirectory(prefix="canopy-bench-sim-") as logs:
+        config = StackConfig(
+            endpoint=endpoint, namespace=keys.namespace, vehicle_id=keys.vehicle_id,
+            speed=None, controller=controller, log_level="warning", restart=False,
+            log_dir=Path(logs),
+            extra_args={"ground_station": ("--api-port", str(api_port),
+                                           "--gcs-port", str(gcs_port))})
+        with Supervisor(config) as supervisor:
+            if not supervisor.wait_until_alive(timeout_s):
+                raise RuntimeError("bench sim: the stack did not come up")
+            session = open_session(ZenohConfig.for_client(endpoint))
+            counter = _StateCounter()
+            sub = session.declare_subscriber(keys.vehicle_state, counter)
+            try:
+                home_z = _take_off(session, keys, counter, timeout_s) if hover else None
+                start = counter.count
+                _wait(lambda: counter.count >= start + 100, timeout_s, "the loop to settle")
+                counter.window(steps)
+                if not counter.done.wait(timeout_s):
+                    raise RuntimeError("bench sim: the timed window did not finish")
+                (t0, first), (t1, last) = counter.marks
+                s0, s1 = decode_vehicle_state(first), decode_vehicle_state(last)
+                flying = _flying(session, keys, timeout_s)
+            finally:
+                sub.undeclare()
+                session.close()
+    return StackRate(steps_s=steps / (t1 - t0), samples=steps, step_span=s1.step_id - s0.step_id,
+                     altitude_m=None if home_z is None else s1.pos_world_m[2] - home_z,
+                     flying=flying)
+
+
+def _flying(session: zenoh.Session, keys: Keys, timeout_s: float) -> str:
+    """What flew the next motor command on the bus: ``primary``, ``fallback`` or ``none``."""
+    sub = session.declare_subscriber(keys.vehicle_motors, zenoh.handlers.RingChannel(1))
+    try:
+        deadline = time.monotonic() + timeout_s
+        while (sample := sub.try_recv()) is None:
+            if time.monotonic() > deadline:
+                raise RuntimeError("bench sim: no motor command seen")
+            time.sleep(0.001)
+    finally:
+        sub.undeclare()
+    command = decode_motor_command(sample.payload.to_bytes())
+    if not command.has_reference:
+        return "none"
+    return "fallback" if command.fallback else "primary"
+
+
+def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,
+              controllers: tuple[str, ...] = ("pid", "rl")) -> dict[str, Any]:
+    """The in-process floor and the stack's lockstep loop per controller, in one run.
+
+    Each repeat measures the floor and then each controller's stack once (interleaved, so
+    the machine's other load hits all alike); the best of ``repeats`` is reported, with
+    every run listed.
+
+    Returns:
+        ``{"in_process_steps_s": ..., "<controller>_steps_s": ..., "<controller>_ratio": ...,
+        "runs": {...}}``.
+    """
+    runs: dict[str, list[float]] = {"in_process": [], **{c: [] for c in controllers}}
+    details: dict[str, list[StackRate]] = {c: [] for c in controllers}
     for _ in tqdm(range(repeats), desc="bench sim", unit="repeat"):
-        in_process.append(measure_in_process(steps))
-        lockstep.append(measure_lockstep(steps))
-    a, b = max(in_process), max(lockstep)
-    print(f"(a) PyBullet in-process, constant command : {a:9.0f} control steps/s "
-          f"({a / 100:.0f}x real time)")
-    print(f"(b) lockstep sim_bridge <-> onboard, Zenoh: {b:9.0f} control steps/s "
-          f"({b / 100:.0f}x real time)")
-    print(f"ratio (b)/(a): {b / a:.3f}   (best of {repeats} x {steps} steps; "
-          f"all runs a: {[round(x) for x in in_process]}, b: {[round(x) for x in lockstep]})")
-    return {"in_process_steps_s": a, "lockstep_steps_s": b, "ratio": b / a}
+        runs["in_process"].append(measure_in_process(steps))
+        for controller in controllers:
+            rate = measure_stack(controller, steps, hover=hover)
+            details[controller].append(rate)
+            runs[controller].append(rate.steps_s)
+    floor = max(runs["in_process"])
+    setup = "armed, hovering at 1 m" if hover else "disarmed"
+    print(f"canopy bench sim: best of {repeats} x {steps} control steps "
+          f"(flight conditions paper, --speed max, vehicle {setup})")
+    print(f"  in-process floor: VehicleSim, constant command    {floor:9.0f} steps/s "
+          f"({floor / 100:5.0f}x real time)")
+    result: dict[str, Any] = {"in_process_steps_s": floor, "hover": hover, "steps": steps,
+                              "repeats": repeats}
+    for controller in controllers:
+        best = max(runs[controller])
+        label = f"canopy up lockstep, --controller {controller}"
+        print(f"  {label:<50}{best:9.0f} steps/s ({best / 100:5.0f}x real time)  "
+              f"ratio to the floor {best / floor:.3f}")
+        result[f"{controller}_steps_s"] = best
+        result[f"{controller}_ratio"] = best / floor
+    for name, values in runs.items():
+        print(f"  runs {name}: {[round(v) for v in values]}")
+    for controller in controllers:
+        for rate in details[controller]:
+            alt = "-" if rate.altitude_m is None else f"{rate.altitude_m:.3f} m"
+            print(f"  {controller}: {rate.samples} samples over {rate.step_span} steps, "
+                  f"altitude {alt}, flown by {rate.flying}")
+    result["runs"] = runs
+    return result
 
 
 HEADLINE = (("completed", "done"), ("collisions", "coll."), ("fallback_engaged", "fallback"),

@@ -151,7 +151,8 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                                      "the controllers' per-step cost",
                        description="`canopy bench` flies every scenario with every controller "
                                    "and writes bench.json, bench.md and bench.png; "
-                                   "`canopy bench sim` measures the simulator loop; "
+                                   "`canopy bench sim` measures the in-process physics floor "
+                                   "and the `canopy up` lockstep loop per controller; "
                                    "`canopy bench controllers` the per-step compute cost of "
                                    "the RL and PID controllers (medians, µs; controllers.json "
                                    "in --out).")
@@ -170,6 +171,9 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="comma-separated flight conditions, a table each (default paper)")
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
+    p.add_argument("--disarmed", action="store_true",
+                   help="sim: time the stack with the vehicle disarmed (no controller runs) "
+                        "instead of armed and hovering at 1 m")
     p.add_argument("--calls", type=int, default=20000,
                    help="controllers: timed calls of each part (default 20000)")
 
@@ -178,7 +182,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "sim":
         from canopy.bench import bench_sim
 
-        bench_sim(steps=args.steps, repeats=args.repeats)
+        if args.steps < 1 or args.repeats < 1:
+            print("canopy bench: --steps and --repeats must be >= 1", file=sys.stderr)
+            return 2
+        controllers = tuple(args.controllers.split(","))
+        bad = [c for c in controllers if c not in CONTROLLERS]
+        if bad:
+            print(f"canopy bench: unknown controller: {', '.join(bad)}", file=sys.stderr)
+            return 2
+        bench_sim(steps=args.steps, repeats=args.repeats, hover=not args.disarmed,
+                  controllers=controllers)
         return 0
     if args.what == "controllers":
         from canopy.bench import bench_controllers
