@@ -1,21 +1,25 @@
 """The onboard process shell: the autopilot and its MAVLink endpoint on the Zenoh bus.
 
-Lockstep half: every :class:`VehicleState` on ``vehicle/state`` goes through
-:meth:`Autopilot.update`, and the :class:`MotorCommand` answering that state's ``step_id`` is
-published on ``vehicle/motors`` at once; only then does the node hand the tick to the MAVLink
-endpoint, which encodes telemetry only when a stream is due (wall-clock rates), so the hot
-loop costs one autopilot step plus a few attribute stores.
+Lockstep half, on the loop thread: the node blocks on a Zenoh FIFO channel of
+``vehicle/state`` (no callback thread, no hand-off between threads, as ``sim_bridge``
+receives its commands); every :class:`VehicleState` goes through :meth:`Autopilot.update`
+and the :class:`MotorCommand` answering that state's ``step_id`` is published on
+``vehicle/motors`` at once. Only after the answer is out does the node serve MAVLink for that
+tick: the frames that came in meanwhile, then the telemetry streams that are due (encoded only
+then), so the sim is already stepping physics while the node does the MAVLink work.
 
 MAVLink half: each sample on ``mavlink/up`` is one raw frame, given verbatim to
 :class:`~onboard.mavlink.MavlinkEndpoint`; every frame it returns is published on
-``mavlink/down``, one frame per sample, bytes unchanged. While no state arrives (sim not
-started or stalled) the endpoint is polled every ``poll_period_s`` so the HEARTBEAT keeps
-flowing.
+``mavlink/down``, one frame per sample, bytes unchanged. Frames arrive through a callback that
+only queues them and, if none is pending yet, puts a wake-up (:data:`WAKE`, session-local:
+no other process sees it) into the state channel, so a command is handled at once even when no
+state is arriving. While no state arrives (sim not started or stalled) a timer wakes the loop
+every ``poll_period_s`` so the HEARTBEAT keeps flowing. Only the loop thread touches the
+autopilot and the endpoint (no locks).
 
-Both subscriptions feed one in-process queue, so the autopilot and the endpoint run on a
-single thread in arrival order (no locks). Garbage on the state key (undecodable, wrong
-version, non-finite numbers) is counted, logged (rate-limited) and dropped; garbage on
-``mavlink/up`` is counted by the endpoint; the node keeps going either way.
+Garbage on the state key (undecodable, wrong version, non-finite numbers) is counted, logged
+(rate-limited) and dropped; garbage on ``mavlink/up`` is counted by the endpoint; the node keeps
+going either way.
 
 On the first valid state the node asks the sim's ``world`` queryable for the forest bounds
 and, if a forest is loaded and the geofence was not configured otherwise (``--param GF_*``),
@@ -43,10 +47,14 @@ from protocol.messages import MotorCommand, VehicleState
 
 logger = logging.getLogger(__name__)
 
-_STATE = 0
 _MAVLINK = 1
 _WORLD = 2
-_STOP = 3
+
+WAKE = b"\x00canopy-onboard-wake"
+"""Session-local payload on the state key that wakes the loop (side work or stop)."""
+
+STATE_CHANNEL_CAPACITY = 64
+"""Capacity of the state FIFO channel, samples (one state is in flight in lockstep)."""
 
 WORLD_QUERY_TIMEOUT_S = 5.0
 
@@ -105,14 +113,13 @@ class OnboardNode:
         self.answer_delay_s = answer_delay_s
         self.poll_period_s = poll_period_s
         self._session = session
-        self._queue: queue.SimpleQueue[tuple[int, bytes | None]] = queue.SimpleQueue()
-        put = self._queue.put
+        self._side: queue.SimpleQueue[tuple[int, bytes | None]] = queue.SimpleQueue()
+        self._wake_pending = False
         self._state_sub = session.declare_subscriber(
-            keys.vehicle_state, lambda s: put((_STATE, s.payload.to_bytes()))
-        )
-        self._mavlink_sub = session.declare_subscriber(
-            keys.mavlink_up, lambda s: put((_MAVLINK, s.payload.to_bytes()))
-        )
+            keys.vehicle_state, zenoh.handlers.FifoChannel(STATE_CHANNEL_CAPACITY))
+        self._wake_pub = session.declare_publisher(
+            keys.vehicle_state, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._mavlink_sub = session.declare_subscriber(keys.mavlink_up, self._on_mavlink)
         self._motor_pub = session.declare_publisher(
             keys.vehicle_motors, congestion_control=zenoh.CongestionControl.BLOCK
         )
@@ -129,12 +136,14 @@ class OnboardNode:
     def stop(self) -> None:
         """Ask the loop to finish (thread-safe)."""
         self._stop.set()
-        self._queue.put((_STOP, None))
+        with contextlib.suppress(zenoh.ZError):
+            self._wake_pub.put(WAKE)
 
     def close(self) -> None:
         """Undeclare everything this node declared."""
         for entity in (
-            self._token, self._state_sub, self._mavlink_sub, self._motor_pub, self._mavlink_pub
+            self._token, self._state_sub, self._mavlink_sub, self._motor_pub, self._mavlink_pub,
+            self._wake_pub,
         ):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
@@ -146,6 +155,42 @@ class OnboardNode:
             self._last_reject_log_s = now
             logger.warning("rejected vehicle state: %s (%d so far)", exc, self.rejected_states)
 
+    # ------------------------------------------------------------------ side work
+    def _wake(self) -> None:
+        """Wake the loop for side work, unless a wake-up is already pending (thread-safe).
+
+        The loop clears the flag before it drains the side queue, and a producer queues its
+        item before it looks at the flag, so no item is left behind a skipped wake-up.
+        """
+        if not self._wake_pending:
+            self._wake_pending = True
+            with contextlib.suppress(zenoh.ZError):  # the session is closing
+                self._wake_pub.put(WAKE)
+
+    def _on_mavlink(self, sample: zenoh.Sample) -> None:
+        self._side.put((_MAVLINK, sample.payload.to_bytes()))
+        self._wake()
+
+    def _idle_timer(self) -> None:
+        """Wake the loop every ``poll_period_s`` while no state arrives (HEARTBEAT, polls)."""
+        seen = -1
+        while not self._stop.wait(self.poll_period_s):
+            if self.answered == seen:
+                self._wake()
+            seen = self.answered
+
+    def _serve_side(self) -> None:
+        """Handle the queued MAVLink frames and world replies (loop thread only)."""
+        self._wake_pending = False
+        side = self._side
+        endpoint = self.endpoint
+        while not side.empty():
+            kind, payload = side.get_nowait()
+            if kind == _MAVLINK:
+                self._publish(endpoint.on_frame(payload, time.time()))  # type: ignore[arg-type]
+            else:
+                self._apply_world(payload)
+
     def _publish(self, frames: list[bytes]) -> None:
         put = self._mavlink_pub.put
         for frame in frames:
@@ -155,13 +200,11 @@ class OnboardNode:
     # ------------------------------------------------------------------ world geofence
     def _query_world(self) -> None:
         self._world_pending = False
-        put = self._queue.put
 
         def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                put((_WORLD, reply.ok.payload.to_bytes()))
-            else:
-                put((_WORLD, None))
+            ok = reply.ok
+            self._side.put((_WORLD, ok.payload.to_bytes() if ok is not None else None))
+            self._wake()
 
         try:
             self._session.get(self.keys.world, on_reply, timeout=WORLD_QUERY_TIMEOUT_S)
@@ -187,42 +230,49 @@ class OnboardNode:
     # ------------------------------------------------------------------ loop
     def run(self) -> None:
         """Answer states and serve MAVLink until :meth:`stop`."""
-        get = self._queue.get
+        timer = threading.Thread(target=self._idle_timer, name="onboard-idle", daemon=True)
+        timer.start()
+        try:
+            self._loop()
+        finally:
+            self._stop.set()
+            timer.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        recv = self._state_sub.recv
+        side = self._side
         endpoint = self.endpoint
         autopilot = self.autopilot
         motor_put = self._motor_pub.put
         wall = time.time
-        while not self._stop.is_set():
-            try:
-                kind, payload = get(timeout=self.poll_period_s)
-            except queue.Empty:
+        wake = WAKE
+        while True:
+            payload = recv().payload.to_bytes()
+            if payload == wake:
+                if self._stop.is_set():
+                    return
+                self._serve_side()
                 self._publish(endpoint.poll(wall()))
                 continue
-            if kind == _STATE:
-                try:
-                    state = decode_vehicle_state(payload)  # type: ignore[arg-type]
-                except ProtocolError as exc:
-                    self._reject(exc)
-                    continue
-                self.last_state = state
-                tick = autopilot.update(state, state.t_sim_s)
-                if self.answer_delay_s > 0:
-                    time.sleep(self.answer_delay_s)
-                motor_put(encode(_motor_command(state, tick, autopilot.using_fallback)))
-                self.answered += 1
-                out = endpoint.on_tick(state, tick, wall())
-                if out:
-                    self._publish(out)
-                if self._world_pending:
-                    self._query_world()
-            elif kind == _MAVLINK:
-                now = wall()
-                self._publish(endpoint.on_frame(payload, now))  # type: ignore[arg-type]
-                self._publish(endpoint.poll(now))
-            elif kind == _WORLD:
-                self._apply_world(payload)
-            else:
-                break
+            try:
+                state = decode_vehicle_state(payload)
+            except ProtocolError as exc:
+                self._reject(exc)
+                continue
+            self.last_state = state
+            tick = autopilot.update(state, state.t_sim_s)
+            if self.answer_delay_s > 0:
+                time.sleep(self.answer_delay_s)
+            motor_put(encode(_motor_command(state, tick, autopilot.using_fallback)))
+            self.answered += 1
+            # The answer is out: the sim steps while the MAVLink work of this tick is done.
+            if not side.empty():
+                self._serve_side()
+            out = endpoint.on_tick(state, tick, wall())
+            if out:
+                self._publish(out)
+            if self._world_pending:
+                self._query_world()
 
 
 def _motor_command(state: VehicleState, tick: Tick, fallback: bool) -> MotorCommand:
