@@ -452,6 +452,43 @@ def quat_canonical_xyzw_scalar(q_xyzw: Sequence[float]) -> Quat:
     return (-x, -y, -z, -w) if w < 0.0 else (x, y, z, w)
 
 
+def yaw_enu_to_ned_rad_scalar(yaw_enu_rad: float) -> float:
+    """Scalar twin of :func:`yaw_enu_to_ned_rad`: ``π/2 − yaw_enu`` in (−π, π], rad."""
+    return wrap_angle_rad_scalar(math.pi / 2.0 - yaw_enu_rad)
+
+
+def enu_to_ned_scalar(vec_enu: Sequence[float]) -> Vec3:
+    """Scalar twin of :func:`enu_to_ned` for one world vector: ``(y, x, −z)``."""
+    x, y, z = vec_enu
+    return (y, x, -z)
+
+
+def flu_to_frd_scalar(vec_flu: Sequence[float]) -> Vec3:
+    """Scalar twin of :func:`flu_to_frd` for one body vector: ``(x, −y, −z)``."""
+    x, y, z = vec_flu
+    return (x, -y, -z)
+
+
+def euler_rad_from_quat_xyzw_scalar(q_xyzw: Sequence[float]) -> Vec3:
+    """Scalar twin of :func:`euler_rad_from_quat_xyzw`: Z-Y-X (roll, pitch, yaw), rad."""
+    x, y, z, w = q_xyzw
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (roll, pitch, yaw)
+
+
+_Q_ENU_TO_NED_XYZW = (*Q_ENU_TO_NED_WXYZ[1:], Q_ENU_TO_NED_WXYZ[0])
+_Q_FLU_TO_FRD_XYZW = (*Q_FLU_TO_FRD_WXYZ[1:], Q_FLU_TO_FRD_WXYZ[0])
+
+
+def quat_xyzw_enu_flu_to_wxyz_ned_frd_scalar(q_enu_flu_xyzw: Sequence[float]) -> Quat:
+    """Scalar twin of :func:`quat_xyzw_enu_flu_to_wxyz_ned_frd`: (w, x, y, z) with w ≥ 0."""
+    x, y, z, w = quat_multiply_xyzw_scalar(
+        quat_multiply_xyzw_scalar(_Q_ENU_TO_NED_XYZW, q_enu_flu_xyzw), _Q_FLU_TO_FRD_XYZW)
+    return (-w, -x, -y, -z) if w < 0.0 else (w, x, y, z)
+
+
 def quat_geodesic_angle_rad(a_xyzw: ArrayLike, b_xyzw: ArrayLike) -> FloatArray | float:
     """Angle of the rotation between two attitudes, the shorter way round, rad in [0, π].
 

@@ -116,24 +116,26 @@ def drop_rate_comm(dropped: int, received: int) -> int:
     return 0 if received == 0 else min(10000, dropped * 10000 // received)
 
 
+# The builders of the sim-clock streams run tens of times per wall second at --speed max, on
+# the onboard's loop thread: they use the plain-float twins of protocol.frames.
+
+
 def attitude_fields(s: VehicleState) -> tuple[float, float, float, float, float, float]:
     """ATTITUDE: roll, pitch, yaw (NED/FRD), rad; rollspeed, pitchspeed, yawspeed, rad/s."""
-    q_wxyz = frames.quat_xyzw_enu_flu_to_wxyz_ned_frd(s.quat_world_xyzw)
-    roll, pitch, yaw = frames.euler_rad_from_quat_xyzw(frames.quat_wxyz_to_xyzw(q_wxyz))
-    p, q, r = frames.flu_to_frd(s.omega_body_rad_s)
-    return float(roll), float(pitch), float(yaw), float(p), float(q), float(r)
+    w, x, y, z = frames.quat_xyzw_enu_flu_to_wxyz_ned_frd_scalar(s.quat_world_xyzw)
+    roll, pitch, yaw = frames.euler_rad_from_quat_xyzw_scalar((x, y, z, w))
+    return (roll, pitch, yaw, *frames.flu_to_frd_scalar(s.omega_body_rad_s))
 
 
 def attitude_quaternion_fields(s: VehicleState) -> tuple[float, ...]:
     """ATTITUDE_QUATERNION: q1..q4 (w, x, y, z NED/FRD); body rates FRD, rad/s."""
-    w, x, y, z = frames.quat_xyzw_enu_flu_to_wxyz_ned_frd(s.quat_world_xyzw)
-    p, q, r = frames.flu_to_frd(s.omega_body_rad_s)
-    return float(w), float(x), float(y), float(z), float(p), float(q), float(r)
+    return (*frames.quat_xyzw_enu_flu_to_wxyz_ned_frd_scalar(s.quat_world_xyzw),
+            *frames.flu_to_frd_scalar(s.omega_body_rad_s))
 
 
 def ned(vec_world: Vec3) -> Vec3:
     """A world ENU vector in NED, as floats."""
-    n, e, d = frames.enu_to_ned(vec_world)
+    n, e, d = frames.enu_to_ned_scalar(vec_world)
     return float(n), float(e), float(d)
 
 
@@ -149,7 +151,7 @@ def position_target_fields(ref: Reference) -> tuple[float, ...]:
     zero = (0.0, 0.0, 0.0)
     vel = ned(ref.vel_world_m_s) if ref.vel_world_m_s is not None else zero
     acc = ned(ref.acc_world_m_s2) if ref.acc_world_m_s2 is not None else zero
-    yaw = float(frames.yaw_enu_to_ned_rad(ref.yaw_enu_rad))
+    yaw = frames.yaw_enu_to_ned_rad_scalar(float(ref.yaw_enu_rad))
     rate = -ref.yaw_rate_enu_rad_s if ref.yaw_rate_enu_rad_s is not None else 0.0
     return (mask, *ned(ref.pos_world_m), *vel, *acc, yaw, rate)
 
@@ -172,8 +174,9 @@ def geodetic(pos_world_m: Vec3, origin: GeodeticOrigin) -> tuple[int, int, int]:
 
 def heading_cdeg(s: VehicleState) -> int:
     """Heading (NED yaw), cdeg in [0, 36000)."""
-    yaw_ned = frames.yaw_enu_to_ned_rad(frames.yaw_rad_from_quat_xyzw_scalar(s.quat_world_xyzw))
-    return round(math.degrees(float(yaw_ned)) * 100.0) % 36000
+    yaw_enu = frames.yaw_rad_from_quat_xyzw_scalar(s.quat_world_xyzw)
+    yaw_ned = frames.yaw_enu_to_ned_rad_scalar(yaw_enu)
+    return round(math.degrees(yaw_ned) * 100.0) % 36000
 
 
 def global_position_int_fields(

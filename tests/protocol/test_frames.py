@@ -257,7 +257,15 @@ def test_that_each_scalar_twin_equals_its_array_version() -> None:
         np.testing.assert_allclose(fr.rotate_vector_inverse_xyzw_scalar(a, b[:3]),
                                    fr.rotate_vector_inverse_xyzw(a, b[:3]), atol=1e-15)
         np.testing.assert_array_equal(fr.quat_canonical_xyzw_scalar(a), fr.quat_canonical_xyzw(a))
+        np.testing.assert_allclose(fr.euler_rad_from_quat_xyzw_scalar(a),
+                                   fr.euler_rad_from_quat_xyzw(a), atol=1e-12)
+        np.testing.assert_allclose(fr.quat_xyzw_enu_flu_to_wxyz_ned_frd_scalar(a),
+                                   fr.quat_xyzw_enu_flu_to_wxyz_ned_frd(a), atol=1e-15)
+        np.testing.assert_array_equal(fr.enu_to_ned_scalar(b[:3]), fr.enu_to_ned(b[:3]))
+        np.testing.assert_array_equal(fr.flu_to_frd_scalar(b[:3]), fr.flu_to_frd(b[:3]))
     for yaw in np.linspace(-7.0, 7.0, 57):
+        assert fr.yaw_enu_to_ned_rad_scalar(yaw) == pytest.approx(
+            float(fr.yaw_enu_to_ned_rad(yaw)), abs=1e-12)
         np.testing.assert_allclose(fr.quat_xyzw_from_yaw_rad_scalar(yaw),
                                    fr.quat_xyzw_from_yaw_rad(yaw), atol=1e-15)
         assert fr.wrap_angle_rad_scalar(yaw) == pytest.approx(float(fr.wrap_angle_rad(yaw)),
