@@ -7,6 +7,12 @@ it. Vectors are msgpack arrays of floats.
 Decoding never lets garbage through: wrong type, missing or unknown field, wrong vector
 length, non-finite number, negative counter or another schema version each raise
 :class:`~protocol.errors.ProtocolError` naming the field.
+
+The two lockstep messages (:class:`VehicleState`, :class:`MotorCommand`, one each per control
+step) have hand-written twins of the generic schema-driven code: an encoder that builds the map
+in one expression (the same bytes), and a decoder that accepts exactly the well-formed message
+(floats where floats are expected, every check of the generic decoder) in straight-line code and
+hands anything else to the generic decoder, which accepts it or raises the precise error.
 """
 
 from __future__ import annotations
@@ -62,11 +68,44 @@ def encode(message: Message) -> bytes:
     dataclass annotations fix.
     """
     cls = type(message)
+    if cls is VehicleState:
+        return _encode_vehicle_state(message)  # type: ignore[arg-type]
+    if cls is MotorCommand:
+        return _encode_motor_command(message)  # type: ignore[arg-type]
+    return encode_generic(message)
+
+
+def encode_generic(message: Message) -> bytes:
+    """:func:`encode` driven by the dataclass fields (the reference the fast twins match)."""
+    cls = type(message)
     body: dict[str, Any] = {"type": cls.__name__, "v": message.SCHEMA_VERSION}
     for name in _field_names(cls):
         value = getattr(message, name)
         body[name] = list(value) if isinstance(value, tuple) else value
     return _packb(body)
+
+
+_STATE_V = VehicleState.SCHEMA_VERSION
+_COMMAND_V = MotorCommand.SCHEMA_VERSION
+
+
+def _encode_vehicle_state(s: VehicleState) -> bytes:
+    # msgpack packs a tuple as an array, like the list the generic encoder makes.
+    return _packb({
+        "type": "VehicleState", "v": _STATE_V, "step_id": s.step_id, "t_sim_s": s.t_sim_s,
+        "pos_world_m": s.pos_world_m, "vel_world_m_s": s.vel_world_m_s,
+        "quat_world_xyzw": s.quat_world_xyzw, "omega_body_rad_s": s.omega_body_rad_s,
+        "motor_rpm": s.motor_rpm, "in_contact": s.in_contact, "collision": s.collision,
+        "collision_count": s.collision_count, "stall_count": s.stall_count,
+        "rejected_commands": s.rejected_commands})
+
+
+def _encode_motor_command(c: MotorCommand) -> bytes:
+    return _packb({
+        "type": "MotorCommand", "v": _COMMAND_V, "step_id": c.step_id, "t_sim_s": c.t_sim_s,
+        "motor_rpm": c.motor_rpm, "ref_pos_world_m": c.ref_pos_world_m,
+        "ref_yaw_enu_rad": c.ref_yaw_enu_rad, "has_reference": c.has_reference,
+        "fallback": c.fallback})
 
 
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
@@ -162,14 +201,86 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     return cls(*values)
 
 
+def _vec3(raw: object) -> tuple[float, float, float] | None:
+    """Three finite floats as a tuple, else None (the generic decoder judges)."""
+    if type(raw) is list and len(raw) == 3:
+        a, b, c = raw
+        # A sum of finite floats is finite unless it overflows (then the generic path decides).
+        if type(a) is float and type(b) is float and type(c) is float and _isfinite(a + b + c):
+            return (a, b, c)
+    return None
+
+
+def _vec4(raw: object) -> tuple[float, float, float, float] | None:
+    """Four finite floats as a tuple, else None (the generic decoder judges)."""
+    if type(raw) is list and len(raw) == 4:
+        a, b, c, d = raw
+        if (type(a) is float and type(b) is float and type(c) is float and type(d) is float
+                and _isfinite(a + b + c + d)):
+            return (a, b, c, d)
+    return None
+
+
+def _unpack_map_or_none(payload: bytes | bytearray | memoryview) -> dict[str, Any] | None:
+    try:
+        body = _unpackb(payload, raw=False, strict_map_key=True)
+    except Exception:  # the generic decoder raises the error
+        return None
+    return body if type(body) is dict else None
+
+
+def _fast_vehicle_state(body: dict[str, Any]) -> VehicleState | None:
+    """The state of a well-formed map with float fields, else None."""
+    if len(body) != 14 or body.get("type") != "VehicleState" or body.get("v") != _STATE_V:
+        return None
+    get = body.get
+    step, t, in_contact, collision = get("step_id"), get("t_sim_s"), get("in_contact"), \
+        get("collision")
+    collisions, stalls, rejected = get("collision_count"), get("stall_count"), \
+        get("rejected_commands")
+    pos, vel, omega = _vec3(get("pos_world_m")), _vec3(get("vel_world_m_s")), \
+        _vec3(get("omega_body_rad_s"))
+    quat, rpm = _vec4(get("quat_world_xyzw")), _vec4(get("motor_rpm"))
+    if (type(step) is not int or step < 0 or type(t) is not float or not _isfinite(t)
+            or pos is None or vel is None or omega is None or quat is None or rpm is None
+            or type(in_contact) is not bool or type(collision) is not bool
+            or type(collisions) is not int or collisions < 0 or type(stalls) is not int
+            or stalls < 0 or type(rejected) is not int or rejected < 0 or min(rpm) < 0.0):
+        return None
+    qx, qy, qz, qw = quat
+    if abs(qx * qx + qy * qy + qz * qz + qw * qw - 1.0) > 1e-3:
+        return None
+    return VehicleState(step, t, pos, vel, quat, omega, rpm, in_contact, collision, collisions,
+                        stalls, rejected)
+
+
+def _fast_motor_command(body: dict[str, Any]) -> MotorCommand | None:
+    """The command of a well-formed map with float fields, else None."""
+    if len(body) != 9 or body.get("type") != "MotorCommand" or body.get("v") != _COMMAND_V:
+        return None
+    get = body.get
+    step, t, yaw, has_ref, fallback = get("step_id"), get("t_sim_s"), get("ref_yaw_enu_rad"), \
+        get("has_reference"), get("fallback")
+    rpm, ref = _vec4(get("motor_rpm")), _vec3(get("ref_pos_world_m"))
+    if (type(step) is not int or step < 0 or type(t) is not float or not _isfinite(t)
+            or rpm is None or min(rpm) < 0.0 or ref is None or type(yaw) is not float
+            or not _isfinite(yaw) or type(has_ref) is not bool or type(fallback) is not bool):
+        return None
+    return MotorCommand(step, t, rpm, ref, yaw, has_ref, fallback)
+
+
 def decode_vehicle_state(payload: bytes | bytearray | memoryview) -> VehicleState:
-    """Decode a :class:`VehicleState` (see :func:`decode`)."""
-    return decode(payload, VehicleState)
+    """Decode a :class:`VehicleState` (see :func:`decode`; the same result, faster)."""
+    body = _unpack_map_or_none(payload)
+    state = _fast_vehicle_state(body) if body is not None else None
+    return state if state is not None else decode(payload, VehicleState)
 
 
 def decode_motor_command(payload: bytes | bytearray | memoryview) -> MotorCommand:
-    """Decode a :class:`MotorCommand` (see :func:`decode`)."""
-    return decode(payload, MotorCommand)
+    """Decode a :class:`MotorCommand` (see :func:`decode`; the same result, faster)."""
+    body = _unpack_map_or_none(payload)
+    command = _fast_motor_command(body) if body is not None else None
+    return command if command is not None else decode(payload, MotorCommand)
 
 
 def decode_planned_reference(payload: bytes | bytearray | memoryview) -> PlannedReference:

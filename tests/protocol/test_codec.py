@@ -140,3 +140,74 @@ def test_that_a_planned_reference_round_trips_with_its_derivatives() -> None:
     assert decode_planned_reference(encode(sut)) == sut
     with pytest.raises(ProtocolError, match="schema version 1"):
         decode_planned_reference(msgpack.packb({**body, "v": 1}))
+
+
+# ------------------------------------------------------------------ the lockstep fast twins
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+_count = st.integers(0, 2**63 - 1)
+
+
+@st.composite
+def _states(draw: st.DrawFn) -> VehicleState:
+    v3 = st.tuples(_finite, _finite, _finite)
+    x, y, z, w = draw(st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
+        lambda q: sum(c * c for c in q) > 0.1))
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    rpm = st.tuples(*[st.floats(0.0, 1e6)] * 4)
+    quat = (x / n, y / n, z / n, w / n)
+    return VehicleState(draw(_count), draw(_finite), draw(v3), draw(v3), quat, draw(v3),
+                        draw(rpm), draw(st.booleans()), draw(st.booleans()),
+                        draw(_count), draw(_count), draw(_count))
+
+
+@st.composite
+def _commands(draw: st.DrawFn) -> MotorCommand:
+    return MotorCommand(draw(_count), draw(_finite), draw(st.tuples(*[st.floats(0.0, 1e6)] * 4)),
+                        draw(st.tuples(_finite, _finite, _finite)), draw(_finite),
+                        draw(st.booleans()), draw(st.booleans()))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.one_of(_states(), _commands()))
+def test_that_the_fast_twins_write_and_read_what_the_generic_code_does(
+        message: VehicleState | MotorCommand) -> None:
+    from protocol.codec import encode_generic
+
+    payload = encode(message)
+    fast = (decode_vehicle_state if isinstance(message, VehicleState)
+            else decode_motor_command)(payload)
+
+    assert payload == encode_generic(message)
+    assert fast == decode(payload, type(message)) == message
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(
+    st.sampled_from(["type", "v", "step_id", "t_sim_s", "pos_world_m", "vel_world_m_s",
+                     "quat_world_xyzw", "omega_body_rad_s", "motor_rpm", "in_contact",
+                     "collision", "collision_count", "stall_count", "rejected_commands",
+                     "ref_pos_world_m", "ref_yaw_enu_rad", "has_reference", "fallback", "x"]),
+    st.one_of(st.integers(-(2**63), 2**63 - 1), st.floats(), st.booleans(), st.none(),
+              st.sampled_from(["VehicleState", "MotorCommand"]), st.just(1), st.just(2),
+              st.lists(st.one_of(st.floats(), st.integers(-5, 5)), min_size=3, max_size=4)),
+    max_size=14))
+def test_that_the_fast_decoders_accept_and_reject_what_the_generic_one_does(
+        body: dict[str, object]) -> None:
+    payload = msgpack.packb(body)
+    for cls, fast in ((VehicleState, decode_vehicle_state), (MotorCommand, decode_motor_command)):
+        try:
+            expected: object = decode(payload, cls)
+        except ProtocolError as exc:
+            expected = str(exc)
+        try:
+            got: object = fast(payload)
+        except ProtocolError as exc:
+            got = str(exc)
+        assert got == expected
+
+
+def test_that_a_state_with_integer_floats_takes_the_generic_path_to_the_same_result() -> None:
+    payload = _mutated(STATE, t_sim_s=1, pos_world_m=[1, -2, 0])
+    assert decode_vehicle_state(payload) == decode(payload, VehicleState)
+    assert decode_vehicle_state(payload).pos_world_m == (1.0, -2.0, 0.0)
