@@ -4,6 +4,11 @@ It joins the bus, declares its liveliness token and runs, each in its own thread
 MAVLink UDP gateway for stock tools (:mod:`ground_station.gateway`) and the mission daemon
 (:mod:`ground_station.daemon`: mission queryable, planning worker, MAVLink flight loop). The
 main loop logs a one-line vehicle status every few seconds.
+
+The status line's vehicle state is fetched when the line is due: a ``vehicle/state``
+subscription declared for that moment and undeclared at once, so the ground station does not
+take every state of the lockstep loop (thousands per second at ``--speed max``) for a line
+written every few seconds.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -23,6 +29,9 @@ from protocol.keys import Keys
 from protocol.messages import VehicleState
 
 logger = logging.getLogger(__name__)
+
+STATE_WAIT_S = 0.5
+"""Longest wait for a vehicle state when a status line is due, s of wall time."""
 
 
 class GroundStationNode:
@@ -39,8 +48,7 @@ class GroundStationNode:
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
                                                daemon=True)
         self._daemon_thread.start()
-        self._state_sub = session.declare_subscriber(keys.vehicle_state,
-                                                     zenoh.handlers.RingChannel(1))
+        self._session = session
         self._token = session.liveliness().declare_token(keys.alive("ground_station"))
         self._stop = threading.Event()
         self.last_state: VehicleState | None = None
@@ -57,20 +65,32 @@ class GroundStationNode:
         self.daemon.close()
         if self.gateway is not None:
             self.gateway.close()
-        for entity in (self._token, self._state_sub):
+        for entity in (self._token,):
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
+
+    def _fetch_state(self, wait_s: float) -> None:
+        """Take one state off the bus (waiting up to ``wait_s``) into :attr:`last_state`."""
+        sub = self._session.declare_subscriber(self.keys.vehicle_state,
+                                               zenoh.handlers.RingChannel(1))
+        try:
+            deadline = time.monotonic() + wait_s
+            while (sample := sub.try_recv()) is None:
+                if time.monotonic() >= deadline or self._stop.wait(0.01):
+                    return
+        finally:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        try:
+            self.last_state = decode_vehicle_state(sample.payload.to_bytes())
+        except ProtocolError as exc:
+            self.rejected_states += 1
+            logger.warning("rejected vehicle state: %s", exc)
 
     def run(self) -> None:
         """Log the vehicle and mission status every ``status_period_s`` until :meth:`stop`."""
         while not self._stop.wait(self.status_period_s):
-            sample = self._state_sub.try_recv()
-            if sample is not None:
-                try:
-                    self.last_state = decode_vehicle_state(sample.payload.to_bytes())
-                except ProtocolError as exc:
-                    self.rejected_states += 1
-                    logger.warning("rejected vehicle state: %s", exc)
+            self._fetch_state(STATE_WAIT_S)
             state = self.last_state
             mission = self.daemon.status()
             if state is None:
