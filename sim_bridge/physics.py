@@ -337,18 +337,20 @@ class VehicleSim:
         noise = self.config.noise
         if not noise.enabled:
             return truth
-        rng = self._rng
-        pos = np.asarray(truth.pos_world_m) + rng.normal(0.0, noise.pos_m, 3)
-        vel = np.asarray(truth.vel_world_m_s) + rng.normal(0.0, noise.vel_m_s, 3)
-        omega = np.asarray(truth.omega_body_rad_s) + rng.normal(0.0, noise.omega_rad_s, 3)
-        q = np.asarray(truth.quat_world_xyzw) + rng.normal(0.0, noise.quat, 4)
-        q = q / np.linalg.norm(q)
+        # One draw of 13 standard normals, in the order of the per-field draws it replaces
+        # (position, velocity, body rate, quaternion), scaled and added as plain floats.
+        z = self._rng.standard_normal(13).tolist()
+        sp, sv, sw, sq = noise.pos_m, noise.vel_m_s, noise.omega_rad_s, noise.quat
+        (px, py, pz), (vx, vy, vz) = truth.pos_world_m, truth.vel_world_m_s
+        (wx, wy, wz), (qx, qy, qz, qw) = truth.omega_body_rad_s, truth.quat_world_xyzw
+        qx, qy, qz, qw = qx + sq * z[9], qy + sq * z[10], qz + sq * z[11], qw + sq * z[12]
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         return VehicleState(
             step_id=truth.step_id, t_sim_s=truth.t_sim_s,
-            pos_world_m=(float(pos[0]), float(pos[1]), float(pos[2])),
-            vel_world_m_s=(float(vel[0]), float(vel[1]), float(vel[2])),
-            quat_world_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            omega_body_rad_s=(float(omega[0]), float(omega[1]), float(omega[2])),
+            pos_world_m=(px + sp * z[0], py + sp * z[1], pz + sp * z[2]),
+            vel_world_m_s=(vx + sv * z[3], vy + sv * z[4], vz + sv * z[5]),
+            quat_world_xyzw=(qx / norm, qy / norm, qz / norm, qw / norm),
+            omega_body_rad_s=(wx + sw * z[6], wy + sw * z[7], wz + sw * z[8]),
             motor_rpm=truth.motor_rpm, in_contact=truth.in_contact, collision=truth.collision,
             collision_count=truth.collision_count, stall_count=truth.stall_count,
             rejected_commands=truth.rejected_commands,
