@@ -37,7 +37,8 @@ from sim_bridge.physics import VehicleSim
 logger = logging.getLogger(__name__)
 
 WAKE = b"\x00canopy-wake"
-"""In-band payload the node sends itself on the motors key to leave a blocking receive."""
+"""In-band payload the node sends itself (session-local: no other process sees it) on the
+motors key to leave a blocking receive."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +108,8 @@ class SimNode:
         self._truth_pub = session.declare_publisher(
             keys.vehicle_truth, congestion_control=zenoh.CongestionControl.BLOCK)
         self._motor_sub = session.declare_subscriber(keys.vehicle_motors)
-        self._wake_pub = session.declare_publisher(keys.vehicle_motors)
+        self._wake_pub = session.declare_publisher(
+            keys.vehicle_motors, allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._world_map = world_map
         self._world_queryable = session.declare_queryable(keys.world, self._on_world_query)
         self._token = session.liveliness().declare_token(keys.alive("sim_bridge"))
