@@ -37,7 +37,8 @@ from sim_bridge.physics import VehicleSim
 logger = logging.getLogger(__name__)
 
 WAKE = b"\x00canopy-wake"
-"""In-band payload the node sends itself on the motors key to leave a blocking receive."""
+"""In-band payload the node sends itself (session-local: no other process sees it) on the
+motors key to leave a blocking receive."""
 
 
 @dataclass(frozen=True, slots=True)
