@@ -567,8 +567,13 @@ def _check(result: FuzzResult, config: FuzzConfig, sent: dict[str, int]) -> None
     zenoh_to_vehicle = (result.zenoh_payloads_sent.get(_key_ending(result, "mavlink/up"), 0)
                         + result.zenoh_payloads_sent.get(_key_ending(result, "mavlink/local"), 0))
     from_gateway = gw["frames_up"] + gw["setup_signing_relayed"]
-    from_daemon = gw.get("daemon_frames_up", 0)  # the mission daemon's own (idle heartbeats)
-    if ob["received"] != from_gateway + from_daemon + zenoh_to_vehicle:
+    # The mission daemon's own frames (its 1 Hz idle heartbeats) go on until the ground station
+    # stops, which may be just after the autopilot logged its count: the last one or two may
+    # not have been received. Every other source stops before the stack does: exact.
+    from_daemon = gw.get("daemon_frames_up", 0)
+    exact = from_gateway + zenoh_to_vehicle
+    if not exact + max(0, from_daemon - DAEMON_SHUTDOWN_SLACK) <= ob["received"] \
+            <= exact + from_daemon:
         f.append(f"onboard received {ob['received']} frames, the gateway relayed "
                  f"{from_gateway}, the mission daemon sent {from_daemon} and the fuzzer put "
                  f"{zenoh_to_vehicle} on the bus")
@@ -594,6 +599,10 @@ def _check(result: FuzzResult, config: FuzzConfig, sent: dict[str, int]) -> None
         if result.hover_error_max_m is None or \
                 result.hover_error_max_m >= config.max_hover_error_m:
             f.append(f"hover error {result.hover_error_max_m} m (bar {config.max_hover_error_m})")
+
+
+DAEMON_SHUTDOWN_SLACK = 2
+"""Idle heartbeats the ground station may send after the autopilot stopped counting."""
 
 
 def _key_ending(result: FuzzResult, suffix: str) -> str:
