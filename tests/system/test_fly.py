@@ -27,8 +27,11 @@ def _fly(tmp_path: Path, scenario: str, endpoint: str,
          controller: str = "pid") -> tuple[int, dict[str, object]]:
     out = tmp_path / scenario
     proc = subprocess.run(
+        # --speed 4, not max: at max the ground station (paced by the wall clock) can starve on a
+        # loaded machine and the vehicle drops out of offboard; the metrics here judge the
+        # controllers, and test_that_a_scenario_at_speed_1_and_at_max_… covers max.
         [sys.executable, "-m", "canopy", "fly", scenario, "--controller", controller,
-         "--speed", "max", "--out", str(out), "--zenoh-endpoint", endpoint, "--timeout", "240"],
+         "--speed", "4", "--out", str(out), "--zenoh-endpoint", endpoint, "--timeout", "240"],
         capture_output=True, text=True, timeout=300, check=False)
     report = json.loads((out / "report.json").read_text())
     return proc.returncode, report
