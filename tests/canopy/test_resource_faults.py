@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from canopy.fly import REPORT_KEYS, build_report
 from canopy.recorder import (
