@@ -62,7 +62,11 @@ def test_that_the_recorder_survives_a_file_size_limit_and_says_from_when_the_log
          "--zenoh-endpoint", zenoh_endpoint, "--namespace", namespace, "--flush-period", "1.0"],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        pub = session.declare_publisher(keys.vehicle_state)
+        # BLOCK, as the simulator publishes the state stream: Zenoh's default (DROP) may shed
+        # part of a burst of 3000 puts at the publisher on a loaded machine, and those never
+        # reach the recorder to be counted.
+        pub = session.declare_publisher(
+            keys.vehicle_state, congestion_control=zenoh.CongestionControl.BLOCK)
         _wait(lambda: pub.matching_status.matching, 30, "the recorder's subscriber")
         published: list[int] = []
 
