@@ -18,6 +18,20 @@ Format::
     position_m = [1.0, 1.0]         # spawn on the ground under it ([x, y] or [x, y, z])
     yaw_deg = 0.0
 
+A fleet mission names its vehicles and gives one start pose per vehicle instead of
+``[start]`` (vehicle k, ``cfk``, starts at ``starts[k - 1]``)::
+
+    vehicles = 4                    # optional, default 1; at most MAX_FLEET_VEHICLES
+    starts = [ { position_m = [0.3, 1.0], yaw_deg = 45.0 },
+               { position_m = [1.0, 1.0], yaw_deg = 45.0 }, ... ]   # exactly `vehicles`
+
+A fleet (``vehicles`` > 1) flies exactly one ``inspect`` task, whose targets the ground station
+splits across the vehicles (:mod:`ground_station.fleet`); a target may name the vehicle that
+must inspect it (``vehicle = 2``), a trunk target needs ``bearing_deg`` (the previous position
+is not known before the split), and the start poses lie at least
+:data:`protocol.separation.MIN_SEPARATION_M` apart. A one-vehicle mission may use either
+``[start]`` or ``starts`` with one pose.
+
     [[task]]
     kind = "inspect"                # visited in TSP order, each held for dwell_s
     dwell_s = 1.0
@@ -58,6 +72,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from protocol.airframe import CRAZYFLIE_21
 from protocol.errors import FileFormatError
 from protocol.forest import Forest, ForestFileError, load_forest
+from protocol.separation import MIN_SEPARATION_M
 
 #: Tracking margin added to the vehicle's radius for the default inflation, m: about 3× the
 #: hover RMS error budget plus the controller's step overshoot (see the onboard issue).
@@ -67,6 +82,8 @@ DEFAULT_CRUISE_SPEED_M_S = 0.5
 #: Largest cruise speed a mission (or an override) may ask for, m/s.
 MAX_CRUISE_SPEED_M_S = 2.0
 MAX_YAW_RATE_DEG_S = 45.0
+#: Largest fleet a mission may name.
+MAX_FLEET_VEHICLES = 8
 
 
 class MissionFileError(FileFormatError):
@@ -85,6 +102,7 @@ class _PoseTarget(BaseModel):
     model_config = _CFG
     position_m: _Vec3
     yaw_deg: float = Field(ge=-360.0, le=360.0)
+    vehicle: int | None = Field(default=None, ge=1)
 
 
 class _TrunkTarget(BaseModel):
@@ -93,6 +111,7 @@ class _TrunkTarget(BaseModel):
     distance_m: float = Field(default=1.0, gt=0.0, le=5.0)
     altitude_m: float = Field(gt=0.0)
     bearing_deg: float | None = Field(default=None, ge=-360.0, le=360.0)
+    vehicle: int | None = Field(default=None, ge=1)
 
 
 _Target = _PoseTarget | _TrunkTarget
@@ -174,7 +193,9 @@ class _MissionModel(BaseModel):
                                     le=MAX_CRUISE_SPEED_M_S)
     land: bool = True
     release: Literal["hold", "paper"] = "hold"
-    start: _Start
+    vehicles: int = Field(default=1, ge=1, le=MAX_FLEET_VEHICLES)
+    start: _Start | None = None
+    starts: list[_Start] | None = Field(default=None, min_length=1)
     task: list[_Task] = Field(min_length=1)
 
 
@@ -188,6 +209,8 @@ class PoseTarget:
 
     pos_world_m: tuple[float, float, float]
     yaw_enu_rad: float
+    vehicle: int | None = None
+    """The vehicle (1-based) that must inspect it in a fleet mission; None: any."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -198,6 +221,8 @@ class TrunkTarget:
     distance_m: float
     altitude_m: float
     bearing_rad: float | None
+    vehicle: int | None = None
+    """The vehicle (1-based) that must inspect it in a fleet mission; None: any."""
 
 
 Target = PoseTarget | TrunkTarget
@@ -270,8 +295,22 @@ Task = InspectTask | ScanTask | CircleTask | HelixTask | GotoTask
 
 
 @dataclass(frozen=True, slots=True)
+class StartPose:
+    """Where a vehicle starts: on the ground under ``xy_m`` (world ENU, m), heading
+    ``yaw_enu_rad`` (ENU, rad)."""
+
+    xy_m: tuple[float, float]
+    yaw_enu_rad: float
+
+
+@dataclass(frozen=True, slots=True)
 class Mission:
-    """A validated mission, with its forest loaded."""
+    """A validated mission, with its forest loaded.
+
+    ``start_xy_m`` / ``start_yaw_enu_rad`` are vehicle 1's start; ``starts`` holds one start
+    pose per vehicle when the file gave ``starts`` (empty for a ``[start]`` mission; see
+    :attr:`start_poses`).
+    """
 
     name: str
     forest_path: Path
@@ -283,6 +322,18 @@ class Mission:
     start_yaw_enu_rad: float
     tasks: tuple[Task, ...]
     release: str = "hold"
+    vehicles: int = 1
+    starts: tuple[StartPose, ...] = ()
+
+    @property
+    def start_poses(self) -> tuple[StartPose, ...]:
+        """One start pose per vehicle (vehicle k at index k − 1)."""
+        return self.starts or (StartPose(self.start_xy_m, self.start_yaw_enu_rad),)
+
+    @property
+    def is_fleet(self) -> bool:
+        """True for a mission of more than one vehicle."""
+        return self.vehicles > 1
 
 
 # ----------------------------------------------------------------------------- loading
@@ -291,7 +342,8 @@ def _field(loc: tuple[int | str, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in TASK_KINDS or part in ("_PoseTarget", "_TrunkTarget", "str", "int"):
+        elif part in TASK_KINDS or part in ("_PoseTarget", "_TrunkTarget", "_Start", "str",
+                                             "int"):
             continue  # pydantic's union branch labels
         else:
             out += f".{part}" if out else str(part)
@@ -351,14 +403,23 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
     except (OSError, ValueError) as exc:  # ValueError: a path the OS refuses (a NUL byte)
         raise MissionFileError(source, [("forest", f"cannot read {str(forest_path)!r}: "
                                                    f"{exc}")]) from None
+    fleet_problems = _check_fleet(model)
+    if fleet_problems:
+        raise MissionFileError(source, fleet_problems)
     tasks = tuple(_task(t) for t in model.task)
+    starts = tuple(StartPose((s.position_m[0], s.position_m[1]), math.radians(s.yaw_deg))
+                   for s in (model.starts or ()))
+    first = starts[0] if starts else None
+    assert model.start is not None or first is not None  # _check_fleet: one of the two
     mission = Mission(
         name=model.name, forest_path=forest_path, forest=forest, inflation_m=model.inflation_m,
         cruise_speed_m_s=model.cruise_speed_m_s, land=model.land,
-        start_xy_m=(model.start.position_m[0], model.start.position_m[1]),
-        start_yaw_enu_rad=math.radians(model.start.yaw_deg), tasks=tasks,
-        release=model.release)
-    problems = _check_against_forest(mission)
+        start_xy_m=first.xy_m if first is not None else (
+            model.start.position_m[0], model.start.position_m[1]),  # type: ignore[union-attr]
+        start_yaw_enu_rad=first.yaw_enu_rad if first is not None else math.radians(
+            model.start.yaw_deg),  # type: ignore[union-attr]
+        tasks=tasks, release=model.release, vehicles=model.vehicles, starts=starts)
+    problems = _check_against_forest(mission) + _check_start_spacing(mission)
     if problems:
         raise MissionFileError(source, problems)
     return mission
@@ -376,15 +437,68 @@ def load_mission(path: str | Path, *, cruise_speed_m_s: float | None = None) -> 
                          cruise_speed_m_s=cruise_speed_m_s)
 
 
+def _check_fleet(model: _MissionModel) -> list[tuple[str, str]]:
+    """The fleet rules of the module doc (start poses, tasks, target vehicles)."""
+    n = model.vehicles
+    problems: list[tuple[str, str]] = []
+    if model.start is not None and model.starts is not None:
+        problems.append(("starts", "give either 'start' (one vehicle) or 'starts' (one pose "
+                                   "per vehicle), not both"))
+    elif model.start is None and model.starts is None:
+        problems.append(("start", "required field is missing (or 'starts', one start pose "
+                                  "per vehicle)"))
+    elif model.starts is not None and len(model.starts) != n:
+        problems.append(("starts", f"needs one start pose per vehicle: vehicles = {n}, got "
+                                   f"{len(model.starts)} start pose(s)"))
+    elif model.start is not None and n > 1:
+        problems.append(("starts", f"a fleet of {n} vehicles needs 'starts', one start pose "
+                                   f"per vehicle ('start' is for one vehicle)"))
+    if n > 1:
+        for i, task in enumerate(model.task):
+            if task.kind != "inspect":
+                problems.append((f"task[{i}].kind", f"a fleet mission (vehicles = {n}) flies "
+                                                    f"'inspect' tasks only (got {task.kind!r})"))
+        if len(model.task) > 1:
+            problems.append(("task", f"a fleet mission has exactly one inspect task, whose "
+                                     f"targets are split across the vehicles (got "
+                                     f"{len(model.task)} tasks)"))
+    for i, task in enumerate(model.task):
+        for j, target in enumerate(getattr(task, "targets", ())):
+            where = f"task[{i}].targets[{j}]"
+            if target.vehicle is not None and target.vehicle > n:
+                problems.append((f"{where}.vehicle", f"must be <= {n}, the mission's vehicles "
+                                                     f"(got {target.vehicle})"))
+            if n > 1 and isinstance(target, _TrunkTarget) and target.bearing_deg is None:
+                problems.append((f"{where}.bearing_deg", "required in a fleet mission (the "
+                                                         "side facing the previous position is "
+                                                         "not known before the split)"))
+    return problems
+
+
+def _check_start_spacing(mission: Mission) -> list[tuple[str, str]]:
+    """A fleet's start poses (and so its take-off columns) at least MIN_SEPARATION_M apart."""
+    problems: list[tuple[str, str]] = []
+    if not mission.is_fleet:
+        return problems
+    for k, pose in enumerate(mission.starts):
+        for j in range(k):
+            d = math.dist(pose.xy_m, mission.starts[j].xy_m)
+            if d < MIN_SEPARATION_M:
+                problems.append((f"starts[{k}].position_m",
+                                 f"is {d:.3f} m from starts[{j}]: start poses must be at least "
+                                 f"{MIN_SEPARATION_M} m apart (the fleet's separation)"))
+    return problems
+
+
 def _vec3(v: list[float]) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
 def _target(t: _PoseTarget | _TrunkTarget) -> Target:
     if isinstance(t, _PoseTarget):
-        return PoseTarget(_vec3(t.position_m), math.radians(t.yaw_deg))
+        return PoseTarget(_vec3(t.position_m), math.radians(t.yaw_deg), t.vehicle)
     bearing = None if t.bearing_deg is None else math.radians(t.bearing_deg)
-    return TrunkTarget(t.trunk, t.distance_m, t.altitude_m, bearing)
+    return TrunkTarget(t.trunk, t.distance_m, t.altitude_m, bearing, t.vehicle)
 
 
 def _task(t: Any) -> Task:
@@ -419,7 +533,11 @@ def _check_against_forest(mission: Mission) -> list[tuple[str, str]]:
         except (KeyError, IndexError) as exc:
             problems.append((field, str(exc).strip('"')))
 
-    inside("start.position_m", mission.start_xy_m)
+    if mission.starts:
+        for k, pose in enumerate(mission.starts):
+            inside(f"starts[{k}].position_m", pose.xy_m)
+    else:
+        inside("start.position_m", mission.start_xy_m)
     for i, task in enumerate(mission.tasks):
         where = f"task[{i}]"
         if isinstance(task, InspectTask):
@@ -454,7 +572,7 @@ def resolve_target(forest: Forest, target: Target,
     x = trunk.x_m + target.distance_m * math.cos(bearing)
     y = trunk.y_m + target.distance_m * math.sin(bearing)
     yaw = math.atan2(trunk.y_m - y, trunk.x_m - x)
-    return PoseTarget((x, y, target.altitude_m), yaw)
+    return PoseTarget((x, y, target.altitude_m), yaw, target.vehicle)
 
 
 def orbit_centre(forest: Forest, task: OrbitTask) -> tuple[float, float]:

@@ -21,6 +21,8 @@ item                         from
                              yaw (param4), acceptance radius 0.1 m (the offboard hold gate's);
                              with the ``paper`` release rule no hold and 1 m
 ``NAV_WAYPOINT`` + yaw       a ``goto``'s end (its yaw)
+``NAV_WAYPOINT`` + hold      a leg's ``wait_s`` (a fleet's deconfliction delay): held
+                             (param1) where the leg starts, before it is flown
 ``NAV_LAND``                 at the end when the plan lands (above the start)
 ============================ =================================================================
 
@@ -66,7 +68,7 @@ import numpy as np
 
 from ground_station.executor import FINAL_PHASES, ExecutorBase
 from ground_station.mission import CircleTask, HelixTask, Mission, ScanTask
-from ground_station.plan import Hold, MissionPlan, Orbit, Scan, Turn
+from ground_station.plan import WAIT_SUFFIX, Hold, MissionPlan, Orbit, Scan, Turn
 from ground_station.reference import HOLD_POS_TOL_M, PAPER_RELEASE_M
 from ground_station.vehicle_client import MissionItemInt, VehicleClient
 from protocol.frames import wrap_angle_deg, yaw_enu_to_ned_rad
@@ -205,6 +207,9 @@ def plan_items(plan: MissionPlan) -> tuple[PlannedItem, ...]:
             raise ValueError(f"{leg.label}: a {after.kind} is not a straight mission leg")
         waypoints = np.asarray(leg.waypoints_m, dtype=float).reshape(-1, 3)
         yaw = np.unwrap(np.asarray(leg.yaw_rad, dtype=float).reshape(-1))
+        if leg.wait_s > 0.0:  # a fleet's delay: hold where the leg starts
+            items.append(PlannedItem(MavCmd.NAV_WAYPOINT, leg.label + WAIT_SUFFIX,
+                                     _vec3(waypoints[0]), float(yaw[0]), hold_s=leg.wait_s))
         corners = _corners(waypoints, yaw) if len(waypoints) >= 2 else []
         for i in corners[:-1]:
             items.append(PlannedItem(MavCmd.NAV_WAYPOINT, leg.label, _vec3(waypoints[i]),

@@ -124,6 +124,8 @@ class Leg:
         planning_s: Wall time spent planning it, s.
         planner: The planner that produced it (``"direct"`` if the segment was free).
         after: What the vehicle does at the end (:data:`Behaviour`), or ``None``.
+        wait_s: A timed hold at the leg's start before it is flown, s (a fleet's
+            deconfliction delay, :mod:`ground_station.fleet`; 0: none).
     """
 
     task: int
@@ -134,6 +136,7 @@ class Leg:
     planning_s: float
     planner: str
     after: Behaviour | None = None
+    wait_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -259,6 +262,8 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
 
 ARRIVAL_DWELL_S = 0.3
 ARRIVAL_SUFFIX = ": arrival"
+#: The label suffix of a leg's timed wait at its start (:attr:`Leg.wait_s`).
+WAIT_SUFFIX = ": wait"
 
 
 def _arrival(pos_world_m: FloatArray, yaw_enu_rad: float, label: str) -> ref.Segment:
@@ -294,6 +299,10 @@ def build_segments(plan: MissionPlan,
     segments.append(ref.hold_segment(first, plan.start_yaw_rad, 0.5, release=None,
                                      label="take-off hover"))
     for leg in plan.legs:
+        if leg.wait_s > 0.0:
+            end_pos, end_yaw = segments[-1].end
+            segments.append(ref.hold_segment(end_pos, end_yaw, leg.wait_s, release=None,
+                                             label=leg.label + WAIT_SUFFIX))
         if len(leg.waypoints_m) >= 2 and leg.length_m > 1e-6:
             append(ref.path_segment(leg.waypoints_m, leg.yaw_rad,
                                     speed_m_s=plan.cruise_speed_m_s,
@@ -326,6 +335,8 @@ def _leg_json(leg: Leg) -> dict[str, Any]:
         "yaw_deg": np.degrees(leg.yaw_rad).round(3).tolist(),
         "length_m": round(leg.length_m, 4), "planning_s": round(leg.planning_s, 4),
         "planner": leg.planner, "then": None if leg.after is None else leg.after.kind}
+    if leg.wait_s > 0.0:
+        out["wait_s"] = round(leg.wait_s, 4)
     if isinstance(leg.after, Hold):
         out["hold_pose_m"] = list(leg.after.pos_world_m)
         out["hold_yaw_deg"] = math.degrees(leg.after.yaw_enu_rad)
