@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Circle
 
+from ground_station.fleet import FleetPlan
 from ground_station.mission import Mission
 from ground_station.plan import Hold, MissionPlan, build_segments
 
@@ -53,6 +54,49 @@ def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
         title += f", TSP {tsp['method']} tour {tsp['length_m']:.1f} m"
     ax.set_title(title)
     ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_fleet_top_view(mission: Mission, fleet: FleetPlan, path: Path) -> None:
+    """Trunks, and every vehicle's reference (its own colour), targets and start."""
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    inflation = fleet.vehicles[0].plan.inflation_m
+    for trunk in mission.forest.trunks:
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
+                            color="tab:orange", alpha=0.15, lw=0))
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    colours = plt.get_cmap("tab10")
+    for v in fleet.vehicles:
+        colour = colours((v.vehicle - 1) % 10)
+        reference = np.array([seg.at(tau)[0] for seg in build_segments(v.plan)
+                              for tau in np.arange(0.0, seg.duration_s + 0.1, 0.1)])
+        ax.plot(reference[:, 0], reference[:, 1], "-", color=colour, lw=1.2,
+                label=f"cf{v.vehicle}: {len(v.targets)} targets, {v.duration_s:.0f} s"
+                      + (f" (waits {v.wait_s:.1f} s)" if v.wait_s else ""))
+        n = 0
+        for leg in v.plan.legs:
+            if isinstance(leg.after, Hold):
+                n += 1
+                (x, y, _z), yaw = leg.after.pos_world_m, leg.after.yaw_enu_rad
+                ax.plot(x, y, "o", color=colour, ms=6)
+                ax.arrow(x, y, 0.5 * math.cos(yaw), 0.5 * math.sin(yaw), width=0.03,
+                         color=colour, length_includes_head=True)
+                ax.annotate(str(n), (x, y), xytext=(5, 5), textcoords="offset points")
+        ax.plot(*v.plan.start_m[:2], "^", color=colour, mec="k", ms=9)
+    b = mission.forest.bounds_m
+    ax.set_xlim(*b.x_m)
+    ax.set_ylim(*b.y_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    title = (f"{fleet.mission}: {len(fleet.vehicles)} vehicles, makespan {fleet.makespan_s:.0f} s, "
+             f"min separation {fleet.min_separation_m:.2f} m")
+    if fleet.makespan_ratio is not None:
+        title += f"\n{fleet.makespan_ratio:.2f} × one vehicle ({fleet.baseline_makespan_s:.0f} s)"
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

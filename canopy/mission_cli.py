@@ -207,6 +207,8 @@ def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: in
     except MissionFileError as exc:
         print(f"canopy plan: {exc}", file=sys.stderr)
         return 2
+    if mission.is_fleet:
+        return _plan_fleet_to_dir(mission, out_dir, leg_budget_s, seed, convergence_checks)
     try:
         options: dict[str, Any] = {}
         if convergence_checks is not None:
@@ -226,4 +228,41 @@ def plan_to_dir(mission_path: Path, out_dir: Path, leg_budget_s: float, seed: in
                                            "planning_s": leg.planning_s,
                                            "planner": leg.planner} for leg in plan.legs]}})
     print(f"wrote {out_dir / 'plan.json'} and {out_dir / 'plan_top_view.png'}")
+    return 0
+
+
+def _plan_fleet_to_dir(mission: Any, out_dir: Path, leg_budget_s: float, seed: int,
+                       convergence_checks: int | None) -> int:
+    """``canopy plan`` of a fleet mission: ``fleet.json`` (the summary), ``cf<k>/plan.json``
+    per vehicle, and the top view of every vehicle's path."""
+    from ground_station.fleet import FleetOptions, FleetPlanningError, fleet_to_json, plan_fleet
+    from ground_station.plan import DEFAULT_CONVERGENCE_CHECKS, plan_to_json
+    from ground_station.rrt import PlanningError
+
+    checks = DEFAULT_CONVERGENCE_CHECKS if convergence_checks is None else (
+        convergence_checks if convergence_checks > 0 else None)
+    try:
+        fleet = plan_fleet(mission, FleetOptions(leg_budget_s=leg_budget_s, seed=seed,
+                                                 convergence_checks=checks))
+    except (PlanningError, FleetPlanningError) as exc:
+        print(f"canopy plan: {exc}", file=sys.stderr)
+        return 1
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "fleet.json").write_text(json.dumps(fleet_to_json(fleet), indent=1))
+    for v in fleet.vehicles:
+        (out_dir / f"cf{v.vehicle}").mkdir(exist_ok=True)
+        (out_dir / f"cf{v.vehicle}" / "plan.json").write_text(
+            json.dumps(plan_to_json(v.plan), indent=1))
+    from canopy.figures import plot_fleet_top_view
+
+    plot_fleet_top_view(mission, fleet, out_dir / "plan_top_view.png")
+    for v in fleet.vehicles:
+        print(f"cf{v.vehicle}: targets {list(v.targets)}, {v.duration_s:.1f} s"
+              + (f" (waits {v.wait_s:.2f} s)" if v.wait_s else ""))
+    ratio = "" if fleet.makespan_ratio is None else (
+        f", {fleet.makespan_ratio:.3f} x one vehicle ({fleet.baseline_makespan_s:.1f} s)")
+    print(f"makespan {fleet.makespan_s:.1f} s{ratio}, min separation "
+          f"{fleet.min_separation_m:.3f} m, planned in {fleet.planning_s:.1f} s")
+    print(f"wrote {out_dir / 'fleet.json'}, cf1..cf{len(fleet.vehicles)}/plan.json and "
+          f"{out_dir / 'plan_top_view.png'}")
     return 0
