@@ -13,14 +13,19 @@ flies), the planned ``makespan_s`` and ``min_separation_m``, and the single-vehi
    the longest route. Up to :data:`EXACT_MAX_TARGETS` targets it is solved exactly (Held-Karp
    per vehicle and subset, then a DP over the partitions, :func:`exact_split`); beyond, with
    OR-Tools' routing solver (:func:`ortools_split`: a time dimension with a global span
-   cost — the classic min-max formulation — guided local search for ``routing_time_s``).
-   A target that names its vehicle is allowed on that vehicle only.
+   cost — the classic min-max formulation — guided local search from several first
+   solutions; not proven optimal: within 3 % of the optimum on small instances, see
+   tests/ground_station/test_fleet.py). A target that names its vehicle is allowed on that
+   vehicle only.
 2. **Legs** (OMPL, :func:`ground_station.rrt.plan_path`, the single-vehicle planner's
-   budgets): planned lazily. An arc not planned yet is costed by the straight segment's
-   reference time (an estimate from below: a planned path is no shorter and has corners); the
-   split is re-solved with the planned costs until every arc it uses is planned, so the legs
-   flown are the legs costed, and with the exact solver the split is optimal for the planned
-   costs (every unplanned arc's estimate is at most its cost).
+   budgets): planned lazily, one query per pair of nodes (the reverse direction reuses the
+   path). An arc not planned yet is costed by the straight segment's reference time (an
+   estimate from below: a planned path is no shorter and has corners; for OR-Tools, scaled by
+   the median planned / straight ratio so far, which needs fewer rounds); the split is re-solved
+   (OR-Tools: from the last split) with the planned costs until every arc it uses is planned,
+   so the legs flown are the legs costed, and with the exact solver the split is optimal for
+   the planned costs (every unplanned arc's estimate is at most its cost). Every leg keeps
+   clear of the other vehicles' start columns (where they take off, wait and land).
 3. **Deconfliction**: prioritised planning with time-indexed reservations. The vehicles'
    references (:func:`ground_station.plan.build_segments`, nominal time, sampled every
    ``sample_dt_s``) start together at t = 0 above their starts; after its reference a vehicle

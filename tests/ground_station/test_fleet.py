@@ -23,7 +23,8 @@ from ground_station.fleet import (
     timeline,
 )
 from ground_station.mission import MissionFileError, load_mission, loads_mission
-from ground_station.plan import build_segments
+from ground_station.mission_upload import plan_items
+from ground_station.plan import WAIT_SUFFIX, build_segments, plan_to_json
 from ground_station.reference import concatenate_check
 from protocol.forest import Bounds, Forest, Trunk, dump_forest
 from protocol.separation import DEFAULT_RULE, in_downwash, separation_m
@@ -160,6 +161,28 @@ def test_that_the_vehicles_pass_each_other_in_the_gap_one_at_a_time(gap_fleet: F
     assert fleet.makespan_s == max(reference_time_s(v.plan) for v in fleet.vehicles)
     for v in fleet.vehicles:
         assert concatenate_check(build_segments(v.plan)) == []
+
+
+def test_that_a_wait_is_a_timed_hold_where_its_leg_starts(gap_fleet: FleetPlan) -> None:
+    from dataclasses import replace
+
+    waiting = [v for v in gap_fleet.vehicles if v.wait_s > 0]
+    assert waiting
+    plan = waiting[0].plan
+    no_wait = replace(plan, legs=tuple(replace(g, wait_s=0.0) for g in plan.legs))
+    assert reference_time_s(plan) == pytest.approx(reference_time_s(no_wait) + waiting[0].wait_s)
+    holds = [s for s in build_segments(plan) if s.label.endswith(WAIT_SUFFIX)]
+    assert holds and all(s.kind == "hold" and s.release is None for s in holds)
+    assert sum(s.duration_s for s in holds) == pytest.approx(waiting[0].wait_s)
+    for leg in plan.legs:
+        if leg.wait_s:
+            hold = next(s for s in holds if s.label == leg.label + WAIT_SUFFIX)
+            assert np.allclose(hold.start[0], leg.waypoints_m[0])  # held where the leg starts
+    # Flown as a MAVLink mission: a waypoint held for the wait; in plan.json: the leg's wait_s.
+    items = [it for it in plan_items(plan) if it.label.endswith(WAIT_SUFFIX)]
+    assert sum(it.hold_s for it in items) == pytest.approx(waiting[0].wait_s)
+    assert sum(g.get("wait_s", 0.0) for g in plan_to_json(plan)["legs"]) == \
+        pytest.approx(waiting[0].wait_s, abs=1e-3)
 
 
 def test_that_a_head_on_conflict_is_resolved(tmp_path: Path) -> None:
