@@ -337,12 +337,7 @@ def _ortools_run(cost: npt.ArrayLike, n_vehicles: int, *,
     ends = list(range(n_vehicles)) if closed else list(range(n_vehicles + m, n_nodes))
     manager = pywrapcp.RoutingIndexManager(n_nodes, n_vehicles, list(range(n_vehicles)), ends)
     routing = pywrapcp.RoutingModel(manager)
-    table = ms.tolist()
-
-    def transit(i: int, j: int) -> int:
-        return int(table[manager.IndexToNode(i)][manager.IndexToNode(j)])
-
-    cb = routing.RegisterTransitCallback(transit)
+    cb = routing.RegisterTransitMatrix(ms.tolist())  # evaluated in C++, not through Python
     routing.SetArcCostEvaluatorOfAllVehicles(cb)
     horizon = int(ms.sum()) + 1
     routing.AddDimension(cb, 0, horizon, True, "time")
@@ -717,7 +712,7 @@ class _Deconfliction:
                 {*range(leg, max(-1, leg - WAIT_CANDIDATE_LEGS), -1), 0}, reverse=True)
             best: tuple[float, MissionPlan, Resolution] | None = None
             for at in candidates:
-                found = self.least_wait(plan, at, leg)
+                found = self.least_wait(plan, tl, at, leg)
                 if found is not None and (best is None or found[0] < best[0] - 1e-9):
                     best = (found[0], found[1],
                             Resolution(vehicle, leg, "wait", at, found[0], k * dt, other))
@@ -742,13 +737,13 @@ class _Deconfliction:
         raise FleetPlanningError(f"cannot deconflict cf{vehicle}: more than {_MAX_RESOLUTIONS} "
                                  f"conflicts")
 
-    def least_wait(self, plan: MissionPlan, at: int, leg: int
+    def least_wait(self, plan: MissionPlan, tl: Timeline, at: int, leg: int
                    ) -> tuple[float, MissionPlan] | None:
-        """The least wait before leg ``at`` (a multiple of WAIT_STEP_S) that clears ``leg``."""
+        """The least wait before leg ``at`` (a multiple of WAIT_STEP_S) that clears ``leg``
+        (``tl``: the plan's timeline)."""
         o = self.options
         dt = o.sample_dt_s
         step = max(1, round(WAIT_STEP_S / dt))
-        tl = timeline(plan, dt)
         first, _ = tl.leg_span(at)
         _, last = tl.leg_span(leg)
         n_max = int(o.max_wait_s / dt)

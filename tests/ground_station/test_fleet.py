@@ -14,6 +14,7 @@ from canopy.scenarios import scenario_path
 from ground_station.fleet import (
     FleetOptions,
     FleetPlan,
+    FleetPlanningError,
     exact_split,
     fleet_to_json,
     ortools_split,
@@ -207,6 +208,36 @@ targets = [{ position_m = [7.5, 2.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
     assert _check_separated(fleet) >= DEFAULT_RULE.min_separation_m
     doc = fleet_to_json(fleet)
     assert doc["min_separation_m"] >= 0.5 and len(doc["vehicles"]) == 2
+    # Allowed neither a long enough wait nor a re-planned leg, it says what it cannot clear.
+    with pytest.raises(FleetPlanningError, match=r"cannot deconflict cf2: at t = .* conflicts "
+                                                 r"with cf1"):
+        plan_fleet(mission, FleetOptions(baseline=False, leg_budget_s=0.5, max_wait_s=2.0,
+                                         replan=False))
+
+
+def test_that_a_leg_through_a_hovering_vehicle_is_replanned_around_it(tmp_path: Path) -> None:
+    """cf1 (the longer route, reserved first) inspects (5, 3) for 30 s, right on cf2's
+    straight path: waiting would cost most of that dwell, flying round it a few seconds."""
+    forest = Forest(Bounds((0.0, 10.0), (0.0, 6.0), (0.0, 3.0)), (Trunk(9.5, 5.5, 0.1, 2.0),))
+    (tmp_path / "field.toml").write_text(dump_forest(forest))
+    mission = loads_mission("""
+name = "hover-in-the-way"
+forest = "field.toml"
+vehicles = 2
+starts = [{ position_m = [1.0, 1.0], yaw_deg = 0.0 }, { position_m = [1.0, 5.0], yaw_deg = 0.0 }]
+[[task]]
+kind = "inspect"
+dwell_s = 30.0
+targets = [{ position_m = [5.0, 3.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
+           { position_m = [8.0, 5.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
+           { position_m = [9.0, 1.0, 1.0], yaw_deg = 0.0, vehicle = 2 }]
+""", base_dir=tmp_path)
+    fleet = plan_fleet(mission, FleetOptions(baseline=False, leg_budget_s=0.5))
+    assert [r.action for r in fleet.resolutions] == ["replan"]
+    cf2 = fleet.vehicles[1]
+    assert cf2.wait_s == 0.0 and cf2.plan.legs[0].planner != "direct"
+    assert cf2.plan.legs[0].length_m > math.dist((1.0, 5.0), (9.0, 1.0))
+    assert _check_separated(fleet) >= DEFAULT_RULE.min_separation_m
 
 
 # ----------------------------------------------------------------------------- fleet-forest
@@ -214,7 +245,7 @@ targets = [{ position_m = [7.5, 2.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
 def forest_fleet() -> FleetPlan:
     # The single-vehicle tests' leg budget (test_plan.py), a shorter routing search.
     return plan_fleet(load_mission(scenario_path("fleet-forest")),
-                      FleetOptions(leg_budget_s=0.5, routing_time_s=0.5))
+                      FleetOptions(leg_budget_s=0.5, convergence_checks=1000, routing_time_s=0.5))
 
 
 def test_that_the_forest_fleet_splits_all_16_targets_and_keeps_apart(
@@ -237,9 +268,11 @@ def test_that_the_forest_fleet_makespan_is_measured_against_one_vehicle(
     assert fleet.baseline_makespan_s == pytest.approx(reference_time_s(fleet.baseline))
     ratio = fleet.makespan_ratio
     assert ratio is not None
-    # Issue 15 asks for <= 0.40. Measured here: 0.43-0.45 (the four routes from one corner of
-    # the 20 m forest add about 190 s of commuting to the single tour's 273 s); this asserts
-    # what the planner achieves, see the report.
+    # Issue 15 asks for <= 0.40; this planner does not reach it here. Measured (canopy plan,
+    # default budgets): 0.431 and 0.439 (makespan 120 s against 273-278 s); with this test's
+    # budgets 0.44-0.45. The four routes from one corner of the 20 m forest sum to about
+    # 460 s (commuting to the far targets and back), so even a perfect balance of them is
+    # about 0.42. The bound below is what the planner achieves, with a little slack.
     assert ratio <= 0.47, ratio
 
 
