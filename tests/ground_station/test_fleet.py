@@ -272,7 +272,8 @@ def test_that_the_forest_fleet_makespan_is_measured_against_one_vehicle(
     # default budgets): 0.445 (makespan 119.9 s against 269.6 s; 0.431-0.439 in earlier
     # runs); with this test's budgets 0.435. The four routes from one corner of the 20 m
     # forest sum to about 460 s (commuting to the far targets and back), so even a perfect
-    # balance of them is about 0.42. The bound below is what the planner achieves, with a little slack.
+    # balance of them is about 0.42. The bound below is what the planner achieves, with a
+    # little slack.
     assert ratio <= 0.47, ratio
 
 
