@@ -32,7 +32,7 @@ from protocol.codec import decode_motor_command, encode
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
-from sim_bridge.physics import VehicleSim
+from sim_bridge.physics import LinkStats, VehicleSim
 
 logger = logging.getLogger(__name__)
 
@@ -84,6 +84,34 @@ class _RateLimitedLog:
         if self._count <= self._burst or now - self._last_s >= self._period_s:
             self._last_s = now
             logger.log(level, msg + " (%d so far)", *args, self._count)
+
+
+def accept_command(payload: bytes, step: int, *, lockstep: bool, lockstep_start_step: int,
+                   stats: LinkStats, log_rejected: _RateLimitedLog,
+                   vehicle: str | None = None) -> MotorCommand | None:
+    """Decode a motor command; return it if it answers ``step`` (or, before the lockstep
+    began, any earlier step), else None with the rejection counted in ``stats`` and logged.
+
+    ``vehicle``: the vehicle id to name in the log (a fleet's simulator; None: the lone one).
+    """
+    whose = "" if vehicle is None else f" from {vehicle}"
+    try:
+        command = decode_motor_command(payload)
+    except ProtocolError as exc:
+        stats.rejected_commands += 1
+        log_rejected(logging.WARNING, "rejected motor command%s: %s", whose, exc)
+        return None
+    if command.step_id == step or (not lockstep and command.step_id < step):
+        return command
+    if command.step_id <= lockstep_start_step:
+        # Answers to free-wheel states still in flight when the lockstep began: expected.
+        logger.debug("ignored pre-lockstep command%s for step %d", whose, command.step_id)
+        return None
+    stats.rejected_commands += 1
+    kind = "stale or duplicate" if command.step_id < step else "future"
+    log_rejected(logging.WARNING, "dropped %s motor command%s for step %d at step %d",
+                 kind, whose, command.step_id, step)
+    return None
 
 
 class SimNode:
@@ -196,23 +224,9 @@ class SimNode:
     # --------------------------------------------------------------- commands
     def _accept(self, payload: bytes, step: int) -> MotorCommand | None:
         """Decode a command; return it if it answers ``step`` (or any step before lockstep)."""
-        try:
-            command = decode_motor_command(payload)
-        except ProtocolError as exc:
-            self.stats.rejected_commands += 1
-            self._log_rejected(logging.WARNING, "rejected motor command: %s", exc)
-            return None
-        if command.step_id == step or (not self._lockstep and command.step_id < step):
-            return command
-        if command.step_id <= self._lockstep_start_step:
-            # Answers to free-wheel states still in flight when the lockstep began: expected.
-            logger.debug("ignored pre-lockstep command for step %d", command.step_id)
-            return None
-        self.stats.rejected_commands += 1
-        kind = "stale or duplicate" if command.step_id < step else "future"
-        self._log_rejected(logging.WARNING, "dropped %s motor command for step %d at step %d",
-                           kind, command.step_id, step)
-        return None
+        return accept_command(payload, step, lockstep=self._lockstep,
+                              lockstep_start_step=self._lockstep_start_step, stats=self.stats,
+                              log_rejected=self._log_rejected)
 
     def _poll_command(self, step: int) -> MotorCommand | None:
         """Non-blocking: the newest acceptable command waiting, if any."""

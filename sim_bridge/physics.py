@@ -22,14 +22,22 @@ angular velocity, which is rotated into the body frame for :class:`VehicleState`
 Collisions: a contact with a trunk counts as a collision when it begins; a contact with the
 ground counts when the body meets it faster than ``ground_collision_speed_m_s`` (so resting on
 the ground before take-off, or a gentle landing, does not).
+
+Fleets: :class:`FleetSim` puts N vehicles into one world (one ground, one forest). Every
+control tick each vehicle's rotors and forces are advanced per substep and the world is
+stepped once per substep for all of them (:func:`step_together`), so they meet each other as
+rigid bodies; a contact with another vehicle counts as a collision for both when it begins,
+like a trunk. A lone :class:`VehicleSim` is the fleet of one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import tempfile
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -87,13 +95,46 @@ class LinkStats:
     rejected_commands: int = 0
 
 
+class _World:
+    """One PyBullet world: the client, the ground plane, the trunks and the vehicles in it."""
+
+    def __init__(self, gravity_m_s2: float, forest: Forest | None) -> None:
+        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        self.cid: int = self.client._client
+        c = self.client
+        c.resetSimulation()
+        c.setGravity(0.0, 0.0, -gravity_m_s2)
+        c.setPhysicsEngineParameter(fixedTimeStep=PHYSICS_DT_S, numSubSteps=1,
+                                    deterministicOverlappingPairs=1)
+        plane = c.createCollisionShape(pybullet.GEOM_PLANE)
+        self.ground_id: int = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane)
+        self.trunk_ids: dict[int, int] = {}
+        if forest is not None:
+            for index, trunk in enumerate(forest.trunks):
+                shape = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
+                                               height=trunk.height_m)
+                visual = c.createVisualShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
+                                             length=trunk.height_m, rgbaColor=[0.45, 0.3, 0.15, 1])
+                body = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
+                                         baseVisualShapeIndex=visual,
+                                         basePosition=[trunk.x_m, trunk.y_m, trunk.height_m / 2])
+                self.trunk_ids[body] = index
+        self.vehicles: list[VehicleSim] = []
+        self.vehicle_names: dict[int, str] = {}
+        """Body id -> the name of the vehicle it is (collision logs)."""
+
+
 class VehicleSim:
     """One Crazyflie in a PyBullet world, stepped one control tick at a time.
 
     Args:
         params: Vehicle parameters (defaults to the Crazyflie 2.1).
-        forest: Trunks to place as static cylinders (none by default).
+        forest: Trunks to place as static cylinders (none by default; ignored when
+            ``world`` is given: the world has its own).
         config: Collision threshold, noise, wind, seed.
+        name: What collision logs call this vehicle (its vehicle id in a fleet).
+        world: Join this existing world (of a :class:`FleetSim`) instead of building one;
+            then only :func:`step_together` steps it.
     """
 
     def __init__(
@@ -101,12 +142,17 @@ class VehicleSim:
         params: VehicleParams = CRAZYFLIE_21,
         forest: Forest | None = None,
         config: SimConfig | None = None,
+        *,
+        name: str = "vehicle",
+        world: _World | None = None,
     ) -> None:
         self.params = params
-        self.forest = forest
         self.config = config if config is not None else SimConfig()
-        self._client = BulletClient(connection_mode=pybullet.DIRECT)
-        self._cid = self._client._client
+        self.name = name
+        self._world = world if world is not None else _World(params.gravity_m_s2, forest)
+        self.forest = forest if world is None else None
+        self._client = self._world.client
+        self._cid = self._world.cid
         self._mixer_rows = tuple(tuple(float(v) for v in row) for row in params.mixer)
         self._alpha = (
             1.0 if params.motor_tau_s == 0 else 1.0 - math.exp(-PHYSICS_DT_S / params.motor_tau_s)
@@ -120,30 +166,21 @@ class VehicleSim:
 
     # ------------------------------------------------------------------ world
     def _build_world(self) -> None:
+        """Load this vehicle's body into the world (ground and trunks are the world's)."""
         c = self._client
-        c.resetSimulation()
-        c.setGravity(0.0, 0.0, -self.params.gravity_m_s2)
-        c.setPhysicsEngineParameter(fixedTimeStep=PHYSICS_DT_S, numSubSteps=1,
-                                    deterministicOverlappingPairs=1)
-        plane = c.createCollisionShape(pybullet.GEOM_PLANE)
-        self._ground_id = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane)
-        self._trunk_ids: dict[int, int] = {}
-        if self.forest is not None:
-            for index, trunk in enumerate(self.forest.trunks):
-                shape = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
-                                               height=trunk.height_m)
-                visual = c.createVisualShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
-                                             length=trunk.height_m, rgbaColor=[0.45, 0.3, 0.15, 1])
-                body = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
-                                         baseVisualShapeIndex=visual,
-                                         basePosition=[trunk.x_m, trunk.y_m, trunk.height_m / 2])
-                self._trunk_ids[body] = index
+        world = self._world
+        self._ground_id = world.ground_id
+        self._trunk_ids = world.trunk_ids
         # PyBullet reads the file at load time only: a throw-away folder leaves nothing behind.
         with tempfile.TemporaryDirectory(prefix="canopy-urdf-") as folder:
             urdf = write_urdf(self.params, Path(folder))
-            self._body_id = c.loadURDF(str(urdf), [0, 0, 1], [0, 0, 0, 1],
+            # Each vehicle of a world loaded 1 m above the last, apart until placed by reset.
+            self._body_id = c.loadURDF(str(urdf), [0, 0, 1 + len(world.vehicles)],
+                                       [0, 0, 0, 1],
                                        flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
         c.changeDynamics(self._body_id, -1, linearDamping=0.0, angularDamping=0.0)
+        world.vehicles.append(self)
+        world.vehicle_names[self._body_id] = self.name
 
     @property
     def rest_height_m(self) -> float:
@@ -188,6 +225,7 @@ class VehicleSim:
         self._rng = np.random.default_rng(self.config.seed)
         self._gust = np.zeros(3)
         self._trunks_in_contact: set[int] = set()
+        self._vehicles_in_contact: set[str] = set()
         self._on_ground = False
         self._collision_count = 0
         self._last_collision = False
@@ -217,13 +255,37 @@ class VehicleSim:
 
         Returns:
             The state at the end of the tick (``step_id`` incremented).
+
+        Raises:
+            RuntimeError: the vehicle shares its world with others (step them together).
         """
+        if len(self._world.vehicles) != 1:
+            raise RuntimeError(f"{self.name} shares its world with "
+                               f"{len(self._world.vehicles) - 1} other vehicle(s): step the "
+                               "fleet (step_together / FleetSim.step), not one vehicle")
+        return step_together((self,), (motor_rpm_cmd,))[0]
+
+    def _clamp(self, motor_rpm_cmd: tuple[float, ...] | FloatArray
+               ) -> tuple[float, float, float, float]:
+        """The command clamped to [0, max_rpm]; ValueError unless 4 finite numbers."""
         if len(motor_rpm_cmd) != 4:
             raise ValueError(f"motor_rpm_cmd must be 4 numbers, got {motor_rpm_cmd!r}")
         top = self._max_rpm
         c0, c1, c2, c3 = (min(max(float(v), 0.0), top) for v in motor_rpm_cmd)
         if not all(math.isfinite(v) for v in (c0, c1, c2, c3)):
             raise ValueError(f"motor_rpm_cmd must be finite, got {motor_rpm_cmd!r}")
+        return c0, c1, c2, c3
+
+    def _tick(self, command: tuple[float, float, float, float]) -> Iterator[None]:
+        """One control tick of this vehicle's rotors and forces, a substep per resumption.
+
+        ``command``: from :meth:`_clamp`. Each resumption moves the rotors one substep towards
+        the command and applies that substep's force and torque; the caller steps the world
+        in between (so that every vehicle of a world is forced before each
+        ``stepSimulation``). The resumption after the last substep stores the rotor speeds
+        and advances the step counter.
+        """
+        c0, c1, c2, c3 = command
         # Scalar Python maths below: for 4-vectors it is several times faster than numpy,
         # and this loop is the sim's hot path (5 substeps per tick).
         (k0, k1, k2, k3), (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = self._mixer_rows
@@ -237,7 +299,6 @@ class VehicleSim:
         to_matrix = pybullet.getMatrixFromQuaternion
         apply_force = pybullet.applyExternalForce
         apply_torque = pybullet.applyExternalTorque
-        step_simulation = pybullet.stepSimulation
         for _ in range(PHYSICS_SUBSTEPS):
             r0 += (c0 - r0) * a
             r1 += (c1 - r1) * a
@@ -259,10 +320,13 @@ class VehicleSim:
                       m[6] * tx + m[7] * ty + m[8] * tz]
             apply_force(body, -1, force, pos, world, physicsClientId=cid)
             apply_torque(body, -1, torque, world, physicsClientId=cid)
-            step_simulation(physicsClientId=cid)
+            yield
         self._rpm = [r0, r1, r2, r3]
         self._step_id += 1
-        vel_world, _ = pybullet.getBaseVelocity(body, physicsClientId=cid)
+
+    def _after_tick(self) -> VehicleState:
+        """Contacts and collisions at the end of a tick, then the published state."""
+        vel_world, _ = pybullet.getBaseVelocity(self._body_id, physicsClientId=self._cid)
         self._update_contacts(vel_world, count=True)
         return self.state()
 
@@ -270,12 +334,20 @@ class VehicleSim:
         contacts = pybullet.getContactPoints(bodyA=self._body_id, physicsClientId=self._cid)
         trunks_now = {self._trunk_ids[p[2]] for p in contacts if p[2] in self._trunk_ids}
         ground_now = any(p[2] == self._ground_id for p in contacts)
+        names = self._world.vehicle_names
+        vehicles_now = ({names[p[2]] for p in contacts if p[2] in names}
+                        if len(names) > 1 else set())
         collided = False
         if count:
             if trunks_now - self._trunks_in_contact:
                 collided = True
                 logger.warning("collision with trunk(s) %s at step %d",
                                sorted(trunks_now - self._trunks_in_contact), self._step_id)
+            if vehicles_now - self._vehicles_in_contact:
+                collided = True
+                logger.warning("%s: collision with vehicle(s) %s at step %d", self.name,
+                               ", ".join(sorted(vehicles_now - self._vehicles_in_contact)),
+                               self._step_id)
             if ground_now and not self._on_ground:
                 speed = math.hypot(*vel_world_m_s)
                 impact = max(speed, self._speed_before)
@@ -284,8 +356,9 @@ class VehicleSim:
                     logger.warning("ground impact at %.2f m/s at step %d", impact, self._step_id)
         self._speed_before = math.hypot(*vel_world_m_s)
         self._trunks_in_contact = trunks_now
+        self._vehicles_in_contact = vehicles_now
         self._on_ground = ground_now
-        self._in_contact = bool(trunks_now) or ground_now
+        self._in_contact = bool(trunks_now) or ground_now or bool(vehicles_now)
         self._last_collision = collided
         if collided:
             self._collision_count += 1
@@ -356,7 +429,103 @@ class VehicleSim:
             rejected_commands=truth.rejected_commands,
         )
 
+    @property
+    def vehicles_in_contact(self) -> frozenset[str]:
+        """The names of the other vehicles this one touches now."""
+        return frozenset(self._vehicles_in_contact)
+
     def close(self) -> None:
-        """Disconnect the PyBullet client."""
+        """Disconnect the PyBullet client (the whole world's, in a fleet)."""
         with contextlib.suppress(pybullet.error):  # already disconnected
             self._client.disconnect()
+
+
+def step_together(sims: Sequence[VehicleSim],
+                  commands: Sequence[tuple[float, ...] | FloatArray]) -> list[VehicleState]:
+    """Advance every vehicle of one world by one control tick, each holding its command.
+
+    ``sims`` must be every vehicle of their (one) world, in any order; ``commands[i]`` is
+    ``sims[i]``'s rpm command. Per substep each vehicle's forces are applied, then the world
+    steps once; after the tick each vehicle's contacts are read.
+
+    Returns:
+        Each vehicle's state at the end of the tick, in the order of ``sims``.
+    """
+    if len(sims) != len(commands):
+        raise ValueError(f"{len(commands)} commands for {len(sims)} vehicles")
+    world = sims[0]._world
+    if len(sims) != len(world.vehicles) or len({id(s) for s in sims}) != len(sims) or any(
+            s._world is not world for s in sims):
+        raise ValueError("step_together needs every vehicle of one world, each once")
+    cid = world.cid
+    step_simulation = pybullet.stepSimulation
+    if len(sims) == 1:  # the lone vehicle: the same steps without the lists (hot path)
+        sim = sims[0]
+        tick = sim._tick(sim._clamp(commands[0]))
+        for _ in range(PHYSICS_SUBSTEPS):
+            next(tick)
+            step_simulation(physicsClientId=cid)
+        next(tick, None)  # the tick's epilogue: rotor speeds kept, step counted
+        return [sim._after_tick()]
+    # Every command validated before anything moves.
+    clamped = [sim._clamp(cmd) for sim, cmd in zip(sims, commands, strict=True)]
+    ticks = [sim._tick(cmd) for sim, cmd in zip(sims, clamped, strict=True)]
+    for _ in range(PHYSICS_SUBSTEPS):
+        for tick in ticks:
+            next(tick)
+        step_simulation(physicsClientId=cid)
+    for tick in ticks:
+        next(tick, None)
+    return [sim._after_tick() for sim in sims]
+
+
+class FleetSim:
+    """N Crazyflies in one PyBullet world (one ground, one forest), stepped together.
+
+    Args:
+        names: The vehicles' names, e.g. their vehicle ids (``cf1`` … ``cfN``), in order.
+        params: Vehicle parameters, the same for every vehicle.
+        forest: Trunks of the world.
+        config: Collision threshold, noise, wind; vehicle ``i`` (0-based) draws its noise
+            and gusts from seed ``config.seed + i``.
+    """
+
+    def __init__(self, names: Sequence[str], params: VehicleParams = CRAZYFLIE_21,
+                 forest: Forest | None = None, config: SimConfig | None = None) -> None:
+        if not names:
+            raise ValueError("a fleet needs at least one vehicle")
+        if len(set(names)) != len(names):
+            raise ValueError(f"vehicle names must differ, got {list(names)}")
+        base = config if config is not None else SimConfig()
+        first = VehicleSim(params, forest, base, name=names[0])
+        self.vehicles: list[VehicleSim] = [first]
+        for i, name in enumerate(names[1:], start=1):
+            self.vehicles.append(VehicleSim(
+                params, None, dataclasses.replace(base, seed=base.seed + i), name=name,
+                world=first._world))
+        self.forest = forest
+
+    @property
+    def names(self) -> list[str]:
+        """The vehicles' names, in order."""
+        return [v.name for v in self.vehicles]
+
+    def reset(self, starts: Sequence[tuple[float, float, float]]) -> list[VehicleState]:
+        """Put vehicle ``i`` on the ground at ``starts[i] = (x_m, y_m, yaw_rad)`` and restart
+        every clock at step 0; returns the states at step 0."""
+        if len(starts) != len(self.vehicles):
+            raise ValueError(f"{len(starts)} start poses for {len(self.vehicles)} vehicles")
+        for sim, (x_m, y_m, yaw_rad) in zip(self.vehicles, starts, strict=True):
+            sim.reset((x_m, y_m, sim.rest_height_m), yaw_rad)
+        # Contacts again once every body is in place (a reset reads them at its own time).
+        for sim in self.vehicles:
+            sim._update_contacts((0.0, 0.0, 0.0), count=False)
+        return [sim.state() for sim in self.vehicles]
+
+    def step(self, commands: Sequence[tuple[float, ...] | FloatArray]) -> list[VehicleState]:
+        """One control tick of every vehicle (``commands[i]`` for vehicle ``i``)."""
+        return step_together(self.vehicles, commands)
+
+    def close(self) -> None:
+        """Disconnect the world's PyBullet client."""
+        self.vehicles[0].close()
