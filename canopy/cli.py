@@ -13,11 +13,13 @@ Exit codes: 0 success, 1 failure, 2 bad input.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from protocol.fleet import API_PORT_BASE, GCS_PORT
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID
 from protocol.session import DEFAULT_ENDPOINT
 
@@ -167,6 +169,48 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                         "key a GCS set (default $XDG_STATE_HOME/canopy, else "
                         "~/.local/state/canopy)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    _add_fleet(p)
+
+
+def _add_fleet(p: argparse.ArgumentParser) -> None:
+    """``canopy up``'s fleet and MAVLink port options (see :mod:`protocol.fleet`)."""
+    p.add_argument("--vehicles", type=int, default=1, metavar="N",
+                   help="fly N vehicles cf1 … cfN in one world (MAVLink system ids 1 … N; "
+                        "default 1)")
+    p.add_argument("--start", type=float, nargs=3, action="append", default=None,
+                   metavar=("X_M", "Y_M", "YAW_DEG"),
+                   help="a fleet's start poses on the ground, once per vehicle in order "
+                        "(default: a row 1 m apart from --spawn)")
+    p.add_argument("--api-port", type=int, default=None, metavar="PORT",
+                   help=f"UDP port of vehicle 1's API/offboard link (MAVSDK; default "
+                        f"{API_PORT_BASE}); vehicle k: PORT + k - 1")
+    p.add_argument("--gcs-port", type=int, default=None, metavar="PORT",
+                   help=f"UDP port every vehicle's GCS link goes to (default {GCS_PORT})")
+
+
+def fleet_config(args: argparse.Namespace, config: StackConfig) -> StackConfig:
+    """``config`` with the fleet and port options of ``canopy up`` applied.
+
+    Raises:
+        ValueError: a bad fleet size, start pose or port (the message says which).
+    """
+    ports: tuple[str, ...] = ()
+    for name in ("api", "gcs"):
+        port = getattr(args, f"{name}_port")
+        if port is not None:
+            last = port + args.vehicles - 1 if name == "api" else port
+            if not 0 < port <= last < 65536:
+                raise ValueError(f"--{name}-port {port}: the ports used must be in 1..65535")
+            ports += (f"--{name}-port", str(port))
+    extra = dict(config.extra_args)
+    if ports:
+        extra["ground_station"] = extra.get("ground_station", ()) + ports
+    starts = tuple(tuple(p) for p in args.start) if args.start else None
+    if starts is not None and args.spawn is not None:
+        raise ValueError("give --start (every vehicle's pose) or --spawn (the first of a "
+                         "row), not both")
+    return dataclasses.replace(config, vehicles=args.vehicles, starts=starts,
+                               extra_args=extra)
 
 
 def up_config(args: argparse.Namespace) -> StackConfig:
@@ -214,7 +258,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
         if port is not None and not 0 < port < 65536:
             print(f"canopy up: --{name}-local-port must be in 1..65535", file=sys.stderr)
             return 2
-    config = up_config(args)
+    try:
+        config = fleet_config(args, up_config(args))
+    except ValueError as exc:
+        print(f"canopy up: {exc}", file=sys.stderr)
+        return 2
     if config.is_secure and (args.ros2 or args.foxglove is not None):
         print("canopy up: the live views (--ros2, --foxglove) are not available on the secure "
               "bus yet", file=sys.stderr)

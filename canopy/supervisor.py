@@ -18,6 +18,13 @@
   certificate, the hub and every child enforce the access control of
   :mod:`protocol.security`; missing certificates are made on first use
   (:func:`canopy.certs.init_certs`).
+- Fleets (``canopy up --vehicles N``, :attr:`StackConfig.vehicles`): one ``sim_bridge`` steps
+  the N vehicles ``cf1`` … ``cfN`` in one world; one autopilot per vehicle, named
+  ``onboard@cf<k>`` (MAVLink system id ``k``); one ``ground_station`` relays every vehicle's
+  MAVLink (API link of vehicle k on the API port + k − 1, all GCS links to one port) and flies
+  its missions with ``cf1``. Start poses: :attr:`StackConfig.starts`, or a row
+  (:func:`protocol.fleet.default_row`) from ``spawn``. The health lines give each vehicle's
+  step, position, stalls and collisions, so a vehicle that holds the lockstep up is named.
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
   any still alive after ``stop_timeout_s``; children also get SIGTERM from the kernel if the
   supervisor itself dies (see :func:`protocol.process.die_with_supervisor`).
@@ -43,6 +50,15 @@ import zenoh
 from protocol.codec import decode_vehicle_state
 from protocol.conditions import DEFAULT_CONDITIONS
 from protocol.errors import ProtocolError
+from protocol.fleet import (
+    StartPose,
+    check_fleet_size,
+    check_starts,
+    default_row,
+    fleet_vehicle_id,
+    fleet_vehicle_ids,
+)
+from protocol.fleet import system_id as fleet_system_id
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
 from protocol.process import EXIT_CONFIG, SUPERVISOR_PID_ENV
@@ -94,6 +110,10 @@ class StackConfig:
         state_dir: The stack's state directory, given to onboard and the ground station
             (what a vehicle keeps across restarts, :mod:`protocol.state_dir`; None: their
             default, ``$XDG_STATE_HOME/canopy``, the environment passed through).
+        vehicles: Vehicles in the world, ``cf1`` … ``cf<vehicles>`` when more than one (then
+            ``vehicle_id`` must stay ``cf1``); see :mod:`protocol.fleet`.
+        starts: Each vehicle's start pose ``(x_m, y_m, yaw_deg)`` on the ground, world ENU,
+            in order (None: a row from ``spawn``, :func:`protocol.fleet.default_row`).
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -154,30 +174,73 @@ class StackConfig:
     ros2_domain: int | None = None
     foxglove_port: int | None = None
     state_dir: Path | None = None
+    vehicles: int = 1
+    starts: tuple[StartPose, ...] | None = None
+
+    def __post_init__(self) -> None:
+        """Validate the fleet: its size, its vehicle ids and its start poses."""
+        check_fleet_size(self.vehicles)
+        if self.vehicles > 1 and self.vehicle_id != fleet_vehicle_id(1):
+            raise ValueError(f"a fleet's vehicles are cf1 … cf{self.vehicles}: vehicle_id "
+                             f"must stay cf1, got {self.vehicle_id!r}")
+        if self.starts is not None:
+            object.__setattr__(self, "starts", check_starts(self.starts, self.vehicles))
+        if self.vehicles > 1 and self.is_secure:
+            raise ValueError("a fleet (vehicles > 1) on the secure bus is not supported yet: "
+                             "its certificates and access rules name one vehicle")
+
+    @property
+    def vehicle_ids(self) -> tuple[str, ...]:
+        """Every vehicle of the stack: ``(vehicle_id,)``, or ``cf1`` … ``cfN`` for a fleet."""
+        return (self.vehicle_id,) if self.vehicles == 1 else fleet_vehicle_ids(self.vehicles)
+
+    @property
+    def start_poses(self) -> tuple[StartPose, ...]:
+        """Each vehicle's start pose (``starts``, or the row from ``spawn``)."""
+        if self.starts is not None:
+            return self.starts
+        return default_row(self.vehicles, self.spawn if self.spawn is not None
+                           else (0.0, 0.0, 0.0))
 
     @property
     def processes(self) -> tuple[str, ...]:
         """The children to run: the three stack processes, then the recorder and views asked."""
         optional = {"canopy.recorder": self.record_dir, "canopy.ros2_bridge": self.ros2_domain,
                     "canopy.foxglove_bridge": self.foxglove_port}
-        return PROCESS_NAMES + tuple(name for name, on in optional.items() if on is not None)
+        stack = PROCESS_NAMES if self.vehicles == 1 else fleet_processes(self.vehicles)
+        return stack + tuple(name for name, on in optional.items() if on is not None)
 
     def child_argv(self, process: str) -> list[str]:
-        """The command line of one child process."""
+        """The command line of one child process (``onboard@cf<k>``: vehicle k's autopilot;
+        ``extra_args`` of ``onboard`` go to every autopilot, of ``onboard@cf<k>`` to one)."""
+        child = process
+        process, _, vehicle_id = process.partition(FLEET_CHILD_SEP)
+        vehicle_id = vehicle_id or self.vehicle_id
         argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.bus_endpoint,
-                "--namespace", self.namespace, "--vehicle-id", self.vehicle_id,
+                "--namespace", self.namespace, "--vehicle-id", vehicle_id,
                 "--log-level", self.log_level]
         if self.is_secure:
             argv += ["--certs", str(self.certs),
-                     "--cert", process_common_name(process, self.vehicle_id)]
+                     "--cert", process_common_name(process, vehicle_id)]
         if process == "sim_bridge":
             argv += ["--speed", "max" if self.speed is None else repr(self.speed),
                      "--conditions", self.conditions]
             if self.forest:
                 argv += ["--forest", str(self.forest)]
-            if self.spawn is not None:
+            if self.vehicles > 1:
+                argv += ["--vehicles", str(self.vehicles)]
+                for pose in self.start_poses:
+                    argv += ["--spawn", *(repr(float(v)) for v in pose)]
+            elif self.starts is not None:
+                argv += ["--spawn", *(repr(float(v)) for v in self.starts[0])]
+            elif self.spawn is not None:
                 argv += ["--spawn", *(repr(float(v)) for v in self.spawn)]
+        elif process == "ground_station" and self.vehicles > 1:
+            argv += ["--vehicles", str(self.vehicles)]
         elif process == "onboard":
+            if self.vehicles > 1:
+                argv += ["--system-id",
+                         str(fleet_system_id(self.vehicle_ids.index(vehicle_id) + 1))]
             argv += ["--controller", self.controller]
             if self.policy is not None:
                 argv += ["--policy", self.policy]
@@ -190,7 +253,19 @@ class StackConfig:
         if self.state_dir is not None and process in ("onboard", "ground_station"):
             argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))
+        if child != process:
+            argv += list(self.extra_args.get(child, ()))
         return argv
+
+
+FLEET_CHILD_SEP = "@"
+"""Joins a process and its vehicle in a fleet child's name: ``onboard@cf2``."""
+
+
+def fleet_processes(n: int) -> tuple[str, ...]:
+    """A fleet's stack children: one simulator, an autopilot per vehicle, one ground station."""
+    return ("sim_bridge", *(f"onboard{FLEET_CHILD_SEP}{vid}" for vid in fleet_vehicle_ids(n)),
+            "ground_station")
 
 
 @dataclass(slots=True)
@@ -222,13 +297,19 @@ class Supervisor:
         self.config = config
         self.keys = Keys(namespace=config.namespace, vehicle_id=config.vehicle_id)
         self.children = {name: ChildStatus(name) for name in config.processes}
-        # A child's liveliness token carries the last part of its module name.
-        self._by_token = {name.rsplit(".", 1)[-1]: name for name in config.processes}
+        # A child's liveliness token (<ns>/<vid>/alive/<token>) carries the last part of its
+        # module name and its vehicle (a fleet's simulator and ground station: cf1's).
+        self._by_token: dict[tuple[str, str], str] = {}
+        for name in config.processes:
+            module, _, vid = name.partition(FLEET_CHILD_SEP)
+            self._by_token[(vid or config.vehicle_id, module.rsplit(".", 1)[-1])] = name
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
         self._entities: list[object] = []
         self._state_sub: zenoh.Subscriber | None = None
+        self._fleet_subs: dict[str, zenoh.Subscriber] = {}
+        self._fleet_last: dict[str, VehicleState] = {}
         self.last_state: VehicleState | None = None
         self.started_wall = 0.0
 
@@ -255,26 +336,35 @@ class Supervisor:
         hub = ZenohConfig.for_hub(self.config.bus_endpoint)
         self._session = open_session(hub.secured(self.config.security()))
         liveliness = self._session.liveliness()
+        alive_all = (self.keys.alive_all if self.config.vehicles == 1
+                     else f"{self.config.namespace}/*/alive/*")
         self._entities.append(liveliness.declare_subscriber(
-            self.keys.alive_all, self._on_liveliness, history=True))
+            alive_all, self._on_liveliness, history=True))
         # Latest value only: the supervisor must not spend the sim's CPU decoding every state.
         self._state_sub = self._session.declare_subscriber(
             self.keys.vehicle_state, zenoh.handlers.RingChannel(1))
         self._entities.append(self._state_sub)
+        for vid in self.config.vehicle_ids[1:]:
+            sub = self._session.declare_subscriber(
+                Keys(self.config.namespace, vid).vehicle_state, zenoh.handlers.RingChannel(1))
+            self._fleet_subs[vid] = sub
+            self._entities.append(sub)
         if self.config.log_dir is not None:
             self.config.log_dir.mkdir(parents=True, exist_ok=True)
         for child in self.children.values():
             self._spawn(child)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
-        name = Keys.process_of_alive_key(str(sample.key_expr))
-        child = self.children.get(self._by_token.get(name, ""))
+        key = str(sample.key_expr)
+        name = Keys.process_of_alive_key(key)
+        vid = key.rsplit("/", 3)[-3] if key.count("/") >= 3 else ""
+        child = self.children.get(self._by_token.get((vid, name), ""))
         if child is None:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
             child.alive_token = alive
-        logger.info("%s %s", name, "is up" if alive else "went away")
+        logger.info("%s %s", child.name, "is up" if alive else "went away")
 
     def latest_state(self) -> VehicleState | None:
         """The newest vehicle state seen on the bus (None before the first)."""
@@ -284,6 +374,18 @@ class Supervisor:
             with contextlib.suppress(ProtocolError):
                 self.last_state = decode_vehicle_state(sample.payload.to_bytes())
         return self.last_state
+
+    def latest_states(self) -> dict[str, VehicleState | None]:
+        """The newest state seen of each vehicle, by vehicle id (None before its first)."""
+        states: dict[str, VehicleState | None] = {self.config.vehicle_ids[0]:
+                                                  self.latest_state()}
+        for vid, sub in self._fleet_subs.items():
+            sample = sub.try_recv()
+            if sample is not None:
+                with contextlib.suppress(ProtocolError):
+                    self._fleet_last[vid] = decode_vehicle_state(sample.payload.to_bytes())
+            states[vid] = self._fleet_last.get(vid)
+        return states
 
     def _spawn(self, child: ChildStatus) -> None:
         argv = self.config.child_argv(child.name)
@@ -460,14 +562,16 @@ class Supervisor:
                     f"alive-token {'yes' if child.alive_token else 'no '}  "
                     f"restarts {child.restarts}  last-exit "
                     f"{child.last_exit if child.last_exit is not None else '-'}")
-        state = self.latest_state()
         wall = now - self.started_wall
-        if state is None:
-            lines.append(f"{'vehicle':<22} no state received")
-        else:
+        fleet = self.config.vehicles > 1
+        for vid, state in self.latest_states().items():
+            label = f"vehicle {vid}" if fleet else "vehicle"
+            if state is None:
+                lines.append(f"{label:<22} no state received")
+                continue
             x, y, z = state.pos_world_m
             lines.append(
-                f"{'vehicle':<22} step {state.step_id}  sim {state.t_sim_s:.2f} s in {wall:.1f} s "
+                f"{label:<22} step {state.step_id}  sim {state.t_sim_s:.2f} s in {wall:.1f} s "
                 f"wall  pos ({x:.2f}, {y:.2f}, {z:.2f}) m  stalls {state.stall_count}  "
                 f"rejected-cmds {state.rejected_commands}  collisions {state.collision_count}")
         return lines

@@ -6,8 +6,12 @@ import argparse
 import logging
 import sys
 
-from ground_station.gateway import GatewayConfig, GatewayPortError
+import zenoh
+
+from ground_station.gateway import GatewayConfig, GatewayPortError, MavlinkUdpGateway
 from ground_station.node import GroundStationNode
+from protocol.fleet import API_PORT_BASE, GCS_PORT, api_port, fleet_vehicle_ids
+from protocol.keys import Keys
 from protocol.process import (
     EXIT_CONFIG,
     add_common_arguments,
@@ -20,7 +24,7 @@ from protocol.process import (
     zenoh_config_from_args,
 )
 from protocol.session import open_session
-from protocol.state_dir import StateFileError
+from protocol.state_dir import StateFileError, VehicleStateDir, default_state_dir
 
 logger = logging.getLogger("ground_station")
 
@@ -29,10 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ground-station process until SIGTERM/SIGINT."""
     parser = argparse.ArgumentParser(prog="python -m ground_station", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--gcs-port", type=int, default=14550,
-                        help="UDP port of the GCS profile (udpout, rate-limited; default 14550)")
-    parser.add_argument("--api-port", type=int, default=14540,
-                        help="UDP port of the API profile (udpout, full rate; default 14540)")
+    parser.add_argument("--gcs-port", type=int, default=GCS_PORT,
+                        help=f"UDP port of the GCS profile (udpout, rate-limited; default "
+                             f"{GCS_PORT}); shared by a fleet's vehicles, told apart by system id")
+    parser.add_argument("--api-port", type=int, default=API_PORT_BASE,
+                        help=f"UDP port of the API profile (udpout, full rate; default "
+                             f"{API_PORT_BASE}); vehicle k of a fleet: this + k - 1")
+    parser.add_argument("--vehicles", type=int, default=1, metavar="N",
+                        help="a fleet cf1 … cfN: relay every vehicle's MAVLink (API link of "
+                             "vehicle k on --api-port + k - 1, every GCS link to --gcs-port); "
+                             "the mission daemon flies --vehicle-id (default 1)")
     parser.add_argument("--gcs-local-port", type=int, default=None,
                         help="the GCS link's own UDP port (default: an ephemeral one; PX4 "
                              "SITL uses 18570)")
@@ -51,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, "ground_station")
     die_with_supervisor()
     keys = keys_from_args(args)
+    try:
+        fleet_ids = fleet_vehicle_ids(args.vehicles)
+        if not args.no_gateway:
+            api_port(args.vehicles, args.api_port)  # the fleet's last port exists
+    except ValueError as exc:
+        parser.error(f"--vehicles {args.vehicles}: {exc}")
     session = open_session(zenoh_config_from_args(args, "ground_station"))
     try:
         state = vehicle_state_dir_from_args(args)
@@ -72,16 +88,53 @@ def main(argv: list[str] | None = None) -> int:
         except GatewayPortError as exc:
             logger.error("cannot start: %s", exc.strerror)
             return EXIT_CONFIG
+        fleet_gateways: list[MavlinkUdpGateway] = []
+        if not args.no_gateway and args.vehicles > 1:
+            try:
+                fleet_gateways = _fleet_gateways(session, args, fleet_ids, keys.vehicle_id)
+            except GatewayPortError as exc:
+                node.close()
+                logger.error("cannot start: %s", exc.strerror)
+                return EXIT_CONFIG
         install_stop_handlers(node.stop)
         logger.info("ground_station up: vehicle %s", keys.vehicle_id)
         node.run()
         node.close()
+        for extra in fleet_gateways:
+            extra.close()
         if node.gateway is not None:
             logger.info("ground_station stopped; gateway %s daemon_frames_up=%d", " ".join(
                 f"{k}={v}" for k, v in node.gateway.stats().items()), node.daemon.frames_up)
     finally:
         session.close()
     return 0
+
+
+def _fleet_gateways(session: zenoh.Session, args: argparse.Namespace,
+                    fleet_ids: tuple[str, ...], own: str) -> list[MavlinkUdpGateway]:
+    """A UDP gateway for every vehicle of the fleet but ``own`` (the node's): vehicle k's API
+    link on ``--api-port + k - 1``, its GCS link to ``--gcs-port``."""
+    gateways: list[MavlinkUdpGateway] = []
+    try:
+        for k, vid in enumerate(fleet_ids, start=1):
+            if vid == own:
+                continue
+            state = VehicleStateDir(args.state_dir if args.state_dir is not None
+                                    else default_state_dir(), args.namespace, vid)
+            try:
+                secret: bytes | None = state.link_secret()
+            except (OSError, StateFileError) as exc:
+                logger.error("%s: no local-link secret (%s): SETUP_SIGNING will be refused",
+                             vid, exc)
+                secret = None
+            gateways.append(MavlinkUdpGateway(session, Keys(args.namespace, vid), GatewayConfig(
+                gcs_port=args.gcs_port, api_port=api_port(k, args.api_port),
+                local_link_secret=secret)))
+    except GatewayPortError:
+        for gateway in gateways:
+            gateway.close()
+        raise
+    return gateways
 
 
 if __name__ == "__main__":

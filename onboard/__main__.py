@@ -1,4 +1,4 @@
-"""``python -m onboard``: the autopilot process (MAVLink system 1, component 1).
+"""``python -m onboard``: the autopilot process (MAVLink system 1, or ``--system-id``; component 1).
 
 Runs the autopilot state machine with the selected controller in lockstep with the sim and
 serves MAVLink on ``mavlink/up`` / ``mavlink/down``. ``--param NAME=VALUE`` sets any MAVLink
@@ -116,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="set a MAVLink parameter at start-up (repeatable)",
     )
+    parser.add_argument(
+        "--system-id",
+        type=int,
+        default=1,
+        help="our MAVLink system id, 1..255 (default 1; vehicle k of a fleet: k)",
+    )
     add_state_dir_argument(parser)
     parser.add_argument(
         "--no-world-geofence",
@@ -132,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level, "onboard")
     die_with_supervisor()
     keys = keys_from_args(args)
-    config_kw: dict[str, object] = {}
+    if not 1 <= args.system_id <= 255:
+        parser.error(f"--system-id must be in 1..255, got {args.system_id}")
+    config_kw: dict[str, object] = {"system_id": args.system_id}
     if args.origin is not None:
         lat, lon, alt = args.origin
         config_kw.update(origin_lat_deg=lat, origin_lon_deg=lon, origin_alt_m=alt)
@@ -171,9 +179,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         install_stop_handlers(node.stop)
         logger.info(
-            "onboard up: vehicle %s, controller %s, signing %s, state %s",
-            keys.vehicle_id, args.controller, "on" if endpoint.signing_key else "off",
-            state.path,
+            "onboard up: vehicle %s (MAVLink system %d), controller %s, signing %s, state %s",
+            keys.vehicle_id, args.system_id, args.controller,
+            "on" if endpoint.signing_key else "off", state.path,
         )
         node.run()
         node.close()
