@@ -141,6 +141,33 @@ def free_loopback_port(kind: int = socket.SOCK_STREAM) -> int:
         return int(sock.getsockname()[1])
 
 
+def free_loopback_port_block(count: int, kind: int = socket.SOCK_DGRAM,
+                             tries: int = 100) -> int:
+    """The first of ``count`` consecutive ports on 127.0.0.1 that were free a moment ago (UDP
+    by default): a fleet's API links, ``base`` … ``base + count − 1``, for tests and benchmarks.
+
+    Raises:
+        OSError: no such block found in ``tries`` attempts.
+    """
+    for _ in range(tries):
+        base = free_loopback_port(kind)
+        if base + count > 65536:
+            continue
+        socks: list[socket.socket] = []
+        try:
+            for port in range(base, base + count):
+                sock = socket.socket(socket.AF_INET, kind)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+        return base
+    raise OSError(f"no {count} consecutive free loopback ports found in {tries} tries")
+
+
 def open_session(config: ZenohConfig) -> zenoh.Session:
     """Open a session; close it with ``session.close()`` or a ``with`` block.
 

@@ -84,11 +84,11 @@ def test_fleet_numbering_and_start_rows() -> None:
     assert fleet_vehicle_ids(3) == ("cf1", "cf2", "cf3")
     row = default_row(3, (1.0, 2.0, 0.0))
     assert [p[:2] for p in row] == [pytest.approx((1.0, 2.0 - i)) for i in range(3)]
-    with pytest.raises(ValueError, match="1..64"):
+    with pytest.raises(ValueError, match=r"1\.\.64"):
         fleet_vehicle_ids(0)
     with pytest.raises(ValueError, match="2 start poses given for 3"):
         check_starts([(0, 0, 0), (1, 0, 0)], 3)
-    with pytest.raises(ValueError, match="cf1 and cf2 are 0.050 m apart"):
+    with pytest.raises(ValueError, match=r"cf1 and cf2 are 0\.050 m apart"):
         check_starts([(0, 0, 0), (0.05, 0, 0)], 2)
 
 
