@@ -124,15 +124,15 @@ def _wait(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
 
 
 def _take_off(session: zenoh.Session, keys: Keys, counter: _StateCounter,
-              timeout_s: float) -> float:
+              timeout_s: float, target_system: int = 1) -> float:
     """Arm and take off to ``MIS_TAKEOFF_ALT`` (1 m) over ``mavlink/up``; wait for the hold.
 
     Talks MAVLink over the bus as any client would (system 245, not a GCS, so the GCS-loss
-    failsafe stays unarmed); returns the home height, m.
+    failsafe stays unarmed) to MAVLink system ``target_system``; returns the home height, m.
     """
     from ground_station.vehicle_client import VehicleClient
 
-    client = VehicleClient()
+    client = VehicleClient(target_system=target_system)
     lock = threading.Lock()
 
     def on_down(sample: zenoh.Sample) -> None:
@@ -296,6 +296,142 @@ def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,
             print(f"  {controller}: {rate.samples} samples over {rate.step_span} steps, "
                   f"altitude {alt}, flown by {rate.flying}")
     result["runs"] = runs
+    return result
+
+
+FLEET_SIZES = (1, 2, 4, 8)
+"""Fleet sizes ``canopy bench fleet`` measures by default."""
+
+
+@dataclass(frozen=True, slots=True)
+class FleetRate:
+    """One measurement of a fleet's lockstep loop (``canopy up --vehicles N``).
+
+    Attributes:
+        vehicles: Vehicles in the world.
+        steps_s: Lockstep ticks per second of wall time (every vehicle steps each tick),
+            counted on ``cf1``'s ``vehicle/state`` by an outside client.
+        samples: States counted in the timed window.
+        step_span: Step ids the window spans (equals ``samples`` when none was lost).
+        min_altitude_m: Lowest vehicle's height above its home at the end, m (all hovering
+            at 1 m: the controllers computed every step).
+    """
+
+    vehicles: int
+    steps_s: float
+    samples: int
+    step_span: int
+    min_altitude_m: float
+
+    @property
+    def realtime_factor(self) -> float:
+        """Sim seconds per wall second (ticks are 10 ms)."""
+        return self.steps_s / 100.0
+
+
+def measure_fleet(vehicles: int, controller: str, steps: int, *,
+                  timeout_s: float = 180.0) -> FleetRate:
+    """Ticks/s of a ``canopy up --vehicles N`` stack at ``--speed max``, every vehicle armed
+    and hovering at 1 m (taken off together over MAVLink on the bus), seen from outside.
+
+    The stack runs on a private loopback endpoint, namespace and UDP port block, as
+    :func:`measure_stack`'s.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from canopy.supervisor import StackConfig, Supervisor
+    from protocol.fleet import fleet_vehicle_ids
+    from protocol.session import free_loopback_port_block
+
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    namespace = f"benchfleet{os.getpid()}n{vehicles}{time.monotonic_ns() % 10**6}"
+    ids = fleet_vehicle_ids(vehicles)
+    all_keys = [Keys(namespace=namespace, vehicle_id=vid) for vid in ids]
+    api_base = free_loopback_port_block(vehicles)
+    gcs_port = free_loopback_port(socket.SOCK_DGRAM)
+    with tempfile.TemporaryDirectory(prefix="canopy-bench-fleet-") as logs:
+        config = StackConfig(
+            endpoint=endpoint, namespace=namespace, speed=None, controller=controller,
+            log_level="warning", restart=False, log_dir=Path(logs), vehicles=vehicles,
+            extra_args={"ground_station": ("--api-port", str(api_base),
+                                           "--gcs-port", str(gcs_port))})
+        with Supervisor(config) as supervisor:
+            if not supervisor.wait_until_alive(timeout_s):
+                raise RuntimeError(f"bench fleet: the {vehicles}-vehicle stack did not come up")
+            session = open_session(ZenohConfig.for_client(endpoint))
+            counters = [_StateCounter() for _ in ids]
+            subs = [session.declare_subscriber(k.vehicle_state, c)
+                    for k, c in zip(all_keys, counters, strict=True)]
+            try:
+                with ThreadPoolExecutor(max_workers=vehicles) as pool:
+                    homes = list(pool.map(
+                        lambda i: _take_off(session, all_keys[i], counters[i], timeout_s,
+                                            target_system=i + 1), range(vehicles)))
+                counter = counters[0]
+                start = counter.count
+                _wait(lambda: counter.count >= start + 100, timeout_s, "the loop to settle")
+                counter.window(steps)
+                if not counter.done.wait(timeout_s):
+                    raise RuntimeError("bench fleet: the timed window did not finish")
+                (t0, first), (t1, last) = counter.marks
+                s0, s1 = decode_vehicle_state(first), decode_vehicle_state(last)
+                ends = [c.latest_state() for c in counters]
+            finally:
+                for sub in subs:
+                    sub.undeclare()
+                session.close()
+    altitude = min((e.pos_world_m[2] - h) if e is not None else float("nan")
+                   for e, h in zip(ends, homes, strict=True))
+    return FleetRate(vehicles=vehicles, steps_s=steps / (t1 - t0), samples=steps,
+                     step_span=s1.step_id - s0.step_id, min_altitude_m=altitude)
+
+
+def bench_fleet(sizes: tuple[int, ...] = FLEET_SIZES, steps: int = 1000, repeats: int = 1,
+                controller: str = "pid", out_dir: Path | None = None) -> dict[str, Any]:
+    """Lockstep ticks/s and real-time factor of a hovering fleet for each size in ``sizes``.
+
+    Each repeat measures every size once (interleaved, so the machine's other load hits all
+    alike); the best of ``repeats`` is reported, with every run listed. Writes
+    ``fleet.json`` into ``out_dir`` when given.
+
+    Returns:
+        ``{"controller", "steps", "repeats", "sizes": [{"vehicles", "steps_s",
+        "realtime_factor", "vehicle_steps_s", "per_vehicle_cost_ratio", "runs"}, ...]}``.
+    """
+    runs: dict[int, list[FleetRate]] = {n: [] for n in sizes}
+    for _ in tqdm(range(repeats), desc="bench fleet", unit="repeat"):
+        for n in sizes:
+            runs[n].append(measure_fleet(n, controller, steps))
+    print(f"canopy bench fleet: best of {repeats} x {steps} lockstep ticks, --controller "
+          f"{controller}, flight conditions paper, --speed max, every vehicle armed and "
+          "hovering at 1 m")
+    print(f"  {'vehicles':>8}  {'ticks/s':>8}  {'x real time':>11}  {'vehicle-steps/s':>15}  "
+          f"{'vs N=1 per vehicle':>18}")
+    rows: list[dict[str, Any]] = []
+    base: float | None = None
+    for n in sizes:
+        best = max(runs[n], key=lambda r: r.steps_s)
+        base = base if base is not None else best.steps_s * best.vehicles
+        vehicle_steps = best.steps_s * n
+        row: dict[str, Any] = {
+            "vehicles": n, "steps_s": best.steps_s, "realtime_factor": best.realtime_factor,
+            "vehicle_steps_s": vehicle_steps, "per_vehicle_cost_ratio": base / vehicle_steps,
+            "min_altitude_m": best.min_altitude_m, "runs": [r.steps_s for r in runs[n]],
+            "step_spans": [r.step_span for r in runs[n]]}
+        rows.append(row)
+        print(f"  {n:>8}  {best.steps_s:8.0f}  {best.realtime_factor:10.1f}x  "
+              f"{vehicle_steps:15.0f}  {base / vehicle_steps:17.2f}x")
+    for row in rows:
+        print(f"  runs N={row['vehicles']}: {[round(v) for v in row['runs']]}, lowest vehicle "
+              f"{row['min_altitude_m']:.3f} m above home")
+    result: dict[str, Any] = {"controller": controller, "steps": steps, "repeats": repeats,
+                              "sizes": rows, "load_avg_1min": os.getloadavg()[0]}
+    if out_dir is not None:
+        import json
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "fleet.json").write_text(json.dumps(result, indent=2) + "\n")
+        print(f"  wrote {out_dir / 'fleet.json'}")
     return result
 
 

@@ -303,7 +303,7 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                                    "the RL and PID controllers (medians, µs; controllers.json "
                                    "in --out).")
     p.add_argument("what", nargs="?", default="scenarios",
-                   choices=["scenarios", "sim", "controllers"])
+                   choices=["scenarios", "sim", "controllers", "fleet"])
     p.add_argument("--scenarios", default=None,
                    help="comma-separated scenarios (default: all five)")
     p.add_argument("--controllers", default=",".join(CONTROLLERS),
@@ -322,9 +322,36 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                         "instead of armed and hovering at 1 m")
     p.add_argument("--calls", type=int, default=20000,
                    help="controllers: timed calls of each part (default 20000)")
+    p.add_argument("--vehicles", default="1,2,4,8", metavar="N[,N...]",
+                   help="fleet: the fleet sizes to measure (default 1,2,4,8)")
+
+
+def _cmd_bench_fleet(args: argparse.Namespace) -> int:
+    """``canopy bench fleet``: lockstep ticks/s of hovering fleets of each size."""
+    from canopy.bench import bench_fleet
+    from protocol.fleet import check_fleet_size
+
+    try:
+        sizes = tuple(check_fleet_size(int(v)) for v in args.vehicles.split(","))
+    except ValueError as exc:
+        print(f"canopy bench fleet: --vehicles {args.vehicles}: {exc}", file=sys.stderr)
+        return 2
+    controllers = args.controllers.split(",")
+    if len(controllers) != 1 or controllers[0] not in CONTROLLERS:
+        print(f"canopy bench fleet: --controllers must name one of {', '.join(CONTROLLERS)}",
+              file=sys.stderr)
+        return 2
+    if args.steps < 1 or args.repeats < 1:
+        print("canopy bench: --steps and --repeats must be >= 1", file=sys.stderr)
+        return 2
+    bench_fleet(sizes, steps=args.steps, repeats=args.repeats, controller=controllers[0],
+                out_dir=args.out)
+    return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "fleet":
+        return _cmd_bench_fleet(args)
     if args.what == "sim":
         from canopy.bench import bench_sim
 

@@ -299,10 +299,13 @@ class Supervisor:
         self.children = {name: ChildStatus(name) for name in config.processes}
         # A child's liveliness token (<ns>/<vid>/alive/<token>) carries the last part of its
         # module name and its vehicle (a fleet's simulator and ground station: cf1's).
-        self._by_token: dict[tuple[str, str], str] = {}
+        self._by_vehicle_token: dict[tuple[str, str], str] = {}
         for name in config.processes:
             module, _, vid = name.partition(FLEET_CHILD_SEP)
-            self._by_token[(vid or config.vehicle_id, module.rsplit(".", 1)[-1])] = name
+            self._by_vehicle_token[(vid or config.vehicle_id, module.rsplit(".", 1)[-1])] = name
+        self._by_token = {token: name for (vid, token), name in self._by_vehicle_token.items()
+                          if vid == config.vehicle_id}
+        """Token name -> child, of the stack's (first) vehicle."""
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._session: zenoh.Session | None = None
@@ -358,7 +361,7 @@ class Supervisor:
         key = str(sample.key_expr)
         name = Keys.process_of_alive_key(key)
         vid = key.rsplit("/", 3)[-3] if key.count("/") >= 3 else ""
-        child = self.children.get(self._by_token.get((vid, name), ""))
+        child = self.children.get(self._by_vehicle_token.get((vid, name), ""))
         if child is None:
             return
         alive = sample.kind == zenoh.SampleKind.PUT
