@@ -336,10 +336,13 @@ def _cmd_bench_fleet(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"canopy bench fleet: --vehicles {args.vehicles}: {exc}", file=sys.stderr)
         return 2
-    controllers = args.controllers.split(",")
+    # The fleet is timed with one controller: pid unless one is named (the lighter one, so
+    # the table shows the lockstep's scaling more than a controller's compute).
+    given = args.controllers if args.controllers != ",".join(CONTROLLERS) else "pid"
+    controllers = given.split(",")
     if len(controllers) != 1 or controllers[0] not in CONTROLLERS:
-        print(f"canopy bench fleet: --controllers must name one of {', '.join(CONTROLLERS)}",
-              file=sys.stderr)
+        print(f"canopy bench fleet: --controllers must name one of {', '.join(CONTROLLERS)} "
+              "(default pid)", file=sys.stderr)
         return 2
     if args.steps < 1 or args.repeats < 1:
         print("canopy bench: --steps and --repeats must be >= 1", file=sys.stderr)

@@ -263,7 +263,15 @@ class VehicleSim:
             raise RuntimeError(f"{self.name} shares its world with "
                                f"{len(self._world.vehicles) - 1} other vehicle(s): step the "
                                "fleet (step_together / FleetSim.step), not one vehicle")
-        return step_together((self,), (motor_rpm_cmd,))[0]
+        # step_together for one vehicle, without its lists (the lone sim's hot path).
+        tick = self._tick(self._clamp(motor_rpm_cmd))
+        cid = self._cid
+        step_simulation = pybullet.stepSimulation
+        for _ in range(PHYSICS_SUBSTEPS):
+            next(tick)
+            step_simulation(physicsClientId=cid)
+        next(tick, None)  # the tick's epilogue: rotor speeds kept, step counted
+        return self._after_tick()
 
     def _clamp(self, motor_rpm_cmd: tuple[float, ...] | FloatArray
                ) -> tuple[float, float, float, float]:
@@ -459,14 +467,6 @@ def step_together(sims: Sequence[VehicleSim],
         raise ValueError("step_together needs every vehicle of one world, each once")
     cid = world.cid
     step_simulation = pybullet.stepSimulation
-    if len(sims) == 1:  # the lone vehicle: the same steps without the lists (hot path)
-        sim = sims[0]
-        tick = sim._tick(sim._clamp(commands[0]))
-        for _ in range(PHYSICS_SUBSTEPS):
-            next(tick)
-            step_simulation(physicsClientId=cid)
-        next(tick, None)  # the tick's epilogue: rotor speeds kept, step counted
-        return [sim._after_tick()]
     # Every command validated before anything moves.
     clamped = [sim._clamp(cmd) for sim, cmd in zip(sims, commands, strict=True)]
     ticks = [sim._tick(cmd) for sim, cmd in zip(sims, clamped, strict=True)]

@@ -218,3 +218,51 @@ def test_that_a_fleet_hovers_each_vehicle_on_its_own_port_and_a_stalled_one_is_n
             states.close()
             for p in (*pilots, gcs):
                 p.close()
+
+
+def test_that_mavsdk_flies_vehicle_3_of_4_offboard_on_its_port_while_the_others_hover(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    pytest.importorskip("mavsdk")
+    import json
+    import subprocess
+    import sys
+
+    # A row along +x, so that cf3's 1.5 m north leg passes no other vehicle.
+    starts = tuple((float(k), 0.0, 0.0) for k in range(4))
+    with fleet_stack(zenoh_endpoint, namespace, tmp_path / "logs", 4, starts=starts,
+                     speed=1.0) as (sup, api_base, _gcs):
+        others = [Pilot(api_base + k, k + 1) for k in (0, 1, 3)]
+        states = States(zenoh_endpoint, namespace, ["cf1", "cf2", "cf3", "cf4"])
+        try:
+            for pilot in others:
+                take_off(pilot)
+
+            def pump_others() -> None:
+                for p in others:
+                    p.pump()
+
+            wait_for(lambda: all(hovering(p) for p in others), 90, "cf1, cf2, cf4 hovering",
+                     pump_others)
+            proc = subprocess.run(
+                [sys.executable, str(Path(__file__).parent / "_mavsdk_scenario.py"),
+                 str(api_base + 2)], capture_output=True, text=True, timeout=240,
+                stdin=subprocess.DEVNULL, check=False)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+            assert lines, f"no result from the MAVSDK scenario: {proc.stdout[-2000:]}"
+            result = json.loads(lines[-1])
+            assert result["ok"], result
+            assert result["hold_max_pos_err_m"] < 0.05
+            pump_others()
+            assert all(hovering(p) for p in others)  # the others held all along
+            assert [p.systems for p in others] == [{1}, {2}, {4}]
+            wait_for(lambda: len(states.newest()) == 4, 10, "every state stream")
+            now = states.newest()
+            for vid, (x, y, _yaw) in zip(("cf1", "cf2", "cf4"), (starts[0], starts[1],
+                                                                  starts[3]), strict=True):
+                assert math.dist(now[vid].pos_world_m[:2], (x, y)) < 0.15, vid
+            assert all(s.collision_count == 0 for s in now.values())
+            assert all(c.restarts == 0 for c in sup.children.values())
+        finally:
+            states.close()
+            for p in others:
+                p.close()
