@@ -9,6 +9,7 @@ would. Every wait is bounded; no assertion is on a duration.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
@@ -140,11 +141,11 @@ def fleet_stack(endpoint: str, namespace: str, log_dir: Path, n: int,
                 **changes: object) -> Iterator[tuple[Supervisor, int, int]]:
     api_base = free_loopback_port_block(n)
     gcs_port = free_loopback_port(socket.SOCK_DGRAM)
-    config = StackConfig(
+    config = dataclasses.replace(StackConfig(
         endpoint=endpoint, namespace=namespace, speed=None, log_dir=log_dir, log_level="info",
         restart=False, controller="pid", vehicles=n,
         extra_args={"ground_station": ("--api-port", str(api_base), "--gcs-port",
-                                       str(gcs_port))}, **changes)  # type: ignore[arg-type]
+                                       str(gcs_port))}), **changes)
     with Supervisor(config) as supervisor:
         assert supervisor.wait_until_alive(60.0), f"fleet did not come up: " \
             f"{supervisor.summary_lines()}"
