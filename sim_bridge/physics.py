@@ -279,8 +279,11 @@ class VehicleSim:
         if len(motor_rpm_cmd) != 4:
             raise ValueError(f"motor_rpm_cmd must be 4 numbers, got {motor_rpm_cmd!r}")
         top = self._max_rpm
-        c0, c1, c2, c3 = (min(max(float(v), 0.0), top) for v in motor_rpm_cmd)
-        if not all(math.isfinite(v) for v in (c0, c1, c2, c3)):
+        # A list and four plain calls: no generator frames on the hot path (a clamp keeps a
+        # NaN, which the check below refuses; infinities are clamped into range).
+        c0, c1, c2, c3 = [min(max(float(v), 0.0), top) for v in motor_rpm_cmd]
+        isfinite = math.isfinite
+        if not (isfinite(c0) and isfinite(c1) and isfinite(c2) and isfinite(c3)):
             raise ValueError(f"motor_rpm_cmd must be finite, got {motor_rpm_cmd!r}")
         return c0, c1, c2, c3
 
