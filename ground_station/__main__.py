@@ -84,7 +84,11 @@ def main(argv: list[str] | None = None) -> int:
             node = GroundStationNode(session, keys, gateway=gateway,
                                      plan_options={"leg_budget_s": args.leg_budget,
                                                    "seed": args.plan_seed},
-                                     feedforward=args.feedforward, state=state)
+                                     feedforward=args.feedforward, state=state,
+                                     gcs_fleet=tuple(Keys(args.namespace, vid)
+                                                     for vid in fleet_ids
+                                                     if vid != keys.vehicle_id
+                                                     and args.vehicles > 1))
         except GatewayPortError as exc:
             logger.error("cannot start: %s", exc.strerror)
             return EXIT_CONFIG
@@ -113,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
 def _fleet_gateways(session: zenoh.Session, args: argparse.Namespace,
                     fleet_ids: tuple[str, ...], own: str) -> list[MavlinkUdpGateway]:
     """A UDP gateway for every vehicle of the fleet but ``own`` (the node's): vehicle k's API
-    link on ``--api-port + k - 1``, its GCS link to ``--gcs-port``."""
+    link on ``--api-port + k - 1`` (its GCS traffic goes through the node's gateway's shared
+    GCS link, see :mod:`ground_station.gateway`)."""
     gateways: list[MavlinkUdpGateway] = []
     try:
         for k, vid in enumerate(fleet_ids, start=1):
@@ -127,8 +132,9 @@ def _fleet_gateways(session: zenoh.Session, args: argparse.Namespace,
                 logger.error("%s: no local-link secret (%s): SETUP_SIGNING will be refused",
                              vid, exc)
                 secret = None
+            # The GCS link is vehicle 1's, shared (gcs_fleet): API link only here.
             gateways.append(MavlinkUdpGateway(session, Keys(args.namespace, vid), GatewayConfig(
-                gcs_port=args.gcs_port, api_port=api_port(k, args.api_port),
+                gcs_port=None, api_port=api_port(k, args.api_port),
                 local_link_secret=secret)))
     except GatewayPortError:
         for gateway in gateways:

@@ -16,6 +16,14 @@ that socket is split into single frames and published on ``<ns>/<vid>/mavlink/up
 (one frame per sample). Frames are never decoded here beyond their header (magic, length,
 message id), so signing passes through untouched.
 
+A fleet (``python -m ground_station --vehicles N``) shares one GCS link: vehicle 1's gateway is
+built with the others' keys (``gcs_fleet``), sends every vehicle's downlink to the GCS port from
+its one socket (a GCS sees one peer carrying system ids 1 … N, as behind a MAVLink router) and
+publishes what the GCS sends on every vehicle's ``mavlink/up`` (each autopilot acts only on
+what targets its system id or all; a ``SETUP_SIGNING`` there reaches vehicle 1 only, the
+others take it on their API link); the other vehicles' gateways have their API link only.
+The GCS rate limit then counts per vehicle and message type.
+
 One exception: ``SETUP_SIGNING`` (which sets the vehicle's signing key) is never published on
 ``mavlink/up``. When it came from a loopback address on a loopback link, it is tagged with the
 host's local-link secret and published on ``mavlink/local``
@@ -33,6 +41,7 @@ import selectors
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -183,19 +192,21 @@ class _Link:
                 f"{host}:{local_port} {what}; choose another with --{name}-local-port") from None
         self.sock.setblocking(False)
         self.min_interval_s = None if max_rate_hz is None else 1.0 / max_rate_hz
-        self.last_sent_s: dict[int, float] = {}
+        self.last_sent_s: dict[tuple[int, int], float] = {}
         self.sent = 0
         self.limited = 0
         self.send_errors = 0
 
-    def send(self, frame: bytes, msgid: int | None, now_s: float) -> None:
+    def send(self, frame: bytes, msgid: int | None, now_s: float, source: int = 0) -> None:
+        """Send one frame; ``source``: which vehicle of a shared link it is from."""
         if self.min_interval_s is not None and msgid is not None \
                 and msgid not in EVENT_MESSAGE_IDS:
-            last = self.last_sent_s.get(msgid)
+            key = (source, msgid)
+            last = self.last_sent_s.get(key)
             if last is not None and now_s - last < self.min_interval_s:
                 self.limited += 1
                 return
-            self.last_sent_s[msgid] = now_s
+            self.last_sent_s[key] = now_s
         try:
             self.sock.sendto(frame, self.address)
             self.sent += 1
@@ -207,7 +218,9 @@ class MavlinkUdpGateway:
     """Relays MAVLink frames between the Zenoh bus and UDP tools. Thread-based; call close()."""
 
     def __init__(self, session: zenoh.Session, keys: Keys,
-                 config: GatewayConfig | None = None) -> None:
+                 config: GatewayConfig | None = None, *,
+                 gcs_fleet: tuple[Keys, ...] = ()) -> None:
+        """``gcs_fleet``: the other vehicles of a fleet that share this gateway's GCS link."""
         self.config = config if config is not None else GatewayConfig()
         self._links: list[_Link] = []
         c = self.config
@@ -232,6 +245,12 @@ class MavlinkUdpGateway:
         self._up = session.declare_publisher(keys.mavlink_up)
         self._local = session.declare_publisher(keys.mavlink_local)
         self._down = session.declare_subscriber(keys.mavlink_down, self._on_down)
+        gcs = [link for link in self._links if link.name == "gcs"]
+        self._fleet_ups = [session.declare_publisher(k.mavlink_up) for k in gcs_fleet] \
+            if gcs else []
+        self._fleet_downs = [session.declare_subscriber(
+            k.mavlink_down, self._fleet_down_handler(gcs[0], i + 1))
+            for i, k in enumerate(gcs_fleet)] if gcs else []
         self._stop = threading.Event()
         self._selector = selectors.DefaultSelector()
         for link in self._links:
@@ -250,6 +269,15 @@ class MavlinkUdpGateway:
         with self._lock:
             for link in self._links:
                 link.send(frame, msgid, now)
+
+    def _fleet_down_handler(self, link: _Link, source: int) -> Callable[[zenoh.Sample], None]:
+        """The downlink of another vehicle of the fleet: to the shared GCS link only."""
+        def on_down(sample: zenoh.Sample) -> None:
+            frame = sample.payload.to_bytes()
+            now = time.monotonic()
+            with self._lock:
+                link.send(frame, frame_msg_id(frame), now, source)
+        return on_down
 
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
@@ -281,10 +309,16 @@ class MavlinkUdpGateway:
         secret = self.config.local_link_secret
         route = route_uplink(frame, source_host, link.address[0],
                              have_secret=secret is not None)
+        shared = link.name == "gcs" and self._fleet_ups
         if route == "up":
             self._up.put(frame)
+            if shared:
+                for up in self._fleet_ups:
+                    up.put(frame)
             self.frames_up += 1
         elif route == "local" and secret is not None:
+            # Tagged with this vehicle's secret: on a fleet's shared GCS link it reaches
+            # vehicle 1 only (the others take SETUP_SIGNING on their own API link).
             self._local.put(tag_local_frame(secret, frame))
             self.setup_signing_relayed += 1
             logger.warning("relayed a SETUP_SIGNING from %s on the %s link to the vehicle",
@@ -316,6 +350,10 @@ class MavlinkUdpGateway:
         self._down.undeclare()
         self._up.undeclare()
         self._local.undeclare()
+        for down in self._fleet_downs:
+            down.undeclare()
+        for up in self._fleet_ups:
+            up.undeclare()
         self._selector.close()
         for link in self._links:
             link.sock.close()

@@ -43,11 +43,14 @@ class GroundStationNode:
                  gateway: GatewayConfig | None = None,
                  plan_options: dict[str, Any] | None = None,
                  feedforward: bool = True,
-                 state: VehicleStateDir | None = None) -> None:
+                 state: VehicleStateDir | None = None,
+                 gcs_fleet: tuple[Keys, ...] = ()) -> None:
+        """``gcs_fleet``: a fleet's other vehicles, sharing the gateway's GCS link."""
         self.keys = keys
         self.status_period_s = status_period_s
         self.state = state
-        self.gateway = MavlinkUdpGateway(session, keys, gateway) if gateway is not None else None
+        self.gateway = (MavlinkUdpGateway(session, keys, gateway, gcs_fleet=gcs_fleet)
+                        if gateway is not None else None)
         self.daemon = MissionDaemon(session, keys, plan_options, feedforward,
                                     signing_key=self._signing_key, state=state)
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",

@@ -62,7 +62,7 @@ class Pilot:
                 continue
             self.systems.add(msg.get_srcSystem())
             self.latest[msg.get_type()] = msg
-            if msg.get_type() == "COMMAND_ACK":
+            if msg.get_type() == "COMMAND_ACK" and msg.get_srcSystem() == self.target:
                 self.acks.append((msg.command, msg.result))
 
     def command(self, command: int, *params: float) -> int:
@@ -175,6 +175,13 @@ def test_that_a_fleet_hovers_each_vehicle_on_its_own_port_and_a_stalled_one_is_n
             # Each API port carries its own vehicle only; the GCS port carries both.
             assert [p.systems for p in pilots] == [{1}, {2}]
             wait_for(lambda: gcs.systems >= {1, 2}, 10, "both vehicles on the GCS port", gcs.pump)
+            # One peer on the GCS port carries both (as behind a MAVLink router), and what the
+            # GCS sends back reaches the vehicle it targets, whichever that is.
+            assert len(gcs.conn.clients) == 1, gcs.conn.clients  # udpin's senders
+            for target in (2, 1):
+                gcs.target = target
+                assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                   mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
             # Each state stream is its own vehicle's: both 1 m up, at their own start poses.
             wait_for(lambda: len(states.newest()) == 2, 10, "both state streams")
             now = states.newest()
