@@ -129,8 +129,10 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--forest", default=None, help="forest TOML file (default: no trunks)")
     p.add_argument("--spawn", type=float, nargs=3, default=None, metavar=("X_M", "Y_M", "YAW_DEG"),
                    help="where the vehicle starts on the ground (default 0 0 0)")
-    p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
-                   help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--zenoh-endpoint", default=None,
+                   help=f"the stack's Zenoh endpoint: the hub listens there, or, with "
+                        f"--zenoh-listen, connects there (default {DEFAULT_ENDPOINT})")
+    _add_hosts(p)
     p.add_argument("--record", type=Path, default=None,
                    help="record a flight log (Parquet chunks) into this folder")
     p.add_argument("--ros2", action="store_true",
@@ -169,6 +171,57 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
 
 
+def _processes(text: str) -> tuple[str, ...]:
+    """Validate ``--processes a,b``: names of the stack's processes."""
+    from canopy.supervisor import check_processes
+
+    try:
+        return check_processes(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_hosts(p: argparse.ArgumentParser) -> None:
+    """``canopy up``'s options for a stack spread over hosts (README "Across two hosts")."""
+    p.add_argument("--processes", type=_processes, default=None, metavar="NAME,...",
+                   help="run only these of sim_bridge, onboard, ground_station on this host "
+                        "(default: all); the others run on another host")
+    p.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
+                   help="where this host's Zenoh router listens, e.g. tcp/10.0.0.2:7447 "
+                        "(default: --zenoh-endpoint); when it differs from --zenoh-endpoint "
+                        "the router connects to that one, another host's router")
+    p.add_argument("--insecure", action="store_true",
+                   help="keep the open bus even when an address is not loopback (not "
+                        "recommended: whoever reaches the port can fly the vehicle)")
+
+
+def _hosts_config(args: argparse.Namespace) -> dict[str, Any]:
+    """The :class:`~canopy.supervisor.StackConfig` fields of :func:`_add_hosts`'s options."""
+    endpoint = args.zenoh_endpoint or args.zenoh_listen or DEFAULT_ENDPOINT
+    return {"endpoint": endpoint, "listen": args.zenoh_listen,
+            "processes_here": args.processes, "insecure": args.insecure}
+
+
+def _check_hosts(args: argparse.Namespace) -> str | None:
+    """What is wrong with :func:`_add_hosts`'s options (None: nothing)."""
+    from protocol.session import ZenohConfig
+
+    if args.insecure and (args.secure or args.certs is not None):
+        return "--insecure contradicts --secure/--certs"
+    for flag, endpoint in (("--zenoh-endpoint", args.zenoh_endpoint),
+                           ("--zenoh-listen", args.zenoh_listen)):
+        if endpoint is None:
+            continue
+        try:
+            ZenohConfig(listen=(endpoint,))
+        except ValueError as exc:
+            return f"{flag}: {exc}"
+        proto = endpoint.partition("/")[0]
+        if proto not in ("tcp", "tls"):
+            return f"{flag}: the stack's hub runs over tcp/ or tls/, got {endpoint!r}"
+    return None
+
+
 def up_config(args: argparse.Namespace) -> StackConfig:
     """The stack ``canopy up`` runs, from its parsed arguments (already validated)."""
     from canopy.supervisor import StackConfig
@@ -179,7 +232,7 @@ def up_config(args: argparse.Namespace) -> StackConfig:
         if port is not None:
             gateway_args += (f"--{name}-local-port", str(port))
 
-    return StackConfig(endpoint=args.zenoh_endpoint, namespace=args.namespace,
+    return StackConfig(**_hosts_config(args), namespace=args.namespace,
                        vehicle_id=args.vehicle_id, speed=args.speed, forest=args.forest,
                        controller=args.controller, log_level=args.log_level,
                        conditions=args.conditions, policy=args.policy,
@@ -214,7 +267,16 @@ def _cmd_up(args: argparse.Namespace) -> int:
         if port is not None and not 0 < port < 65536:
             print(f"canopy up: --{name}-local-port must be in 1..65535", file=sys.stderr)
             return 2
+    problem = _check_hosts(args)
+    if problem is not None:
+        print(f"canopy up: {problem}", file=sys.stderr)
+        return 2
     config = up_config(args)
+    try:
+        config.child_endpoint  # noqa: B018 (an endpoint without a port fails here)
+    except ValueError as exc:
+        print(f"canopy up: {exc}", file=sys.stderr)
+        return 2
     if config.is_secure and (args.ros2 or args.foxglove is not None):
         print("canopy up: the live views (--ros2, --foxglove) are not available on the secure "
               "bus yet", file=sys.stderr)

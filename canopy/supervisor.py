@@ -18,6 +18,15 @@
   certificate, the hub and every child enforce the access control of
   :mod:`protocol.security`; missing certificates are made on first use
   (:func:`canopy.certs.init_certs`).
+- Across hosts (``canopy up --processes …``, ``--zenoh-listen``, or an endpoint that is not
+  loopback): each host runs the processes it is given under its own hub router; the hub
+  listens on ``--zenoh-listen`` (else the endpoint) and, when that differs from the
+  endpoint, connects to the endpoint: the router of the host that holds it. Routers link
+  hosts, peers stay on their host (:func:`hub_zenoh_config`): the local children connect to
+  the hub over loopback, the hub gossips their loopback locators to local peers only, and
+  it accepts what the other hosts' routers forward (they checked it on their ingress).
+  Secure mode is on whenever an address is not loopback; ``insecure`` turns it off (with a
+  warning in the log).
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
   any still alive after ``stop_timeout_s``; children also get SIGTERM from the kernel if the
   supervisor itself dies (see :func:`protocol.process.die_with_supervisor`).
@@ -52,6 +61,7 @@ from protocol.security import (
     TlsIdentity,
     default_certs_dir,
     endpoint_host,
+    is_loopback,
     needs_security,
     process_common_name,
     secure_endpoint,
@@ -87,6 +97,12 @@ class StackConfig:
         secure: Mutual TLS and access control on every link (also on, whatever this says,
             when the endpoint is not loopback).
         certs_dir: The certificates of the secure bus (None: ``$XDG_STATE_HOME/canopy/certs``).
+        listen: Where this host's hub router listens (None: on ``endpoint``); when it differs
+            from ``endpoint``, the hub also connects to ``endpoint`` (another host's router).
+        processes_here: The stack processes run on this host, a subset of
+            :data:`~protocol.keys.PROCESS_NAMES` (None: all of them).
+        insecure: Keep the open bus even across hosts (not recommended: anyone who reaches
+            the port can fly the vehicle).
         ros2_domain: Run the ROS 2 view (:mod:`canopy.ros2_bridge`) in this ROS domain
             (None: no ROS 2 view).
         foxglove_port: Serve the live Foxglove view (:mod:`canopy.foxglove_bridge`) on
@@ -116,16 +132,60 @@ class StackConfig:
     record_dir: Path | None = None
     secure: bool = False
     certs_dir: Path | None = None
+    listen: str | None = None
+    processes_here: tuple[str, ...] | None = None
+    insecure: bool = False
 
     @property
     def is_secure(self) -> bool:
         """True when the bus runs over mutual TLS with access control."""
-        return self.secure or needs_security([self.endpoint])
+        if self.insecure:
+            return False
+        return self.secure or needs_security(self.hub_endpoints)
+
+    @property
+    def hub_endpoints(self) -> tuple[str, ...]:
+        """Where the hub listens, then where it connects (another host's router), as given."""
+        if self.listen is None or self.listen == self.endpoint:
+            return (self.endpoint,)
+        return (self.listen, self.endpoint)
+
+    @property
+    def multi_host(self) -> bool:
+        """True when this host runs part of a stack spread over hosts (see the module doc)."""
+        return (self.processes_here is not None or self.listen is not None
+                or not all(is_loopback(e) for e in self.hub_endpoints))
 
     @property
     def bus_endpoint(self) -> str:
-        """The hub's endpoint as used: ``tls/…`` in secure mode (same host and port)."""
-        return secure_endpoint(self.endpoint) if self.is_secure else self.endpoint
+        """The hub's endpoint as used, where this host's clients connect: ``tls/…`` in secure
+        mode (same host and port); ``listen`` when given, else ``endpoint``."""
+        return self._as_used(self.hub_endpoints[0])
+
+    def _as_used(self, endpoint: str) -> str:
+        return secure_endpoint(endpoint) if self.is_secure else endpoint
+
+    @property
+    def hub_listen(self) -> tuple[str, ...]:
+        """Where the hub listens: :attr:`bus_endpoint`, and across hosts also the same port on
+        127.0.0.1 for the local children (unless the address is loopback or unspecified,
+        which covers it)."""
+        own = self.bus_endpoint
+        if not self.multi_host or _unspecified_or_loopback(own):
+            return (own,)
+        return (own, self.child_endpoint)
+
+    @property
+    def hub_connect(self) -> tuple[str, ...]:
+        """The other host's router the hub connects to (none unless ``listen`` differs)."""
+        return tuple(self._as_used(e) for e in self.hub_endpoints[1:])
+
+    @property
+    def child_endpoint(self) -> str:
+        """Where the children connect: the hub; across hosts over loopback (same port)."""
+        if not self.multi_host:
+            return self.bus_endpoint
+        return self._as_used(loopback_endpoint(self.hub_endpoints[0]))
 
     @property
     def certs(self) -> Path:
@@ -134,13 +194,13 @@ class StackConfig:
 
     @property
     def cert_hosts(self) -> tuple[str, ...]:
-        """Names the hub is reached by that the certificates must carry besides
-        ``localhost`` and ``127.0.0.1``: the endpoint's host, unless it is one of those or
-        an unspecified address (``0.0.0.0``, ``::``), which no one connects to."""
-        host = endpoint_host(self.endpoint)
-        if host in ("localhost", "127.0.0.1", "0.0.0.0", "::"):
-            return ()
-        return (host,)
+        """Names the hubs are reached by that the certificates must carry besides
+        ``localhost`` and ``127.0.0.1``: the hosts of the endpoint and of ``listen``, unless
+        one of those or an unspecified address (``0.0.0.0``, ``::``), which no one connects
+        to."""
+        hosts = (endpoint_host(e) for e in self.hub_endpoints)
+        return tuple(dict.fromkeys(h for h in hosts
+                                   if h not in ("localhost", "127.0.0.1", "0.0.0.0", "::")))
 
     def security(self, cert_name: str = ROLE_SUPERVISOR) -> Security | None:
         """A session identity from the stack's certificates (None on the open bus).
@@ -160,11 +220,13 @@ class StackConfig:
         """The children to run: the three stack processes, then the recorder and views asked."""
         optional = {"canopy.recorder": self.record_dir, "canopy.ros2_bridge": self.ros2_domain,
                     "canopy.foxglove_bridge": self.foxglove_port}
-        return PROCESS_NAMES + tuple(name for name, on in optional.items() if on is not None)
+        here = PROCESS_NAMES if self.processes_here is None else tuple(
+            name for name in PROCESS_NAMES if name in self.processes_here)
+        return here + tuple(name for name, on in optional.items() if on is not None)
 
     def child_argv(self, process: str) -> list[str]:
         """The command line of one child process."""
-        argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.bus_endpoint,
+        argv = [sys.executable, "-m", process, "--zenoh-endpoint", self.child_endpoint,
                 "--namespace", self.namespace, "--vehicle-id", self.vehicle_id,
                 "--log-level", self.log_level]
         if self.is_secure:
@@ -191,6 +253,46 @@ class StackConfig:
             argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))
         return argv
+
+
+def _unspecified_or_loopback(endpoint: str) -> bool:
+    return is_loopback(endpoint) or endpoint_host(endpoint) in ("0.0.0.0", "::")
+
+
+def loopback_endpoint(endpoint: str) -> str:
+    """The same protocol and port on 127.0.0.1: ``tcp/10.0.0.5:7447`` -> ``tcp/127.0.0.1:7447``."""
+    proto, _sep, rest = endpoint.partition("/")
+    address = re.split(r"[#?]", rest, maxsplit=1)[0]
+    port = address.rsplit(":", 1)[-1] if ":" in address else ""
+    if not port.isdigit():
+        raise ValueError(f"zenoh endpoint {endpoint!r} has no port")
+    return f"{proto}/127.0.0.1:{port}"
+
+
+def check_processes(names: str) -> tuple[str, ...]:
+    """Validate ``--processes a,b``: a non-empty subset of the stack's processes.
+
+    Raises:
+        ValueError: naming the unknown or missing names, and the valid ones.
+    """
+    chosen = tuple(n.strip() for n in names.split(",") if n.strip())
+    unknown = [n for n in chosen if n not in PROCESS_NAMES]
+    if unknown or not chosen:
+        what = f"unknown process {', '.join(map(repr, unknown))}" if unknown else "no process"
+        raise ValueError(f"{what}; choose from {', '.join(PROCESS_NAMES)} (comma-separated)")
+    return tuple(dict.fromkeys(chosen))
+
+
+def hub_zenoh_config(config: StackConfig) -> ZenohConfig:
+    """The hub's router session: listen (and connect to another host's router), secured.
+
+    Across hosts (:attr:`StackConfig.multi_host`) the routers link the hosts: the hub gossips
+    to local peers only (their locators are loopback addresses, another host would dial
+    itself) and accepts what the other hosts' routers (certificate ``supervisor``) forward.
+    """
+    hub = ZenohConfig(mode="router", listen=config.hub_listen, connect=config.hub_connect,
+                      linked_routers=config.multi_host)
+    return hub.secured(config.security())
 
 
 @dataclass(slots=True)
@@ -252,8 +354,16 @@ class Supervisor:
                 logger.info("made %d certificate files in %s", len(made), self.config.certs)
             logger.info("secure bus: mutual TLS on %s, access control by certificate role",
                         self.config.bus_endpoint)
-        hub = ZenohConfig.for_hub(self.config.bus_endpoint)
-        self._session = open_session(hub.secured(self.config.security()))
+        if self.config.insecure and needs_security(self.config.hub_endpoints):
+            logger.warning("the bus is OPEN across hosts (insecure): anyone who reaches %s can "
+                           "read the vehicle's state and fly it", self.config.bus_endpoint)
+        if self.config.multi_host:
+            logger.info("this host runs %s; hub listens on %s%s",
+                        ", ".join(self.config.processes),
+                        ", ".join(self.config.hub_listen),
+                        f", connects to {', '.join(self.config.hub_connect)}"
+                        if self.config.hub_connect else "")
+        self._session = open_session(hub_zenoh_config(self.config))
         liveliness = self._session.liveliness()
         self._entities.append(liveliness.declare_subscriber(
             self.keys.alive_all, self._on_liveliness, history=True))
@@ -269,9 +379,11 @@ class Supervisor:
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         name = Keys.process_of_alive_key(str(sample.key_expr))
         child = self.children.get(self._by_token.get(name, ""))
-        if child is None:
-            return
         alive = sample.kind == zenoh.SampleKind.PUT
+        if child is None:
+            if name in PROCESS_NAMES:  # one that another host runs (canopy up --processes)
+                logger.info("%s (another host) %s", name, "is up" if alive else "went away")
+            return
         with self._lock:
             child.alive_token = alive
         logger.info("%s %s", name, "is up" if alive else "went away")

@@ -54,6 +54,11 @@ class ZenohConfig:
             fails, ms (clients only: a peer keeps retrying in the background).
         security: Mutual TLS and access control (None: the open loopback bus); every
             endpoint must then be ``tls/…``.
+        linked_routers: A router linked to other hosts' routers (the stack across hosts):
+            it gossips to peers only (its peers' loopback locators mean nothing on another
+            host) and, on the secure bus, accepts what the other routers forward (the
+            :data:`~protocol.security.RELAY_COMMON_NAME` certificate; each router checked it
+            on its own ingress).
     """
 
     mode: Mode = "peer"
@@ -65,6 +70,7 @@ class ZenohConfig:
     retry_period_ms: tuple[int, int] = field(default=(50, 200))
     connect_timeout_ms: int = 5000
     security: Security | None = None
+    linked_routers: bool = False
 
     def __post_init__(self) -> None:
         """Validate the endpoint syntax and the numbers."""
@@ -121,11 +127,15 @@ class ZenohConfig:
         cfg.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "client":
             cfg.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
+        if self.linked_routers:
+            cfg.insert_json5("scouting/gossip/target",
+                             json.dumps({"router": ["peer"], "peer": ["router", "peer"]}))
         if self.security is not None:
             cfg.insert_json5("transport/link/tls", json.dumps(self.security.identity.tls_config()))
             cfg.insert_json5("transport/link/protocols", json.dumps(["tls"]))
             if self.mode != "client":  # a client links to the router only, which checks it
-                relays = (RELAY_COMMON_NAME,) if self.mode == "peer" else ()
+                relays = (RELAY_COMMON_NAME,) if self.mode == "peer" or self.linked_routers \
+                    else ()
                 acl = access_control(self.security.namespace, self.security.vehicle_ids, relays)
                 cfg.insert_json5("access_control", json.dumps(acl))
         return cfg
