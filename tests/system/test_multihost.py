@@ -5,7 +5,7 @@ removed afterwards; see :mod:`_netns`), runs ``canopy up --processes sim_bridge,
 one and ``canopy up --processes ground_station`` (a router per host, linked over the secure
 bus) and the operator's ``canopy mission send`` in the other, and flies the one-target
 forest mission of ``test_secure_stack`` across them at ``--speed 1`` (a real deployment's
-pace: the failsafes' timeouts are in sim time). Skipped where namespaces cannot be made.
+pace is 1; the failsafes' timeouts are in sim time). Skipped where namespaces cannot be made.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from protocol.forest import dump_forest
 pytestmark = pytest.mark.system
 
 PORT = 7447  # each namespace has its own ports: the documented one is free in both
+SPEED = "2"  # the failsafes' timeouts are sim time: 1 s offboard loss is 0.5 s of wall time
 
 
 def _write_mission(folder: Path) -> Path:
@@ -71,7 +72,7 @@ class TwoHostStack:
 
     def up(self, side: str) -> None:
         """Start one side's ``canopy up`` in its namespace."""
-        common = ["--namespace", self.namespace, "--certs", str(self.certs), "--speed", "1",
+        common = ["--namespace", self.namespace, "--certs", str(self.certs), "--speed", SPEED,
                   "--conditions", "ideal", "--status-period", "0", "--duration", "300",
                   "--log-dir", str(self.tmp / f"logs-{side}")]
         if side == "vehicle":
@@ -94,11 +95,12 @@ class TwoHostStack:
         path = self.tmp / (f"up-{side}.log" if name is None else f"logs-{side}/{name}.log")
         return path.read_text(errors="replace") if path.is_file() else ""
 
-    def wait_for(self, side: str, pattern: str, timeout_s: float, name: str | None = None) -> str:
-        """Block until ``pattern`` (a regex) shows in a log; return the match."""
+    def wait_for(self, side: str, pattern: str, timeout_s: float, name: str | None = None,
+                 since: int = 0) -> str:
+        """Block until ``pattern`` (a regex) shows in a log after offset ``since``; the match."""
         deadline = time.monotonic() + timeout_s
         while True:
-            found = re.search(pattern, self.log(side, name))
+            found = re.search(pattern, self.log(side, name)[since:])
             if found:
                 return found.group(0)
             proc = self.procs.get(side)
@@ -161,8 +163,7 @@ def two_host_stack(tmp_path: Path, namespace: str) -> Iterator[Make]:
             stack = TwoHostStack(hosts, tmp_path, namespace)
             cleanup.callback(stack.stop)
             stack.up("vehicle")
-            stack.wait_for("vehicle", r"onboard is up", 90)
-            stack.up("ground")
+            stack.up("ground")  # its router keeps trying until the vehicle's listens
             # Each side's supervisor sees the other side's liveliness tokens across the link.
             stack.wait_for("vehicle", r"ground_station \(another host\) is up", 90)
             stack.wait_for("ground", r"onboard \(another host\) is up", 90)
@@ -180,8 +181,44 @@ def test_that_a_mission_flies_with_the_vehicle_and_the_ground_station_on_two_hos
     assert code == 0 and "completed" in out, out
     onboard = stack.log("vehicle", "onboard")
     assert "offboard loss" not in onboard, onboard[-3000:]
+    print(f"link: {stack.hosts.link}")
     codes = stack.stop()
     assert codes == {"ground": 0, "vehicle": 0}, (stack.log("ground"), stack.log("vehicle"))
     # Both routers ran the secure bus: mutual TLS on the link between the hosts.
     assert f"mutual TLS on tls/{stack.hosts.vehicle_ip}:{PORT}" in stack.log("vehicle")
     assert f"mutual TLS on tls/{stack.hosts.ground_ip}:{PORT}" in stack.log("ground")
+
+
+def test_that_a_mission_flies_over_a_link_with_delay_and_loss_and_a_cut_trips_the_failsafes(
+        two_host_stack: Make) -> None:
+    stack = two_host_stack(delay_ms=20.0, loss=0.01)
+    t0 = time.monotonic()
+    code, out = stack.send_and_wait()
+    print(f"mission across the impaired link ({stack.hosts.link}): "
+          f"{time.monotonic() - t0:.1f} s wall")
+    assert code == 0 and "completed" in out, out
+    onboard = stack.log("vehicle", "onboard")
+    assert "offboard loss" not in onboard, onboard[-3000:]  # the stream survived the loss
+
+    # The link cut mid-leg: the vehicle, alone, does what README "Failure behaviour" says of
+    # a lost ground station (offboard loss -> hold, GCS loss -> land), on its own host.
+    since = len(onboard)
+    waiting = stack.mission("send", str(stack.mission_path), "--wait", "--timeout", "120")
+    stack.wait_for("vehicle", r"-> OFFBOARD", 120, name="onboard", since=since)
+    stack.hosts.cut()
+    hold = stack.wait_for("vehicle", r"mode OFFBOARD -> \w+ \(offboard loss\)", 60,
+                          name="onboard", since=since)
+    land = stack.wait_for("vehicle", r"mode \w+ -> LAND \([^)]*\)", 60, name="onboard",
+                          since=since)
+    print("after the cut:", hold, "|", land)
+    stack.wait_for("vehicle", r"mode LAND -> STANDBY", 60, name="onboard", since=since)
+    stack.hosts.mend()
+    # Link back: the routers meet again and the operator hears the mission's end.
+    out, _ = waiting.communicate(timeout=180)
+    print("the operator's mission send after the cut:", out.strip().splitlines()[-1])
+    if stack.hosts.wire_log is not None:
+        print("wire:", stack.hosts.wire_log.read_text().splitlines()[-1])
+    assert "LOITER" in hold and "GCS link loss" in land, (hold, land)
+    assert waiting.returncode == 1 and "mission failed" in out, out
+    stack.wait_for("ground", r"onboard \(another host\) is up", 60,
+                   since=stack.log("ground").index("onboard (another host) went away"))
