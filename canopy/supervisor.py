@@ -288,10 +288,14 @@ def hub_zenoh_config(config: StackConfig) -> ZenohConfig:
 
     Across hosts (:attr:`StackConfig.multi_host`) the routers link the hosts: the hub gossips
     to local peers only (their locators are loopback addresses, another host would dial
-    itself) and accepts what the other hosts' routers (certificate ``supervisor``) forward.
+    itself), accepts what the other hosts' routers (certificate ``supervisor``) forward, and
+    sends the simulator's state streams on with congestion control DROP: a slow link between
+    hosts sheds samples instead of slowing the vehicle's lockstep.
     """
+    keys = Keys(namespace=config.namespace, vehicle_id=config.vehicle_id)
+    shed = (keys.vehicle_state, keys.vehicle_truth) if config.multi_host else ()
     hub = ZenohConfig(mode="router", listen=config.hub_listen, connect=config.hub_connect,
-                      linked_routers=config.multi_host)
+                      linked_routers=config.multi_host, drop_on_congestion=shed)
     return hub.secured(config.security())
 
 

@@ -59,6 +59,10 @@ class ZenohConfig:
             host) and, on the secure bus, accepts what the other routers forward (the
             :data:`~protocol.security.RELAY_COMMON_NAME` certificate; each router checked it
             on its own ingress).
+        drop_on_congestion: Key expressions whose puts this session sends on with
+            congestion control DROP, whatever their publisher asked: the hub across hosts
+            sheds the simulator's state streams rather than let a slow link between hosts
+            hold up the vehicle's lockstep (the local peers get them on their own links).
     """
 
     mode: Mode = "peer"
@@ -71,6 +75,7 @@ class ZenohConfig:
     connect_timeout_ms: int = 5000
     security: Security | None = None
     linked_routers: bool = False
+    drop_on_congestion: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         """Validate the endpoint syntax and the numbers."""
@@ -127,6 +132,10 @@ class ZenohConfig:
         cfg.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "client":
             cfg.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
+        if self.drop_on_congestion:
+            cfg.insert_json5("qos/network", json.dumps([{
+                "key_exprs": list(self.drop_on_congestion), "messages": ["put"],
+                "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}]))
         if self.linked_routers:
             cfg.insert_json5("scouting/gossip/target",
                              json.dumps({"router": ["peer"], "peer": ["router", "peer"]}))

@@ -1,28 +1,38 @@
 """The stack across two hosts: the vehicle side and the ground side in two network namespaces.
 
-Each test makes two namespaces joined by a link of its own (a random ``10.231.<n>.0/24``,
-removed afterwards; see :mod:`_netns`), runs ``canopy up --processes sim_bridge,onboard`` in
-one and ``canopy up --processes ground_station`` (a router per host, linked over the secure
-bus) and the operator's ``canopy mission send`` in the other, and flies the one-target
-forest mission of ``test_secure_stack`` across them at ``--speed 1`` (a real deployment's
-pace is 1; the failsafes' timeouts are in sim time). Skipped where namespaces cannot be made.
+Each test makes two namespaces joined by a link of its own (:func:`two_hosts`: a random
+``10.231.<n>.0/24`` subnet, namespaces ``cnp<random>-veh`` and ``-gnd``, removed afterwards
+even on failure), runs ``canopy up --processes sim_bridge,onboard`` in one and ``canopy up
+--processes ground_station --zenoh-listen …`` (a router per host, linked over the secure bus)
+and the operator's ``canopy mission send`` in the other, and flies the one-target forest
+mission of ``test_secure_stack`` across them at ``--speed 2`` (the failsafes' timeouts are
+sim time). Skipped, saying why, where namespaces cannot be made (not root, no ``ip``).
+
+The impaired link (20 ms each way, 1 % loss each way): ``tc qdisc … netem`` on both ends
+where the kernel has netem; where it has not (this project's CI kernel has no ``sch_netem``,
+no ``matchall`` classifier, no iptables/nft), the veth pair is cut in two through a third
+namespace ``…-wire`` in which ``_netwire.py`` (a user-space wire on raw packet sockets)
+forwards every frame after the delay and drops the given fraction.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 
-from _netns import Hosts, NamespacesUnavailable, two_hosts
 from canopy.certs import init_certs, issue_client
 from ground_station.forest_gen import generate_forest
 from protocol.forest import dump_forest
@@ -32,6 +42,147 @@ pytestmark = pytest.mark.system
 PORT = 7447  # each namespace has its own ports: the documented one is free in both
 SPEED = "2"  # the failsafes' timeouts are sim time: 1 s offboard loss is 0.5 s of wall time
 
+
+# ---------------------------------------------------------------- the two hosts
+
+WIRE = Path(__file__).with_name("_netwire.py")  # netem in user space, see two_hosts
+
+
+class NamespacesUnavailableError(Exception):
+    """Network namespaces cannot be made here (not root, no ``ip``, no veth)."""
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=20)
+
+
+def _try(*argv: str) -> bool:
+    return subprocess.run(list(argv), capture_output=True, timeout=20, check=False).returncode == 0
+
+
+@dataclass
+class Hosts:
+    """The two namespaces and their addresses; ``cut``/``mend`` the link from the vehicle end."""
+
+    vehicle_ns: str
+    ground_ns: str
+    vehicle_ip: str
+    ground_ip: str
+    vehicle_dev: str
+    link: str  # "veth", "netem" or "user-space wire"
+    wire_log: Path | None = None
+    _owned: list[str] = field(default_factory=list)
+
+    def exec_argv(self, ns: str, argv: list[str]) -> list[str]:
+        """``argv`` run inside namespace ``ns``."""
+        return ["ip", "netns", "exec", ns, *argv]
+
+    def cut(self) -> None:
+        """Take the vehicle end of the link down (no frame passes either way)."""
+        _ip("-n", self.vehicle_ns, "link", "set", self.vehicle_dev, "down")
+
+    def mend(self) -> None:
+        """Bring it up again."""
+        _ip("-n", self.vehicle_ns, "link", "set", self.vehicle_dev, "up")
+
+
+def _check_root_and_ip() -> None:
+    if shutil.which("ip") is None:
+        raise NamespacesUnavailableError("the `ip` command (iproute2) is not installed")
+    if os.geteuid() != 0:
+        raise NamespacesUnavailableError("network namespaces need root (run the test as root)")
+
+
+def _has_netem(tag: str) -> bool:
+    probe = f"{tag}-probe"
+    try:
+        _ip("netns", "add", probe)
+        return _try("ip", "netns", "exec", probe, "tc", "qdisc", "add", "dev", "lo", "root",
+                    "netem", "delay", "1ms")
+    finally:
+        _try("ip", "netns", "del", probe)
+
+
+@contextlib.contextmanager
+def two_hosts(tmp_path: Path, delay_ms: float = 0.0, loss: float = 0.0) -> Iterator[Hosts]:
+    """The two namespaces, linked; ``delay_ms`` and ``loss`` (a fraction) each way.
+
+    Raises:
+        NamespacesUnavailableError: when they cannot be made (the caller skips).
+    """
+    _check_root_and_ip()
+    tag = f"cnp{uuid.uuid4().hex[:8]}"
+    subnet = random.Random().randrange(0, 256)
+    hosts = Hosts(vehicle_ns=f"{tag}-veh", ground_ns=f"{tag}-gnd",
+                  vehicle_ip=f"10.231.{subnet}.1", ground_ip=f"10.231.{subnet}.2",
+                  vehicle_dev=f"{tag[:7]}v", link="veth")
+    ground_dev = f"{tag[:7]}g"
+    wire: subprocess.Popen[bytes] | None = None
+    impaired = delay_ms > 0 or loss > 0
+    try:
+        for ns in (hosts.vehicle_ns, hosts.ground_ns):
+            try:
+                _ip("netns", "add", ns)
+            except (subprocess.CalledProcessError, OSError) as exc:
+                raise NamespacesUnavailableError(f"`ip netns add` failed: {exc}") from None
+            hosts._owned.append(ns)
+            _ip("-n", ns, "link", "set", "lo", "up")
+        netem = impaired and _has_netem(tag)
+        if not impaired or netem:
+            try:
+                _ip("link", "add", hosts.vehicle_dev, "netns", hosts.vehicle_ns, "type", "veth",
+                    "peer", "name", ground_dev, "netns", hosts.ground_ns)
+            except subprocess.CalledProcessError as exc:
+                raise NamespacesUnavailableError(f"no veth pair: {exc.stderr.decode()}") from None
+        else:
+            wire_ns = f"{tag}-wire"
+            _ip("netns", "add", wire_ns)
+            hosts._owned.append(wire_ns)
+            for ns, dev, twin in ((hosts.vehicle_ns, hosts.vehicle_dev, "wv"),
+                                  (hosts.ground_ns, ground_dev, "wg")):
+                _ip("link", "add", dev, "netns", ns, "type", "veth", "peer", "name", twin,
+                    "netns", wire_ns)
+                _ip("-n", wire_ns, "link", "set", twin, "up", "promisc", "on")
+                # Raw sockets see frames as sent: checksums not yet filled in, segments not
+                # yet cut. Have the kernel do both before the frame leaves the namespace.
+                subprocess.run(hosts.exec_argv(ns, [sys.executable, str(WIRE), "--no-offload",
+                                                    dev]), check=True, timeout=20)
+        for ns, dev, ip in ((hosts.vehicle_ns, hosts.vehicle_dev, hosts.vehicle_ip),
+                            (hosts.ground_ns, ground_dev, hosts.ground_ip)):
+            _ip("-n", ns, "addr", "add", f"{ip}/24", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            if netem:
+                subprocess.run(hosts.exec_argv(ns, [
+                    "tc", "qdisc", "add", "dev", dev, "root", "netem", "delay",
+                    f"{delay_ms}ms", "loss", f"{loss * 100}%"]), check=True, timeout=20)
+        if impaired and netem:
+            hosts.link = "netem"
+        elif impaired:
+            hosts.link = "user-space wire"
+            hosts.wire_log = tmp_path / "wire.log"
+            with open(hosts.wire_log, "wb") as log:
+                wire = subprocess.Popen(hosts.exec_argv(f"{tag}-wire", [
+                    sys.executable, str(WIRE), "wv", "wg", "--delay-ms", str(delay_ms),
+                    "--loss", str(loss)]), stdout=log, stderr=subprocess.STDOUT)
+            deadline = time.monotonic() + 20
+            while b"forwarding" not in hosts.wire_log.read_bytes():
+                if wire.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the wire did not start: {hosts.wire_log.read_text()}")
+                time.sleep(0.05)
+        yield hosts
+    finally:
+        if wire is not None:
+            wire.terminate()
+            try:
+                wire.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                wire.kill()
+                wire.wait(timeout=5)
+        for ns in reversed(hosts._owned):  # deleting a namespace deletes its links too
+            _try("ip", "netns", "del", ns)
+
+
+# ---------------------------------------------------------------- the stack on them
 
 def _write_mission(folder: Path) -> Path:
     """test_secure_stack's one-target mission in a sparse forest."""
@@ -70,8 +221,8 @@ class TwoHostStack:
         return {**os.environ, "XDG_STATE_HOME": str(self.tmp / f"state-{side}"),
                 "PYTHONUNBUFFERED": "1"}
 
-    def up(self, side: str) -> None:
-        """Start one side's ``canopy up`` in its namespace."""
+    def up(self, side: str, extra: tuple[str, ...] = ()) -> None:
+        """Start one side's ``canopy up`` in its namespace (``extra`` options last, winning)."""
         common = ["--namespace", self.namespace, "--certs", str(self.certs), "--speed", SPEED,
                   "--conditions", "ideal", "--status-period", "0", "--duration", "300",
                   "--log-dir", str(self.tmp / f"logs-{side}")]
@@ -84,7 +235,7 @@ class TwoHostStack:
             ns = self.hosts.ground_ns
             args = ["--processes", "ground_station", "--zenoh-endpoint", self.vehicle_ep,
                     "--zenoh-listen", self.ground_ep]
-        argv = [sys.executable, "-m", "canopy", "up", *args, *common]
+        argv = [sys.executable, "-m", "canopy", "up", *args, *common, *extra]
         with open(self.tmp / f"up-{side}.log", "wb") as log:
             self.procs[side] = subprocess.Popen(self.hosts.exec_argv(ns, argv), env=self._env(side),
                                                 stdout=log, stderr=subprocess.STDOUT,
@@ -158,7 +309,7 @@ def two_host_stack(tmp_path: Path, namespace: str) -> Iterator[Make]:
         def make(delay_ms: float = 0.0, loss: float = 0.0) -> TwoHostStack:
             try:
                 hosts = cleanup.enter_context(two_hosts(tmp_path, delay_ms=delay_ms, loss=loss))
-            except NamespacesUnavailable as exc:
+            except NamespacesUnavailableError as exc:
                 pytest.skip(f"cannot make network namespaces here: {exc}")
             stack = TwoHostStack(hosts, tmp_path, namespace)
             cleanup.callback(stack.stop)
