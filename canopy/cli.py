@@ -639,10 +639,11 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _cmd_fly(args: argparse.Namespace) -> int:
     from canopy.fly import fly
-    from canopy.scenarios import SCENARIOS
+    from canopy.scenarios import FLEET_SCENARIOS, SCENARIOS
 
-    if args.target not in SCENARIOS and not Path(args.target).is_file():
-        print(f"canopy fly: {args.target!r} is neither a scenario ({', '.join(SCENARIOS)}) nor "
+    shipped = SCENARIOS + FLEET_SCENARIOS
+    if args.target not in shipped and not Path(args.target).is_file():
+        print(f"canopy fly: {args.target!r} is neither a scenario ({', '.join(shipped)}) nor "
               "a mission file", file=sys.stderr)
         return 2
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,

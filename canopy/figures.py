@@ -248,3 +248,61 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     fig.savefig(series)
     plt.close(fig)
     return [top, series]
+
+
+def plot_fleet_flight(flight_dir: Path, out_dir: Path, vehicle_ids: tuple[str, ...]) -> Path:
+    """``top_view.png`` of a fleet flight from its log folder alone: trunks, and per vehicle
+    (its own colour) the planned legs (dashed, ``cf<k>/plan.json``), the flown path (the
+    truth, solid), its view poses and its start."""
+    import json
+
+    from canopy.recorder import read_flight_log
+    from protocol.forest import load_forest
+
+    flight_dir, out_dir = Path(flight_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    forest = load_forest(flight_dir / vehicle_ids[0] / "forest.toml")
+    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    plans = {vid: json.loads((flight_dir / vid / "plan.json").read_text())
+             if (flight_dir / vid / "plan.json").is_file() else {"legs": []}
+             for vid in vehicle_ids}
+    inflation = float(plans[vehicle_ids[0]].get("inflation_m", 0.0))
+    for trunk in forest.trunks:
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
+                            color="tab:orange", alpha=0.15, lw=0))
+        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    colours = plt.get_cmap("tab10")
+    for k, vid in enumerate(vehicle_ids):
+        colour = colours(k % 10)
+        for leg in plans[vid]["legs"]:
+            wp = np.asarray(leg["waypoints_m"])
+            ax.plot(wp[:, 0], wp[:, 1], "--", color=colour, lw=0.8)
+            if leg.get("hold_pose_m") is not None:
+                x, y, _z = leg["hold_pose_m"]
+                yaw = math.radians(leg["hold_yaw_deg"])
+                ax.plot(x, y, "o", color=colour, ms=6)
+                ax.arrow(x, y, 0.5 * math.cos(yaw), 0.5 * math.sin(yaw), width=0.03,
+                         color=colour, length_includes_head=True)
+        try:
+            truth = read_flight_log(flight_dir / vid)["truth"]
+        except FileNotFoundError:
+            continue
+        if truth.num_rows:
+            pos = np.column_stack([truth["x_m"], truth["y_m"]]).astype(float)
+            ax.plot(pos[:, 0], pos[:, 1], "-", color=colour, lw=1.6, label=f"{vid} flown")
+            ax.plot(pos[0, 0], pos[0, 1], "^", color=colour, mec="k", ms=9)
+    b = forest.bounds_m
+    ax.set_xlim(*b.x_m)
+    ax.set_ylim(*b.y_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    mission = plans[vehicle_ids[0]].get("mission", "")
+    ax.set_title(f"{mission}: {len(vehicle_ids)} vehicles, planned (dashed), flown (solid)",
+                 fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    top = out_dir / "top_view.png"
+    fig.savefig(top)
+    plt.close(fig)
+    return top

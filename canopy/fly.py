@@ -13,6 +13,18 @@ first; the report says so).
 planned time-indexed reference, its metrics are those of
 :func:`canopy.metrics.mission_flight_metrics`, with ``metrics_null_reason`` saying which are
 null and why (None for an offboard flight).
+
+A **fleet mission** (``vehicles`` = N > 1, e.g. ``fleet-gap``, ``fleet-forest``) starts the
+stack with N vehicles at the mission's start poses (one recorder per vehicle); the ground
+station plans the fleet (:func:`ground_station.fleet.plan_fleet`) and flies every vehicle's
+plan at once (:mod:`ground_station.fleet_executor`: every vehicle takes off and holds its
+first pose in offboard, then all references are released at one sim time). ``flight/`` then
+holds ``fleet.json`` and per vehicle ``cf<k>/`` (its log, ``plan.json``, the forest);
+``report.json`` has the keys of a single report summed or combined over the vehicles (the
+tracking metrics per vehicle only: ``metrics_null_reason`` says so) plus
+:data:`FLEET_REPORT_KEYS`; ``figures/top_view.png`` shows every vehicle's flown path. The run
+completes (exit 0) only when every vehicle completed without a collision; a collision of any
+vehicle aborts all (hold, then land). A fleet mission is flown offboard only.
 """
 
 from __future__ import annotations
@@ -42,6 +54,7 @@ from ground_station.mission import (
 )
 from protocol.airframe import CRAZYFLIE_21
 from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
+from protocol.fleet import fleet_vehicle_ids
 from protocol.keys import Keys
 from protocol.provenance import git_rev
 from protocol.security import Security
@@ -66,6 +79,22 @@ sim time from which rows are missing, s (the metrics cover only what was recorde
 ``log_rows_dropped`` how many were lost and ``log_error`` why."""
 
 
+FLEET_REPORT_KEYS = (
+    "vehicles", "min_separation_m", "makespan_s", "planned_makespan_s", "baseline_makespan_s",
+    "makespan_ratio", "planned_makespan_ratio", "planned_min_separation_m", "release_sim_s")
+"""A fleet report's own keys: ``vehicles``, one single-vehicle report per vehicle (with
+``vehicle``, its id, and ``mission_time_s``, its reference's flown time from the common
+release, s); ``min_separation_m``, the least distance between two vehicles over the truth on
+the sim steps they share, m; ``makespan_s``, the longest ``mission_time_s``, s; the planned
+makespan and the single-vehicle baseline (reference times, s) and their ratios to the
+baseline; the planned least separation, m; ``release_sim_s``, the sim time at which every
+reference was released, s."""
+FLEET_METRICS_NULL_REASON = (
+    "a fleet: the tracking metrics are per vehicle (vehicles[k]); at the top level only "
+    "min_clearance_m (least over the vehicles) and tracking_err_max_m, cross_track_max_m, "
+    "altitude_err_max_m (largest) are given")
+
+
 def policy_info(controller: str, policy: str | None = None) -> dict[str, str] | None:
     """The flying policy's file and SHA-256 when the RL controller flies."""
     if controller != "rl":
@@ -87,10 +116,13 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
                  failure: str | None, wall_s: float,
                  conditions: str = DEFAULT_CONDITIONS,
-                 policy: str | None = None, via: str = "offboard") -> dict[str, Any]:
+                 policy: str | None = None, via: str = "offboard",
+                 flight_dir: Path | None = None) -> dict[str, Any]:
     """Every key of :data:`REPORT_KEYS` (None where not applicable).
 
     ``via``: how the plan was flown (``offboard`` or ``mission``, see the module docstring).
+    ``flight_dir``: the flight log folder (default ``run_dir/flight``; a fleet vehicle's:
+    ``run_dir/flight/cf<k>``).
     """
     from canopy.metrics import MISSION_NULL_REASON, flight_metrics, mission_flight_metrics
     from canopy.recorder import read_flight_log, read_recorder_status
@@ -103,11 +135,12 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
                   targets_inspected=status.get("targets_inspected"),
                   cruise_speed_m_s=mission.cruise_speed_m_s,
                   conditions=load_conditions(conditions).to_dict())
-    plan_path = run_dir / "flight" / "plan.json"
+    flight_dir = flight_dir if flight_dir is not None else run_dir / "flight"
+    plan_path = flight_dir / "plan.json"
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
     report["planning_s"] = plan.get("planning_s")
     try:
-        log = read_flight_log(run_dir / "flight")
+        log = read_flight_log(flight_dir)
     except FileNotFoundError:
         log = None
     collisions = 0
@@ -135,7 +168,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     elif via == "mission":
         report["metrics_null_reason"] = MISSION_NULL_REASON
     report["collisions"] = collisions
-    recorder = read_recorder_status(run_dir / "flight")
+    recorder = read_recorder_status(flight_dir)
     report.update(log_complete=recorder["complete"],
                   log_incomplete_from_sim_s=recorder["incomplete_from_sim_s"],
                   log_rows_dropped=recorder["rows_dropped"], log_error=recorder["last_error"])
@@ -168,13 +201,23 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     ``secure``/``certs_dir``: the secure bus (see :class:`canopy.supervisor.StackConfig`).
     ``via``: ``offboard`` (streamed setpoints) or ``mission`` (an uploaded MAVLink mission).
     """
-    from canopy.scenarios import SCENARIOS, scenario_path
+    from canopy.scenarios import FLEET_SCENARIOS, SCENARIOS, scenario_path
 
-    mission_path = scenario_path(target) if target in SCENARIOS else Path(target)
+    shipped = SCENARIOS + FLEET_SCENARIOS
+    mission_path = scenario_path(target) if target in shipped else Path(target)
     try:
         mission = load_mission(mission_path, cruise_speed_m_s=cruise_speed_m_s)
     except MissionFileError as exc:
         print(f"canopy fly: {exc}", file=sys.stderr)
+        return 2
+    if mission.is_fleet and via != "offboard":
+        print(f"canopy fly: {mission_path}: a fleet mission ({mission.vehicles} vehicles) is "
+              f"flown offboard only, not --via {via}", file=sys.stderr)
+        return 2
+    if mission.is_fleet and (secure or certs_dir is not None):
+        print(f"canopy fly: {mission_path}: a fleet mission ({mission.vehicles} vehicles) "
+              "cannot fly on the secure bus yet (its certificates and access rules name one "
+              "vehicle)", file=sys.stderr)
         return 2
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = out_dir or Path("runs") / f"{mission.name}-{controller}-{stamp}"
@@ -182,6 +225,11 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     flight_dir.mkdir(parents=True, exist_ok=True)
     shutil.copy(mission.forest_path, flight_dir / "forest.toml")
     shutil.copy(mission_path, flight_dir / "mission.toml")
+    vehicle_ids = fleet_vehicle_ids(mission.vehicles)
+    if mission.is_fleet:
+        for vid in vehicle_ids:  # each vehicle's log folder stands alone (canopy plot)
+            (flight_dir / vid).mkdir(exist_ok=True)
+            shutil.copy(mission.forest_path, flight_dir / vid / "forest.toml")
     keys = Keys()
     config = StackConfig(
         endpoint=endpoint, speed=speed, forest=str(mission.forest_path), controller=controller,
@@ -194,7 +242,10 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         state_dir=run_dir / "state",
         extra_args={"sim_bridge": ("--seed", str(seed)),
                     "ground_station": ("--plan-seed", str(seed + 1))},
-        secure=secure, certs_dir=certs_dir)
+        secure=secure, certs_dir=certs_dir,
+        vehicles=mission.vehicles,
+        starts=tuple((p.xy_m[0], p.xy_m[1], math.degrees(p.yaw_enu_rad))
+                     for p in mission.start_poses) if mission.is_fleet else None)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
     started = time.monotonic()
@@ -211,8 +262,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
             extra: dict[str, Any] = {"via": via}
             if cruise_speed_m_s is not None:
                 extra["cruise_speed_m_s"] = cruise_speed_m_s
+            plan_out = flight_dir / ("fleet.json" if mission.is_fleet else "plan.json")
             reply = stack.request("submit", path=str(mission_path.resolve()),
-                                  plan_out=str((flight_dir / "plan.json").resolve()), **extra)
+                                  plan_out=str(plan_out.resolve()), **extra)
             if not reply["ok"]:
                 failure = f"mission refused: {reply['error']}"
             else:
@@ -223,14 +275,24 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     finally:
         supervisor.shutdown()  # the recorder stops last and writes all it received
     wall_s = time.monotonic() - started
-    report = build_report(mission, run_dir, controller=controller, status=status,
-                          failure=failure, wall_s=wall_s, conditions=conditions, policy=policy,
-                          via=via)
+    if mission.is_fleet:
+        report = build_fleet_report(mission, run_dir, controller=controller, status=status,
+                                    failure=failure, wall_s=wall_s, conditions=conditions,
+                                    policy=policy)
+    else:
+        report = build_report(mission, run_dir, controller=controller, status=status,
+                              failure=failure, wall_s=wall_s, conditions=conditions,
+                              policy=policy, via=via)
     (run_dir / "report.json").write_text(json.dumps(report, indent=1))
     try:
-        from canopy.figures import plot_flight
+        if mission.is_fleet:
+            from canopy.figures import plot_fleet_flight
 
-        plot_flight(flight_dir, run_dir / "figures")
+            plot_fleet_flight(flight_dir, run_dir / "figures", vehicle_ids)
+        else:
+            from canopy.figures import plot_flight
+
+            plot_flight(flight_dir, run_dir / "figures")
     except Exception as exc:  # a figure must never hide the report
         logger.error("figures failed: %s", exc)
     if show:
@@ -281,12 +343,13 @@ def _until_landed(stack: _StackTarget, supervisor: Supervisor,
             status = stack.request("status")["status"]
         except MissionClientError:  # the ground station is gone: nothing more to wait for
             break
-        state = supervisor.latest_state()
-        down = state is not None and state.pos_world_m[2] < LANDED_ALT_M
+        states = supervisor.latest_states().values()
+        down = all(s is not None and s.pos_world_m[2] < LANDED_ALT_M for s in states)
         if status["phase"] in ("completed", "aborted", "failed") and down:
             return status
         time.sleep(0.1)
-    logger.warning("the vehicle did not land within %.0f s of the abort", ABORT_LAND_TIMEOUT_S)
+    logger.warning("the vehicle(s) did not land within %.0f s of the abort",
+                   ABORT_LAND_TIMEOUT_S)
     return status
 
 
@@ -295,9 +358,13 @@ def _watch(stack: _StackTarget, supervisor: Supervisor, started: float, *,
     printed_plan = False
     while True:
         status = stack.request("status")["status"]
-        state = supervisor.latest_state()
+        states = supervisor.latest_states()
+        state = next(iter(states.values()))
         if show and not printed_plan and status.get("plan"):
             print_plan_summary(status)
+            printed_plan = True
+        if show and not printed_plan and status.get("fleet"):
+            _print_fleet_summary(status["fleet"])
             printed_plan = True
         wall = time.monotonic() - started
         if show:
@@ -310,11 +377,112 @@ def _watch(stack: _StackTarget, supervisor: Supervisor, started: float, *,
             stack.request("abort")
             status = _until_landed(stack, supervisor, status)
             return status, INTERRUPTED
-        if state is not None and state.collision_count:
+        hit = [(vid, s) for vid, s in states.items() if s is not None and s.collision_count]
+        if hit:
             stack.request("abort")
-            return status, f"collision at t_sim {state.t_sim_s:.2f} s"
+            vid, s = hit[0]
+            who = f" of {vid}" if len(states) > 1 else ""
+            return status, f"collision{who} at t_sim {s.t_sim_s:.2f} s"
         if timeout_s is not None and wall > timeout_s:
             stack.request("abort")
             status = _until_landed(stack, supervisor, status)
             return status, f"timeout after {timeout_s:.0f} s of wall time"
         time.sleep(0.25)
+
+
+def _print_fleet_summary(fleet: dict[str, Any]) -> None:
+    """The planned fleet: each vehicle's targets and time, the makespan and the baseline."""
+    print()
+    for v in fleet["vehicles"]:
+        wait = f" (waits {v['wait_s']:.2f} s)" if v["wait_s"] else ""
+        print(f"{v['vehicle']}: targets {v['targets']}, {v['duration_s']:.1f} s{wait}")
+    base = fleet.get("baseline_makespan_s")
+    ratio = f", {fleet['makespan_s'] / base:.3f} x one vehicle ({base:.1f} s)" if base else ""
+    print(f"makespan {fleet['makespan_s']:.1f} s{ratio}, min separation "
+          f"{fleet['min_separation_m']:.3f} m, planned in {fleet['planning_s']:.1f} s")
+
+
+def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
+                       status: dict[str, Any], failure: str | None, wall_s: float,
+                       conditions: str = DEFAULT_CONDITIONS,
+                       policy: str | None = None) -> dict[str, Any]:
+    """A fleet flight's report: :data:`REPORT_KEYS` over the fleet and
+    :data:`FLEET_REPORT_KEYS` (see the module docstring)."""
+    from canopy.metrics import fleet_separation_m, reference_span_s
+    from canopy.recorder import read_flight_log
+
+    flight = run_dir / "flight"
+    vehicle_ids = fleet_vehicle_ids(mission.vehicles)
+    by_vehicle = {v.get("vehicle"): v for v in status.get("vehicles", [])}
+    vehicles: list[dict[str, Any]] = []
+    truths, spans = [], []
+    for vid in vehicle_ids:
+        own = by_vehicle.get(vid, {"phase": status.get("phase", "not started")})
+        own_failure = None if own.get("phase") == "completed" else \
+            (own.get("failure") or f"ended {own.get('phase')}")
+        report = build_report(mission, run_dir, controller=controller, status=own,
+                              failure=own_failure, wall_s=wall_s, conditions=conditions,
+                              policy=policy, flight_dir=flight / vid)
+        try:
+            log = read_flight_log(flight / vid)
+        except FileNotFoundError:
+            log = None
+        truths.append(log["truth"] if log is not None else None)
+        spans.append(reference_span_s(log["reference"]) if log is not None else None)
+        vehicles.append({"vehicle": vid, **report})
+    release = status.get("release_sim_s")
+    if release is None and all(s is not None for s in spans):
+        release = min(s[0] for s in spans if s is not None)
+    for v, span in zip(vehicles, spans, strict=True):
+        v["mission_time_s"] = None if span is None or release is None else \
+            round(span[1] - float(release), 3)
+    out: dict[str, Any] = dict.fromkeys((*REPORT_KEYS, *FLEET_REPORT_KEYS))
+    first = vehicles[0]
+    for key in ("schema_version", "scenario", "controller", "via", "conditions", "policy",
+                "git_rev", "wall_s", "cruise_speed_m_s", "realtime_factor"):
+        out[key] = first[key]
+    out["vehicles"] = vehicles
+    collisions = sum(int(v["collisions"] or 0) for v in vehicles)
+    out["collisions"] = collisions
+    out["targets_total"] = status.get("targets_total")
+    out["targets_inspected"] = status.get("targets_inspected")
+    durations = [v["duration_sim_s"] for v in vehicles if v["duration_sim_s"] is not None]
+    out["duration_sim_s"] = max(durations) if durations else None
+    out["end_pos_world_m"] = [v["end_pos_world_m"] for v in vehicles]
+    out["end_on_ground"] = all(bool(v["end_on_ground"]) for v in vehicles)
+    for key, pick in (("min_clearance_m", min), ("tracking_err_max_m", max),
+                      ("cross_track_max_m", max), ("altitude_err_max_m", max)):
+        values = [v[key] for v in vehicles if v[key] is not None]
+        out[key] = pick(values) if values else None
+    out["metrics_null_reason"] = FLEET_METRICS_NULL_REASON
+    out["log_complete"] = all(bool(v["log_complete"]) for v in vehicles)
+    incomplete = [v["log_incomplete_from_sim_s"] for v in vehicles
+                  if v["log_incomplete_from_sim_s"] is not None]
+    out["log_incomplete_from_sim_s"] = min(incomplete) if incomplete else None
+    out["log_rows_dropped"] = sum(int(v["log_rows_dropped"] or 0) for v in vehicles)
+    out["log_error"] = next((f"{v['vehicle']}: {v['log_error']}" for v in vehicles
+                             if v["log_error"]), None)
+    fleet_path = flight / "fleet.json"
+    planned = json.loads(fleet_path.read_text()) if fleet_path.is_file() else {}
+    out["planning_s"] = planned.get("planning_s")
+    out["planned_makespan_s"] = planned.get("makespan_s")
+    out["planned_min_separation_m"] = planned.get("min_separation_m")
+    out["baseline_makespan_s"] = base = planned.get("baseline_makespan_s")
+    out["planned_makespan_ratio"] = planned.get("makespan_ratio")
+    out["release_sim_s"] = release
+    times = [v["mission_time_s"] for v in vehicles]
+    out["makespan_s"] = max(times) if times and all(t is not None for t in times) else None
+    out["makespan_ratio"] = round(out["makespan_s"] / base, 4) \
+        if out["makespan_s"] is not None and base else None
+    separation = None if any(t is None for t in truths) else \
+        fleet_separation_m([t for t in truths if t is not None])
+    out["min_separation_m"] = None if separation is None else round(separation, 5)
+    if failure is None and collisions:
+        failure = f"collision ({collisions})"
+    if failure is None:
+        failure = next((f"{v['vehicle']}: {v['failure']}" for v in vehicles if v["failure"]),
+                       None)
+    out["failure"] = failure
+    out["completed"] = failure is None and status.get("phase") == "completed" and \
+        all(v["completed"] for v in vehicles)
+    return out

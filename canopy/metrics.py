@@ -52,6 +52,7 @@ table) telling only *when* it flew what:
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -388,3 +389,41 @@ def _view_poses(ref: ReferenceOnTruth, p: FloatArray, y: FloatArray, t: FloatArr
         settle.append(s)
     return {"view_pose_err_m": err_m, "view_pose_err_deg": err_deg,
             "view_pose_settle_s": settle}
+
+
+def fleet_separation_m(truths: list[pa.Table]) -> float | None:
+    """The least distance between two vehicles of a fleet at one instant, from the truth, m.
+
+    ``truths``: each vehicle's ``truth`` table. Vehicles are compared on the sim steps every
+    vehicle's log holds (``step_id``: the lockstep ticks all vehicles share), over the whole
+    log (on the ground too); None with fewer than two vehicles or no common step.
+    """
+    if len(truths) < 2 or any(t.num_rows == 0 for t in truths):
+        return None
+    steps = [np.asarray(t["step_id"].to_numpy(zero_copy_only=False), dtype=np.int64)
+             for t in truths]
+    common = steps[0]
+    for s in steps[1:]:
+        common = np.intersect1d(common, s)
+    if len(common) == 0:
+        return None
+    positions = []
+    for table, s in zip(truths, steps, strict=True):
+        # The first row of each common step (a restarted recorder may repeat one).
+        unique, first = np.unique(s, return_index=True)
+        rows = first[np.searchsorted(unique, common)]
+        pos = np.column_stack([_col(table, k) for k in ("x_m", "y_m", "z_m")])
+        positions.append(pos[rows])
+    least = math.inf
+    for i in range(len(positions)):
+        for j in range(i):
+            least = min(least, float(np.linalg.norm(positions[i] - positions[j], axis=1).min()))
+    return least
+
+
+def reference_span_s(reference: pa.Table) -> tuple[float, float] | None:
+    """(first, last) sim time of a vehicle's planned reference, s (None: none recorded)."""
+    if reference.num_rows == 0:
+        return None
+    t = _col(reference, "t_sim_s")
+    return float(t.min()), float(t.max())

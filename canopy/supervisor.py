@@ -21,8 +21,10 @@
 - Fleets (``canopy up --vehicles N``, :attr:`StackConfig.vehicles`): one ``sim_bridge`` steps
   the N vehicles ``cf1`` … ``cfN`` in one world; one autopilot per vehicle, named
   ``onboard@cf<k>`` (MAVLink system id ``k``); one ``ground_station`` relays every vehicle's
-  MAVLink (API link of vehicle k on the API port + k − 1, all GCS links to one port) and flies
-  its missions with ``cf1``. Start poses: :attr:`StackConfig.starts`, or a row
+  MAVLink (API link of vehicle k on the API port + k − 1, all GCS links to one port), flies
+  fleet missions of N vehicles with all of them and other missions with ``cf1``; with
+  ``record_dir``, one recorder per vehicle (``canopy.recorder@cf<k>`` into
+  ``<record_dir>/cf<k>``). Start poses: :attr:`StackConfig.starts`, or a row
   (:func:`protocol.fleet.default_row`) from ``spawn``. The health lines give each vehicle's
   step, position, stalls and collisions, so a vehicle that holds the lockstep up is named.
 - Shutdown (``--duration`` elapsed, Ctrl-C or SIGTERM): SIGTERM to every child, SIGKILL to
@@ -208,7 +210,12 @@ class StackConfig:
         optional = {"canopy.recorder": self.record_dir, "canopy.ros2_bridge": self.ros2_domain,
                     "canopy.foxglove_bridge": self.foxglove_port}
         stack = PROCESS_NAMES if self.vehicles == 1 else fleet_processes(self.vehicles)
-        return stack + tuple(name for name, on in optional.items() if on is not None)
+        views = tuple(name for name, on in optional.items() if on is not None)
+        if self.vehicles > 1 and self.record_dir is not None:
+            # A recorder per vehicle, each into <record_dir>/cf<k>.
+            views = tuple(f"{RECORDER}{FLEET_CHILD_SEP}{vid}" for vid in self.vehicle_ids) + \
+                tuple(v for v in views if v != RECORDER)
+        return stack + views
 
     def child_argv(self, process: str) -> list[str]:
         """The command line of one child process (``onboard@cf<k>``: vehicle k's autopilot;
@@ -244,8 +251,10 @@ class StackConfig:
             argv += ["--controller", self.controller]
             if self.policy is not None:
                 argv += ["--policy", self.policy]
-        elif process == "canopy.recorder":
-            argv += ["--out", str(self.record_dir)]
+        elif process == RECORDER:
+            assert self.record_dir is not None
+            argv += ["--out", str(self.record_dir if self.vehicles == 1
+                                  else self.record_dir / vehicle_id)]
         elif process == "canopy.ros2_bridge":
             argv += ["--ros-domain", str(self.ros2_domain)]
         elif process == "canopy.foxglove_bridge":
@@ -257,6 +266,9 @@ class StackConfig:
             argv += list(self.extra_args.get(child, ()))
         return argv
 
+
+RECORDER = "canopy.recorder"
+"""The flight recorder's module (a fleet's: ``canopy.recorder@cf<k>``, one per vehicle)."""
 
 FLEET_CHILD_SEP = "@"
 """Joins a process and its vehicle in a fleet child's name: ``onboard@cf2``."""
@@ -512,9 +524,9 @@ class Supervisor:
         running = [c for c in self.children.values() if c.process is not None]
         # The recorder stops last: once every publisher is gone it drains what is still in
         # flight and writes its final chunk, so nothing sent before the shutdown is lost.
-        stack = [c for c in running if c.name != "canopy.recorder"]
-        self._stop_children(stack)
-        self._stop_children([c for c in running if c.name == "canopy.recorder"])
+        recorders = [c for c in running if c.name.partition(FLEET_CHILD_SEP)[0] == RECORDER]
+        self._stop_children([c for c in running if c not in recorders])
+        self._stop_children(recorders)
         for entity in self._entities:
             try:
                 entity.undeclare()  # type: ignore[attr-defined]

@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicles", type=int, default=1, metavar="N",
                         help="a fleet cf1 … cfN: relay every vehicle's MAVLink (API link of "
                              "vehicle k on --api-port + k - 1, every GCS link to --gcs-port); "
-                             "the mission daemon flies --vehicle-id (default 1)")
+                             "the mission daemon flies a fleet mission of N vehicles with all, "
+                             "others with --vehicle-id (default 1)")
     parser.add_argument("--gcs-local-port", type=int, default=None,
                         help="the GCS link's own UDP port (default: an ephemeral one; PX4 "
                              "SITL uses 18570)")
@@ -88,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
                                      gcs_fleet=tuple(Keys(args.namespace, vid)
                                                      for vid in fleet_ids
                                                      if vid != keys.vehicle_id
-                                                     and args.vehicles > 1))
+                                                     and args.vehicles > 1),
+                                     fleet=_fleet_keys(args.namespace, fleet_ids,
+                                                       keys.vehicle_id))
         except GatewayPortError as exc:
             logger.error("cannot start: %s", exc.strerror)
             return EXIT_CONFIG
@@ -112,6 +115,18 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         session.close()
     return 0
+
+
+def _fleet_keys(namespace: str, fleet_ids: tuple[str, ...], own: str) -> tuple[Keys, ...]:
+    """Every vehicle's keys for the mission daemon, cf1 … cfN (empty for one vehicle, or when
+    the daemon's own vehicle is not cf1: it then flies no fleet missions)."""
+    if len(fleet_ids) < 2:
+        return ()
+    if own != fleet_ids[0]:
+        logger.warning("--vehicle-id %s is not %s: fleet missions will be refused", own,
+                       fleet_ids[0])
+        return ()
+    return tuple(Keys(namespace, vid) for vid in fleet_ids)
 
 
 def _fleet_gateways(session: zenoh.Session, args: argparse.Namespace,

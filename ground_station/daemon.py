@@ -11,6 +11,13 @@
   :class:`~ground_station.mission_upload.MissionUploadExecutor` upload it as a MAVLink mission
   instead (a mission with orbits or scans is refused at submit), and ``plan.json`` then holds
   the uploaded items (``mission_items``).
+- A fleet mission (``vehicles`` = N > 1) is flown only by a ground station of a fleet of N
+  (``fleet``: every vehicle's keys, ``--vehicles N``); anywhere else it is refused at submit,
+  never flown by one vehicle. It is planned with :func:`ground_station.fleet.plan_fleet` and
+  flown by a :class:`~ground_station.fleet_executor.FleetExecutor` over each vehicle's own
+  ``mavlink/up`` / ``mavlink/down`` and ``gs/reference`` (unsigned: per-vehicle signing is not
+  wired yet); ``plan_out`` then receives the fleet's summary (``fleet.json``'s form) and
+  ``cf<k>/plan.json`` beside it, and the status carries ``vehicles`` (each one's progress).
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ from typing import Any
 import zenoh
 
 from ground_station.executor import FINAL_PHASES, GCS_HEARTBEAT_PERIOD_S, MissionExecutor
+from ground_station.fleet import FleetOptions, FleetPlan, fleet_to_json, plan_fleet
+from ground_station.fleet_executor import FleetExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
 from ground_station.mission_upload import (
     MissionUploadExecutor,
@@ -55,11 +64,29 @@ began before it, m."""
 
 
 def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
-    """Runs in the planning process; errors come back as text (exceptions may not pickle)."""
+    """Runs in the planning process; errors come back as text (exceptions may not pickle).
+
+    A fleet mission is planned with :func:`~ground_station.fleet.plan_fleet` (``options``'
+    ``leg_budget_s`` and ``seed``)."""
     try:
+        if mission.is_fleet:
+            fleet_options = {k: v for k, v in options.items() if k in ("leg_budget_s", "seed")}
+            return "ok", plan_fleet(mission, FleetOptions(**fleet_options))
         return "ok", plan_mission(mission, **options)
     except Exception as exc:
         return "error", f"{type(exc).__name__}: {exc}"
+
+
+def fleet_summary(fleet: FleetPlan) -> dict[str, Any]:
+    """The fleet part of the status: makespan, baseline, separation, each vehicle's share."""
+    return {"makespan_s": round(fleet.makespan_s, 3),
+            "baseline_makespan_s": None if fleet.baseline_makespan_s is None
+            else round(fleet.baseline_makespan_s, 3),
+            "min_separation_m": round(fleet.min_separation_m, 4),
+            "planning_s": round(fleet.planning_s, 3),
+            "vehicles": [{"vehicle": f"cf{v.vehicle}", "targets": list(v.targets),
+                          "duration_s": round(v.duration_s, 3), "wait_s": round(v.wait_s, 3)}
+                         for v in fleet.vehicles]}
 
 
 def plan_summary(plan: MissionPlan) -> dict[str, Any]:
@@ -86,14 +113,21 @@ class MissionDaemon:
         state: The vehicle's state folder: the daemon keeps a record of its mission's phase
             there (``mission.json``), so that a restarted ground station knows that a mission
             it was flying is lost and says so (None: no record).
+        fleet: A fleet's vehicles' keys, vehicle 1 (``keys``) first (empty: one vehicle);
+            fleet missions of exactly that many vehicles are flown, others refused.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys,
                  plan_options: dict[str, Any] | None = None,
                  feedforward: bool = True,
                  *, signing_key: Callable[[], bytes | None] | None = None,
-                 state: VehicleStateDir | None = None) -> None:
+                 state: VehicleStateDir | None = None,
+                 fleet: tuple[Keys, ...] = ()) -> None:
+        if fleet and fleet[0] != keys:
+            raise ValueError(f"a fleet's first vehicle must be the daemon's own "
+                             f"({keys.vehicle_id})")
         self.keys = keys
+        self.fleet_keys = fleet
         self._state_dir = state
         self._signing_key = signing_key
         self.feedforward = feedforward
@@ -102,6 +136,15 @@ class MissionDaemon:
         self._down = session.declare_subscriber(keys.mavlink_down)
         self._up = session.declare_publisher(keys.mavlink_up)
         self._reference = session.declare_publisher(keys.gs_reference)
+        # The fleet's links, vehicle 1's being the three above.
+        self._fleet_down = [self._down] + [session.declare_subscriber(k.mavlink_down)
+                                           for k in fleet[1:]]
+        self._fleet_up = [self._up] + [session.declare_publisher(k.mavlink_up)
+                                       for k in fleet[1:]]
+        self._fleet_reference = [self._reference] + [session.declare_publisher(k.gs_reference)
+                                                     for k in fleet[1:]]
+        self.fleet_plan: FleetPlan | None = None
+        self.fleet_executor: FleetExecutor | None = None
         self._stop = threading.Event()
         self._pool: ProcessPoolExecutor | None = None
         self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
@@ -126,7 +169,9 @@ class MissionDaemon:
     # ------------------------------------------------------------------ status
     def status(self) -> dict[str, Any]:
         """The status map of :mod:`protocol.mission_api`."""
-        if self.executor is not None:
+        if self.fleet_executor is not None:
+            status = self.fleet_executor.to_map()
+        elif self.executor is not None:
             status = self.executor.progress.to_map()
         else:
             status = {"phase": self.phase, "label": "", "targets_inspected": 0,
@@ -138,12 +183,19 @@ class MissionDaemon:
         status["via"] = self.via
         if self.plan is not None:
             status["plan"] = plan_summary(self.plan)
+        if self.fleet_plan is not None:
+            status["fleet"] = fleet_summary(self.fleet_plan)
         return status
+
+    def _flying(self) -> MissionExecutor | MissionUploadExecutor | FleetExecutor | None:
+        """The executor of the current mission (a fleet's, or one vehicle's; None)."""
+        return self.fleet_executor if self.fleet_executor is not None else self.executor
 
     def _busy(self) -> bool:
         if self._planning is not None:
             return True
-        return self.executor is not None and self.executor.progress.phase not in FINAL_PHASES
+        flying = self._flying()
+        return flying is not None and flying.progress.phase not in FINAL_PHASES
 
     # ------------------------------------------------------------------ requests
     def _handle(self, query: zenoh.Query) -> None:
@@ -166,9 +218,9 @@ class MissionDaemon:
                                          cruise_speed_m_s=None if speed is None else float(speed),
                                          via=str(request.get("via", "offboard")))
             elif op == "abort":
-                if self.executor is not None and self.executor.progress.phase not in \
-                        FINAL_PHASES:
-                    self.executor.abort()
+                flying = self._flying()
+                if flying is not None and flying.progress.phase not in FINAL_PHASES:
+                    flying.abort()
                 elif self._planning is not None:
                     self._planning.cancel()
                     self._planning = None
@@ -223,9 +275,12 @@ class MissionDaemon:
         except MissionFileError as exc:
             return False, str(exc)
         refusal = mission_refusal(mission) if via == "mission" else None
+        if refusal is None:
+            refusal = self._fleet_refusal(mission, via)
         if refusal is not None:
             return False, f"{path}: {refusal}"
         self.mission, self.plan, self.executor, self.failure = mission, None, None, None
+        self.fleet_plan, self.fleet_executor = None, None
         self.mission_id = uuid.uuid4().hex[:12]
         self.via = via
         self._plan_out = Path(plan_out) if plan_out else None
@@ -242,6 +297,20 @@ class MissionDaemon:
         self._record("planning")
         return True, None
 
+    def _fleet_refusal(self, mission: Mission, via: str) -> str | None:
+        """Why a fleet mission cannot be flown here (None: it can, or it is not a fleet's)."""
+        if not mission.is_fleet:
+            return None
+        n, here = mission.vehicles, max(1, len(self.fleet_keys))
+        if here != n:
+            return (f"a fleet mission of {n} vehicles, and this ground station flies "
+                    f"{'one vehicle' if here == 1 else f'a fleet of {here}'}: fly it with "
+                    f"`canopy fly`, or start the stack with `canopy up --vehicles {n}` and "
+                    "its start poses")
+        if via != "offboard":
+            return "a fleet mission is flown offboard only (not via an uploaded mission)"
+        return None
+
     def _collect_plan(self) -> None:
         assert self._planning is not None
         if not self._planning.done():
@@ -252,6 +321,9 @@ class MissionDaemon:
             self.phase, self.failure = "failed", f"planning failed: {value}"
             logger.error("mission %s: %s", self.mission.name if self.mission else "?",
                          self.failure)
+            return
+        if isinstance(value, FleetPlan):
+            self._start_fleet(value)
             return
         self.plan = value
         client = VehicleClient()
@@ -275,6 +347,41 @@ class MissionDaemon:
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
 
+    def _start_fleet(self, fleet: FleetPlan) -> None:
+        """Fly a planned fleet: write its plans, then one executor per vehicle."""
+        self.fleet_plan = fleet
+        if self._plan_out is not None:
+            try:
+                self._plan_out.parent.mkdir(parents=True, exist_ok=True)
+                self._plan_out.write_text(json.dumps(fleet_to_json(fleet), indent=1))
+                for v in fleet.vehicles:
+                    folder = self._plan_out.parent / f"cf{v.vehicle}"
+                    folder.mkdir(parents=True, exist_ok=True)
+                    (folder / "plan.json").write_text(json.dumps(plan_to_json(v.plan),
+                                                                 indent=1))
+            except OSError as exc:
+                logger.error("cannot write the fleet's plans next to %s: %s", self._plan_out,
+                             exc)
+        self.fleet_executor = FleetExecutor(fleet, feedforward=self.feedforward)
+        logger.info("fleet mission %r planned in %.2f s: %d vehicles, makespan %.1f s, "
+                    "min separation %.3f m", fleet.mission, fleet.planning_s,
+                    len(fleet.vehicles), fleet.makespan_s, fleet.min_separation_m)
+
+    def _fly_fleet(self, fleet: FleetExecutor, now: float) -> bool:
+        """One pass of the fleet's flight loop; True if a frame came in."""
+        busy = False
+        for i, down in enumerate(self._fleet_down):
+            while (sample := down.try_recv()) is not None:
+                busy = True
+                fleet.on_frame(i, sample.payload.to_bytes(), now)
+                for frame in fleet.tick_vehicle(i, now):  # a setpoint per telemetry sample
+                    self._send_up(frame, i)
+        for i, frame in fleet.tick(now):
+            self._send_up(frame, i)
+        for i, reference in fleet.take_references():
+            self._fleet_reference[i].put(encode(reference))
+        return busy
+
     # ------------------------------------------------------------------ loop
     def stop(self) -> None:
         """Make :meth:`run` return."""
@@ -287,6 +394,12 @@ class MissionDaemon:
             busy = False
             while (query := self._queries.try_recv()) is not None:
                 self._handle(query)
+            if self.fleet_executor is not None:
+                busy = self._fly_fleet(self.fleet_executor, now)
+                self._record(self.fleet_executor.progress.phase)
+                if not busy:
+                    time.sleep(LOOP_PERIOD_S)
+                continue
             executor = self.executor
             while (sample := self._down.try_recv()) is not None:
                 busy = True
@@ -296,6 +409,9 @@ class MissionDaemon:
                     executor.on_frame(sample.payload.to_bytes(), now)
                     for frame in executor.tick(now):
                         self._send_up(frame)
+            for down in self._fleet_down[1:]:  # the others' telemetry, unused without a fleet
+                while down.try_recv() is not None:
+                    pass
             if self._planning is not None:
                 self._collect_plan()
             if executor is not None:
@@ -337,17 +453,20 @@ class MissionDaemon:
                            tel.pos_world_m[2], self.failure)
             self._send_up(client.land())
 
-    def _send_up(self, frame: bytes) -> None:
-        """One frame to the vehicle on ``mavlink/up`` (counted: :attr:`frames_up`)."""
+    def _send_up(self, frame: bytes, vehicle_index: int = 0) -> None:
+        """One frame to the vehicle (a fleet's: ``vehicle_index`` + 1) on ``mavlink/up``
+        (counted: :attr:`frames_up`)."""
         self.frames_up += 1
-        self._up.put(frame)
+        self._fleet_up[vehicle_index].put(frame)
 
     def close(self) -> None:
         """Undeclare everything and stop the planning worker."""
         self._stop.set()
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
-        for entity in (self._queries, self._down, self._up, self._reference):
+        entities: list[zenoh.Queryable[Any] | zenoh.Subscriber[Any] | zenoh.Publisher] = [
+            self._queries, *self._fleet_down, *self._fleet_up, *self._fleet_reference]
+        for entity in entities:
             try:
                 entity.undeclare()
             except zenoh.ZError:

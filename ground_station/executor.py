@@ -232,7 +232,10 @@ class MissionExecutor(ExecutorBase):
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
                  telemetry_timeout_s: float = 1.0,
-                 feedforward: bool = True) -> None:
+                 feedforward: bool = True, hold_start: bool = False) -> None:
+        """``hold_start``: in ``following``, hold the reference's first pose until
+        :meth:`release_at` names the sim time its clock starts at (a fleet's common start;
+        :attr:`holding_start` says when it holds)."""
         segments = build_segments(plan)
         super().__init__(plan, client, telemetry_timeout_s=telemetry_timeout_s,
                          segments_total=len(segments))
@@ -256,6 +259,20 @@ class MissionExecutor(ExecutorBase):
         self._references: list[PlannedReference] = []
         self._reference_seq = 0
         self._reference_t = -1.0
+        self._hold_start = hold_start
+        self._release_sim_s: float | None = None
+        self._clock_started = not hold_start
+
+    # ------------------------------------------------------------------ the common start
+    @property
+    def holding_start(self) -> bool:
+        """True while the vehicle is in offboard at the reference's first pose, waiting for
+        :meth:`release_at` (or for the sim time it named)."""
+        return self.progress.phase == "following" and not self._clock_started
+
+    def release_at(self, t_sim_s: float) -> None:
+        """Start the reference clock at sim time ``t_sim_s``, s (``hold_start`` only)."""
+        self._release_sim_s = t_sim_s
 
     # ------------------------------------------------------------------ inputs
     def on_frame(self, frame: bytes, wall_s: float) -> None:
@@ -416,6 +433,18 @@ class MissionExecutor(ExecutorBase):
             self._fail("the vehicle disarmed in flight")
             return []
         assert tel.pos_world_m is not None
+        if not self._clock_started:
+            if self._release_sim_s is None or tel.t_sim_s < self._release_sim_s:
+                prog.label = "holding for the common start"
+                out = self._stream(self._first_sample(), wall_s)
+                if not tel.in_offboard and self._retry_due(wall_s):
+                    out.append(self.client.set_mode_offboard())
+                return out
+            # The clock starts at the release time itself, not at this sample's: every
+            # vehicle's reference shares one t0 whatever its telemetry's phase.
+            self._clock_started = True
+            self._event(f"reference released at t_sim {self._release_sim_s:.3f} s")
+            self.follower.update(self._release_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
         sample = self.follower.update(tel.t_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
         self._record_reference(tel.t_sim_s, sample)
         prog.segment = sample.segment_index

@@ -44,15 +44,18 @@ class GroundStationNode:
                  plan_options: dict[str, Any] | None = None,
                  feedforward: bool = True,
                  state: VehicleStateDir | None = None,
-                 gcs_fleet: tuple[Keys, ...] = ()) -> None:
-        """``gcs_fleet``: a fleet's other vehicles, sharing the gateway's GCS link."""
+                 gcs_fleet: tuple[Keys, ...] = (),
+                 fleet: tuple[Keys, ...] = ()) -> None:
+        """``gcs_fleet``: a fleet's other vehicles, sharing the gateway's GCS link;
+        ``fleet``: every vehicle's keys, ``keys`` first (the daemon flies fleet missions of
+        that size; empty: one vehicle)."""
         self.keys = keys
         self.status_period_s = status_period_s
         self.state = state
         self.gateway = (MavlinkUdpGateway(session, keys, gateway, gcs_fleet=gcs_fleet)
                         if gateway is not None else None)
         self.daemon = MissionDaemon(session, keys, plan_options, feedforward,
-                                    signing_key=self._signing_key, state=state)
+                                    signing_key=self._signing_key, state=state, fleet=fleet)
         self._daemon_thread = threading.Thread(target=self.daemon.run, name="mission-daemon",
                                                daemon=True)
         self._daemon_thread.start()
