@@ -284,7 +284,7 @@ def plot_fleet_flight(flight_dir: Path, out_dir: Path, vehicle_ids: tuple[str, .
                 ax.arrow(x, y, 0.5 * math.cos(yaw), 0.5 * math.sin(yaw), width=0.03,
                          color=colour, length_includes_head=True)
         try:
-            truth = read_flight_log(flight_dir / vid)["truth"]
+            truth = read_flight_log(flight_dir / vid, ("truth",))["truth"]
         except FileNotFoundError:
             continue
         if truth.num_rows:

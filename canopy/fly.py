@@ -117,12 +117,14 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
                  failure: str | None, wall_s: float,
                  conditions: str = DEFAULT_CONDITIONS,
                  policy: str | None = None, via: str = "offboard",
-                 flight_dir: Path | None = None) -> dict[str, Any]:
+                 flight_dir: Path | None = None,
+                 log: dict[str, Any] | None = None) -> dict[str, Any]:
     """Every key of :data:`REPORT_KEYS` (None where not applicable).
 
     ``via``: how the plan was flown (``offboard`` or ``mission``, see the module docstring).
     ``flight_dir``: the flight log folder (default ``run_dir/flight``; a fleet vehicle's:
-    ``run_dir/flight/cf<k>``).
+    ``run_dir/flight/cf<k>``); ``log``: its flight log if already read
+    (:func:`canopy.recorder.read_flight_log`).
     """
     from canopy.metrics import MISSION_NULL_REASON, flight_metrics, mission_flight_metrics
     from canopy.recorder import read_flight_log, read_recorder_status
@@ -139,10 +141,11 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     plan_path = flight_dir / "plan.json"
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
     report["planning_s"] = plan.get("planning_s")
-    try:
-        log = read_flight_log(flight_dir)
-    except FileNotFoundError:
-        log = None
+    if log is None:
+        try:
+            log = read_flight_log(flight_dir)
+        except FileNotFoundError:
+            log = None
     collisions = 0
     if log is not None and log["truth"].num_rows:
         states = log["truth"]
@@ -420,13 +423,13 @@ def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
         own = by_vehicle.get(vid, {"phase": status.get("phase", "not started")})
         own_failure = None if own.get("phase") == "completed" else \
             (own.get("failure") or f"ended {own.get('phase')}")
-        report = build_report(mission, run_dir, controller=controller, status=own,
-                              failure=own_failure, wall_s=wall_s, conditions=conditions,
-                              policy=policy, flight_dir=flight / vid)
         try:
             log = read_flight_log(flight / vid)
         except FileNotFoundError:
             log = None
+        report = build_report(mission, run_dir, controller=controller, status=own,
+                              failure=own_failure, wall_s=wall_s, conditions=conditions,
+                              policy=policy, flight_dir=flight / vid, log=log)
         truths.append(log["truth"] if log is not None else None)
         spans.append(reference_span_s(log["reference"]) if log is not None else None)
         vehicles.append({"vehicle": vid, **report})

@@ -423,13 +423,14 @@ class FlightRecorder:
             logger.debug("undeclare failed", exc_info=True)
 
 
-def read_flight_log(folder: Path) -> dict[str, pa.Table]:
-    """Read every whole chunk of a flight log; one table per kind, rows in chunk order."""
+def read_flight_log(folder: Path, tables: Sequence[str] = TABLES) -> dict[str, pa.Table]:
+    """Read every whole chunk of a flight log; one table per kind, rows in chunk order
+    (``tables``: only those kinds)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"no flight log folder at {folder}")
     out = {}
-    for table in TABLES:
+    for table in tables:
         parts = sorted(folder.glob(f"{table}-*.parquet"))
         out[table] = pa.concat_tables([pq.read_table(p) for p in parts]) if parts else \
             pa.table({})

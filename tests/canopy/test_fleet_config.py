@@ -73,3 +73,21 @@ def test_that_a_bad_fleet_is_refused_with_a_message(
         flags: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["up", *flags]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_that_a_recorded_fleet_runs_one_recorder_per_vehicle_into_its_own_folder(
+        tmp_path: object) -> None:
+    from pathlib import Path
+
+    record = Path(str(tmp_path)) / "flight"
+    config = StackConfig(vehicles=2, record_dir=record)
+    assert config.processes == ("sim_bridge", "onboard@cf1", "onboard@cf2", "ground_station",
+                                "canopy.recorder@cf1", "canopy.recorder@cf2")
+    for k in (1, 2):
+        argv = config.child_argv(f"canopy.recorder@cf{k}")
+        assert argv[argv.index("-m") + 1] == "canopy.recorder"
+        assert _value(argv, "--vehicle-id") == [f"cf{k}"]
+        assert _value(argv, "--out") == [str(record / f"cf{k}")]
+    one = StackConfig(record_dir=record)  # one vehicle: one recorder into the folder itself
+    assert one.processes[-1] == "canopy.recorder"
+    assert _value(one.child_argv("canopy.recorder"), "--out") == [str(record)]
