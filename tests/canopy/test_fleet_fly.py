@@ -11,9 +11,10 @@ from canopy.fly import fly
 from canopy.metrics import fleet_separation_m, reference_span_s
 
 
-def _truth(steps: list[int], xs: list[float], y_m: float) -> pa.Table:
+def _truth(steps: list[int], xs: list[float], y_m: float | list[float]) -> pa.Table:
+    ys = y_m if isinstance(y_m, list) else [y_m] * len(steps)
     return pa.table({"step_id": steps, "t_sim_s": [s * 0.002 for s in steps], "x_m": xs,
-                     "y_m": [y_m] * len(steps), "z_m": [1.0] * len(steps)})
+                     "y_m": ys, "z_m": [1.0] * len(steps)})
 
 
 def test_that_the_separation_is_the_least_distance_on_the_common_steps() -> None:
@@ -21,7 +22,7 @@ def test_that_the_separation_is_the_least_distance_on_the_common_steps() -> None
     # at x = 3. Step 5 is only in cf2's log (cf1's recorder lost it): there cf2 would be 0.1 m
     # from cf1's last position, but a step one vehicle lacks is not compared.
     a = _truth([1, 2, 3, 4], [1.0, 2.0, 3.0, 4.0], 0.0)
-    b = _truth([1, 2, 3, 4, 5], [5.0, 4.0, 3.0, 2.0, 4.0], 1.0)
+    b = _truth([1, 2, 3, 4, 5], [5.0, 4.0, 3.0, 2.0, 4.0], [1.0, 1.0, 1.0, 1.0, 0.1])
     assert fleet_separation_m([a, b]) == pytest.approx(1.0)
     c = _truth([2, 3], [2.0, 2.5], 0.3)  # a third vehicle: 0.3 m from cf1 at step 2
     assert fleet_separation_m([a, b, c]) == pytest.approx(0.3)

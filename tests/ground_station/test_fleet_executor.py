@@ -57,7 +57,8 @@ def _run(sut: FleetExecutor, vehicles: list[FakeVehicle], steps: int, *, wall0: 
          silent: frozenset[int] = frozenset()) -> tuple[float, dict[int, list[float]]]:
     """Step every vehicle 0.05 s (one lockstep clock); ``silent``: indices sending nothing.
     Returns the wall time and each vehicle's reference sample times."""
-    wall, refs = wall0, {0: [], 1: []}
+    wall = wall0
+    refs: dict[int, list[float]] = {0: [], 1: []}
     for _ in range(steps):
         wall += 0.05
         for i, vehicle in enumerate(vehicles):
