@@ -83,12 +83,13 @@ FLEET_REPORT_KEYS = (
     "vehicles", "min_separation_m", "makespan_s", "planned_makespan_s", "baseline_makespan_s",
     "makespan_ratio", "planned_makespan_ratio", "planned_min_separation_m", "release_sim_s")
 """A fleet report's own keys: ``vehicles``, one single-vehicle report per vehicle (with
-``vehicle``, its id, and ``mission_time_s``, its reference's flown time from the common
-release, s); ``min_separation_m``, the least distance between two vehicles over the truth on
-the sim steps they share, m; ``makespan_s``, the longest ``mission_time_s``, s; the planned
-makespan and the single-vehicle baseline (reference times, s) and their ratios to the
-baseline; the planned least separation, m; ``release_sim_s``, the sim time at which every
-reference was released, s."""
+``vehicle``, its id, ``mission_time_s``, its reference's flown time from the common
+release, s, and ``planned_time_s``, the planned one, s); ``min_separation_m``, the least
+distance between two vehicles over the truth on the sim steps they share, m;
+``makespan_s``, the longest ``mission_time_s``, s; the planned makespan and the
+single-vehicle baseline (reference times, s) and their ratios to the baseline; the planned
+least separation, m; ``release_sim_s``, the sim time at which every reference was
+released, s."""
 FLEET_METRICS_NULL_REASON = (
     "a fleet: the tracking metrics are per vehicle (vehicles[k]); at the top level only "
     "min_clearance_m (least over the vehicles) and tracking_err_max_m, cross_track_max_m, "
@@ -436,9 +437,13 @@ def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
     release = status.get("release_sim_s")
     if release is None and all(s is not None for s in spans):
         release = min(s[0] for s in spans if s is not None)
+    fleet_path = flight / "fleet.json"
+    planned = json.loads(fleet_path.read_text()) if fleet_path.is_file() else {}
+    planned_s = {p["vid"]: p["duration_s"] for p in planned.get("vehicles", [])}
     for v, span in zip(vehicles, spans, strict=True):
         v["mission_time_s"] = None if span is None or release is None else \
             round(span[1] - float(release), 3)
+        v["planned_time_s"] = planned_s.get(v["vehicle"])
     out: dict[str, Any] = dict.fromkeys((*REPORT_KEYS, *FLEET_REPORT_KEYS))
     first = vehicles[0]
     for key in ("schema_version", "scenario", "controller", "via", "conditions", "policy",
@@ -465,8 +470,6 @@ def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
     out["log_rows_dropped"] = sum(int(v["log_rows_dropped"] or 0) for v in vehicles)
     out["log_error"] = next((f"{v['vehicle']}: {v['log_error']}" for v in vehicles
                              if v["log_error"]), None)
-    fleet_path = flight / "fleet.json"
-    planned = json.loads(fleet_path.read_text()) if fleet_path.is_file() else {}
     out["planning_s"] = planned.get("planning_s")
     out["planned_makespan_s"] = planned.get("makespan_s")
     out["planned_min_separation_m"] = planned.get("min_separation_m")

@@ -54,6 +54,7 @@ def test_that_fleet_gap_flies_both_vehicles_through_the_gap_apart(tmp_path: Path
     # on sim time; the carrot stalls while a vehicle lags; the last sample logged is just
     # before the end). Measured 43.67 s flown, 43.70 s planned.
     times = [v["mission_time_s"] for v in report["vehicles"]]
+    assert all(v["planned_time_s"] > 0 for v in report["vehicles"])
     assert report["makespan_s"] == max(times)
     assert report["planned_makespan_s"] - 1.0 <= report["makespan_s"] \
         <= report["planned_makespan_s"] + 15.0
