@@ -6,7 +6,8 @@ Sub-commands: ``fly`` (the main job: one mission end to end, with a report), ``s
 init|issue`` (certificates of the secure bus), ``plan`` (plan a mission only),
 ``forest generate``, ``plot``,
 ``export mcap`` (a flight log as one MCAP file for Foxglove),
-``train`` and ``eval`` (the RL policy) and ``bench``.
+``train`` and ``eval`` (the RL policy), ``bench`` and ``campaign`` (many flights over a grid
+of scenarios, conditions, controllers, policies and seeds, in parallel).
 Exit codes: 0 success, 1 failure, 2 bad input.
 """
 
@@ -573,6 +574,58 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                secure=args.secure or args.certs is not None, certs_dir=args.certs, via=args.via)
 
 
+def _add_campaign(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("campaign", help="fly a grid (or a random sample) of scenarios x "
+                                        "conditions x controllers x policies x seeds in "
+                                        "parallel; resumable",
+                       description="Fly every run of a campaign file's [campaign] table, each "
+                                   "in a stack of its own, on a local process pool or a Ray "
+                                   "cluster; write results.parquet, summary.md and "
+                                   "metrics.png. Re-running resumes: finished runs are not "
+                                   "flown again. Exit 0 all runs finished, 1 some left no "
+                                   "report, 2 bad input, 130 interrupted.")
+    p.add_argument("file", type=Path, help="campaign TOML file")
+    p.add_argument("--workers", type=int, default=None,
+                   help="flights at once on the local pool (default: one per core); with "
+                        "--ray local, the local instance's CPUs")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="fly on the Ray cluster at ADDRESS (e.g. ray://host:10001, auto), or "
+                        "'local' for a private instance on 127.0.0.1; needs canopy-sil[ray]")
+    p.add_argument("--out", type=Path, default=None, help="out folder (default: the file's "
+                                                          "`out`, else runs/campaign-<name>)")
+    p.add_argument("--log-level", default="warning",
+                   choices=["debug", "info", "warning", "error"])
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from canopy.campaign import CampaignBusyError, CampaignFileError, load_campaign, run_campaign
+
+    if args.workers is not None and args.workers < 1:
+        print("canopy campaign: --workers must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        campaign = load_campaign(args.file)
+    except CampaignFileError as exc:
+        print(f"canopy campaign: {exc}", file=sys.stderr)
+        return 2
+    if args.out is not None:
+        campaign = dataclasses.replace(campaign, out_dir=args.out)
+    if args.ray is not None:
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:  # not imported here: see _run_ray
+            print("canopy campaign: --ray needs Ray: pip install 'canopy-sil[ray]'",
+                  file=sys.stderr)
+            return 2
+    try:
+        return run_campaign(campaign, workers=args.workers, ray_address=args.ray)
+    except CampaignBusyError as exc:
+        print(f"canopy campaign: {exc}", file=sys.stderr)
+        return 1
+
+
 def _cmd_scenarios(_args: argparse.Namespace) -> int:
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -671,6 +724,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_passthrough(sub, "eval", "fly a policy in the PyBullet vehicle and write eval.json "
                                   "(--task hover|track, --policy, --episodes, --out)")
     _add_bench(sub)
+    _add_campaign(sub)
     return parser
 
 
@@ -694,5 +748,6 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {"fly": _cmd_fly,
                 "scenarios": _cmd_scenarios, "plot": _cmd_plot, "up": _cmd_up,
                 "mission": _cmd_mission, "certs": _cmd_certs, "plan": _cmd_plan,
-                "forest": _cmd_forest, "bench": _cmd_bench, "export": _cmd_export}
+                "forest": _cmd_forest, "bench": _cmd_bench, "export": _cmd_export,
+                "campaign": _cmd_campaign}
     return handlers[args.command](args)

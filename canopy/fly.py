@@ -21,9 +21,12 @@ import hashlib
 import json
 import logging
 import math
+import os
 import shutil
+import socket
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -42,10 +45,10 @@ from ground_station.mission import (
 )
 from protocol.airframe import CRAZYFLIE_21
 from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
-from protocol.keys import Keys
+from protocol.keys import DEFAULT_NAMESPACE, Keys
 from protocol.provenance import git_rev
 from protocol.security import Security
-from protocol.session import DEFAULT_ENDPOINT
+from protocol.session import DEFAULT_ENDPOINT, free_loopback_port
 
 logger = logging.getLogger(__name__)
 
@@ -161,12 +164,17 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         timeout_s: float | None = None, show: bool = True,
         conditions: str = DEFAULT_CONDITIONS, policy: str | None = None,
         cruise_speed_m_s: float | None = None, secure: bool = False,
-        certs_dir: Path | None = None, via: str = "offboard") -> int:
+        certs_dir: Path | None = None, via: str = "offboard",
+        namespace: str = DEFAULT_NAMESPACE,
+        mavlink_ports: tuple[int, int] | None = None) -> int:
     """Fly one scenario or mission file; return the exit code.
 
     ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
     ``secure``/``certs_dir``: the secure bus (see :class:`canopy.supervisor.StackConfig`).
     ``via``: ``offboard`` (streamed setpoints) or ``mission`` (an uploaded MAVLink mission).
+    ``namespace``: the stack's key namespace; ``mavlink_ports``: the UDP ports the MAVLink
+    gateway sends its API and GCS links to (None: PX4's 14540 and 14550); see
+    :func:`fly_isolated` for a stack of its own.
     """
     from canopy.scenarios import SCENARIOS, scenario_path
 
@@ -182,9 +190,12 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     flight_dir.mkdir(parents=True, exist_ok=True)
     shutil.copy(mission.forest_path, flight_dir / "forest.toml")
     shutil.copy(mission_path, flight_dir / "mission.toml")
-    keys = Keys()
+    keys = Keys(namespace=namespace)
+    gateway_args: tuple[str, ...] = () if mavlink_ports is None else (
+        "--api-port", str(mavlink_ports[0]), "--gcs-port", str(mavlink_ports[1]))
     config = StackConfig(
-        endpoint=endpoint, speed=speed, forest=str(mission.forest_path), controller=controller,
+        endpoint=endpoint, namespace=namespace, speed=speed, forest=str(mission.forest_path),
+        controller=controller,
         conditions=conditions, policy=policy,
         spawn=(mission.start_xy_m[0], mission.start_xy_m[1],
                math.degrees(mission.start_yaw_enu_rad)),
@@ -193,7 +204,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         # a GCS set on another run (a report must depend on its inputs only).
         state_dir=run_dir / "state",
         extra_args={"sim_bridge": ("--seed", str(seed)),
-                    "ground_station": ("--plan-seed", str(seed + 1))},
+                    "ground_station": ("--plan-seed", str(seed + 1), *gateway_args)},
         secure=secure, certs_dir=certs_dir)
     supervisor = Supervisor(config)
     install_signal_handlers(supervisor)
@@ -226,7 +237,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     report = build_report(mission, run_dir, controller=controller, status=status,
                           failure=failure, wall_s=wall_s, conditions=conditions, policy=policy,
                           via=via)
-    (run_dir / "report.json").write_text(json.dumps(report, indent=1))
+    write_report(run_dir / "report.json", report)
     try:
         from canopy.figures import plot_flight
 
@@ -244,6 +255,74 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     if report["failure"] == INTERRUPTED:
         return EXIT_INTERRUPTED
     return 0 if report["completed"] else 1
+
+
+def write_report(path: Path, report: dict[str, Any]) -> None:
+    """Write ``report.json`` atomically (a temporary file renamed over it), so a reader (a
+    resumed campaign) sees either no report or a whole one, even if the writer is killed."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    os.replace(tmp, path)
+
+
+@dataclass(frozen=True, slots=True)
+class PrivateStack:
+    """Where a stack of its own talks: nothing it sends reaches another stack on the host.
+
+    Attributes:
+        endpoint: The hub's Zenoh endpoint, a free loopback TCP port.
+        namespace: A key namespace no other stack uses.
+        mavlink_ports: UDP ports (API link, GCS link) the MAVLink gateway sends to, free
+            loopback ports (its own local ports are ephemeral, chosen by the kernel).
+    """
+
+    endpoint: str
+    namespace: str
+    mavlink_ports: tuple[int, int]
+
+
+def private_stack(prefix: str = "iso") -> PrivateStack:
+    """A fresh :class:`PrivateStack`: ports that were free a moment ago and a unique namespace
+    (``prefix``, the process id and a random part; a key chunk: letters and digits only).
+
+    A port may still be taken by the time the hub binds it (another process got it first):
+    :func:`fly_isolated` then tries again with new ports; the namespace keeps stacks apart
+    even then."""
+    tag = "".join(ch for ch in prefix if ch.isalnum()) or "iso"
+    api_port, gcs_port = (free_loopback_port(socket.SOCK_DGRAM) for _ in range(2))
+    return PrivateStack(endpoint=f"tcp/127.0.0.1:{free_loopback_port()}",
+                        namespace=f"{tag}{os.getpid()}{uuid.uuid4().hex[:10]}",
+                        mavlink_ports=(api_port, gcs_port))
+
+
+START_ATTEMPTS = 3
+"""How many private stacks :func:`fly_isolated` tries before it gives up (a port that was free
+when chosen can be taken by another process before the hub binds it)."""
+
+
+def fly_isolated(target: str, run_dir: Path, **options: Any) -> tuple[int, dict[str, Any]]:
+    """Fly one scenario or mission file in a stack of its own (:func:`private_stack`); return
+    the exit code and the report (``options``: those of :func:`fly`, less ``endpoint``,
+    ``namespace``, ``mavlink_ports``, ``out_dir``). Parallel calls never meet on the bus or on
+    MAVLink. If the hub cannot bind its port, the run folder is cleared and a new private
+    stack tried, up to :data:`START_ATTEMPTS` times."""
+    import zenoh
+
+    prefix = str(options.pop("prefix", "iso"))
+    for attempt in range(1, START_ATTEMPTS + 1):
+        stack = private_stack(prefix)
+        try:
+            code = fly(target, out_dir=run_dir, endpoint=stack.endpoint,
+                       namespace=stack.namespace, mavlink_ports=stack.mavlink_ports, **options)
+        except zenoh.ZError as exc:  # the hub could not listen: its port was taken meanwhile
+            if attempt == START_ATTEMPTS:
+                raise
+            logger.warning("the stack on %s did not start (%s); trying new ports",
+                           stack.endpoint, exc)
+            shutil.rmtree(run_dir, ignore_errors=True)
+            continue
+        return code, json.loads((run_dir / "report.json").read_text())
+    raise AssertionError("unreachable")
 
 
 @dataclass(frozen=True, slots=True)
