@@ -187,7 +187,7 @@ def loads_campaign(text: str, source: str = "<string>", base_dir: Path | None = 
     from canopy.scenarios import SCENARIOS
     from ground_station.mission import MissionFileError, load_mission
     from onboard.policy_files import policy_path
-    from protocol.conditions import PRESETS, ConditionsFileError, load_conditions
+    from protocol.conditions import ConditionsFileError, load_conditions
 
     base = base_dir or Path.cwd()
     try:
@@ -217,7 +217,7 @@ def loads_campaign(text: str, source: str = "<string>", base_dir: Path | None = 
         scenarios.append((mission.name, str(path)))
     conditions: list[tuple[str, str]] = []
     for i, cond in enumerate(table.conditions):
-        target = cond if cond in PRESETS else str((base / cond).resolve())
+        target = str((base / cond).resolve()) if cond.endswith(".toml") else cond
         try:
             conditions.append((load_conditions(target).name, target))
         except ConditionsFileError as exc:
@@ -653,11 +653,19 @@ def results_table(rows: list[dict[str, Any]]) -> Any:
     return pa.Table.from_pylist(rows, schema=pa.schema(fields))
 
 
-def _quartiles(values: list[float]) -> tuple[float, float, float]:
-    import numpy as np
+def _percentile(values: list[float], q: float) -> float:
+    """Linear-interpolated percentile (numpy's default) where an inf stays inf."""
+    ordered = sorted(values)
+    pos = q / 100.0 * (len(ordered) - 1)
+    lo, hi = math.floor(pos), math.ceil(pos)
+    if ordered[lo] == ordered[hi]:
+        return ordered[lo]
+    return ordered[lo] + (pos - lo) * (ordered[hi] - ordered[lo])
 
-    q1, med, q3 = np.percentile(np.array(values, dtype=float), [25.0, 50.0, 75.0])
-    return float(q1), float(med), float(q3)
+
+def _quartiles(values: list[float]) -> tuple[float, float, float]:
+    q1, med, q3 = (_percentile(values, q) for q in (25.0, 50.0, 75.0))
+    return q1, med, q3
 
 
 def _fmt(value: float) -> str:
