@@ -367,13 +367,19 @@ class FlightOptions:
     timeout_s: float
 
 
+def _run_lock_path(run_dir: Path) -> Path:
+    return run_dir.with_name(f".{run_dir.name}.lock")
+
+
 def _flight_child(spec: dict[str, Any], run_dir: str, options: FlightOptions,
                   parent_pid: int) -> None:
     """A fresh process's body: fly one run (its log in ``<run_dir>/fly.log``); exit code as
-    ``canopy fly``'s."""
+    ``canopy fly``'s. It holds the run's lock while it lives (see :func:`start_flight`)."""
     from protocol.process import die_with_parent
 
     die_with_parent(parent_pid)
+    lock = open(_run_lock_path(Path(run_dir)), "w")  # noqa: SIM115 (held until exit)
+    fcntl.flock(lock, fcntl.LOCK_EX)
     logging.basicConfig(level=logging.WARNING, filename=str(Path(run_dir) / "fly.log"),
                         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s")
     from canopy.fly import fly_isolated
@@ -396,7 +402,19 @@ def prepare_run(run_dir: Path, spec: RunSpec) -> None:
 def start_flight(spec: RunSpec, run_dir: Path,
                  options: FlightOptions) -> multiprocessing.process.BaseProcess:
     """Start one run in a fresh process (``spawn``: nothing of this process's threads or
-    Zenoh state is inherited); it gets SIGTERM if this process dies."""
+    Zenoh state is inherited); it gets SIGTERM if this process dies.
+
+    A flight of the same run left by a campaign that was killed (``kill -9``) may still be
+    landing: its process holds the run's lock, so this waits for it to end before the folder
+    is cleared and the run flown again."""
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(_run_lock_path(run_dir), "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            logger.warning("an earlier flight of %s is still ending; waiting for it",
+                           spec.run_id)
+            fcntl.flock(lock, fcntl.LOCK_EX)
     prepare_run(run_dir, spec)
     proc = multiprocessing.get_context("spawn").Process(
         target=_flight_child, args=(spec.to_dict(), str(run_dir), options, os.getpid()),
