@@ -811,3 +811,33 @@ def read_results(out_dir: Path) -> list[dict[str, Any]]:
 
     rows: list[dict[str, Any]] = pq.read_table(out_dir / "results.parquet").to_pylist()
     return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m canopy.campaign compare OUT_A OUT_B``: whether two campaigns of the same
+    runs (e.g. on the pool and on Ray) gave the same per-run results (:func:`compare_runs`);
+    exit 0 the same, 1 not, 2 a folder without ``results.parquet``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m canopy.campaign")
+    ops = parser.add_subparsers(dest="op", required=True)
+    compare = ops.add_parser("compare", help="compare two campaigns' per-run results")
+    compare.add_argument("a", type=Path)
+    compare.add_argument("b", type=Path)
+    args = parser.parse_args(argv)
+    try:
+        a, b = read_results(args.a), read_results(args.b)
+    except (OSError, ValueError) as exc:
+        print(f"canopy.campaign compare: {exc}", file=sys.stderr)
+        return 2
+    problems = compare_runs(a, b)
+    for line in problems:
+        print(line)
+    print(f"{len(a)} and {len(b)} runs: "
+          f"{'the same per-run results' if not problems else f'{len(problems)} differences'} "
+          f"(exact: {', '.join(EXACT_KEYS)}; within the band: {', '.join(BANDED_KEYS)})")
+    return 0 if not problems else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
