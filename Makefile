@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 DEVSTAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test lint bench fuzz acceptance clean
+.PHONY: demo test lint bench fuzz acceptance acceptance-campaign clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -56,6 +56,16 @@ acceptance: $(STAMP)
 		--out $(ACCEPT)/eval-paper
 	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions mismatch --starts perturbed \
 		--out $(ACCEPT)/eval-mismatch
+	$(MAKE) acceptance-campaign
+
+# Issue 15's campaign acceptance: 2 scenarios x 2 conditions x 3 seeds on the local pool, then
+# on a local Ray instance (installs the ray extra), then the per-run results compared.
+acceptance-campaign: $(STAMP)
+	$(PY) -m pip install -q -e '.[ray]'
+	$(VENV)/bin/canopy campaign benchmarks/campaign/acceptance.toml --out $(ACCEPT)/campaign-pool
+	$(VENV)/bin/canopy campaign benchmarks/campaign/acceptance.toml --ray local \
+		--out $(ACCEPT)/campaign-ray
+	$(PY) -m canopy.campaign compare $(ACCEPT)/campaign-pool $(ACCEPT)/campaign-ray
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .mypy_cache
