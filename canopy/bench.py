@@ -17,8 +17,6 @@ step) and of the PID step, in this process.
 from __future__ import annotations
 
 import logging
-import os
-import socket
 import tempfile
 import threading
 import time
@@ -36,7 +34,7 @@ from protocol.codec import decode_motor_command, decode_vehicle_state
 from protocol.keys import Keys
 from protocol.messages import VehicleState
 from protocol.px4 import PX4_AUTO_LOITER, MavCmd
-from protocol.session import ZenohConfig, free_loopback_port, open_session
+from protocol.session import ZenohConfig, open_session
 from sim_bridge.physics import VehicleSim
 
 logger = logging.getLogger(__name__)
@@ -200,11 +198,13 @@ def measure_stack(controller: str, steps: int, *, hover: bool = True,
         hover: Arm and hover at 1 m before timing (else time the disarmed vehicle).
         timeout_s: Bound on each wait (start-up, take-off, the window), s.
     """
+    from canopy.fly import private_stack
     from canopy.supervisor import StackConfig, Supervisor
 
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    keys = Keys(namespace=f"bench{os.getpid()}{controller}{time.monotonic_ns() % 10**6}")
-    api_port, gcs_port = (free_loopback_port(socket.SOCK_DGRAM) for _ in range(2))
+    stack = private_stack(f"bench{controller}")
+    endpoint = stack.endpoint
+    keys = Keys(namespace=stack.namespace)
+    api_port, gcs_port = stack.mavlink_ports
     with tempfile.TemporaryDirectory(prefix="canopy-bench-sim-") as logs:
         config = StackConfig(
             endpoint=endpoint, namespace=keys.namespace, vehicle_id=keys.vehicle_id,

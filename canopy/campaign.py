@@ -578,7 +578,7 @@ def run_campaign(campaign: Campaign, *, workers: int | None = None,
                  ray_address: str | None = None) -> int:
     """Fly a campaign (resuming where an earlier one stopped), write its results; exit code
     (see the module docstring)."""
-    workers = workers or os.cpu_count() or 1
+    workers = workers or len(os.sched_getaffinity(0)) or 1  # the cores this process may use
     out_dir = campaign.out_dir
     grid = campaign_grid(campaign)
     options = FlightOptions(speed=campaign.speed, timeout_s=campaign.timeout_s)
