@@ -25,31 +25,19 @@ from canopy.campaign import (
     load_campaign,
     read_results,
 )
-from canopy.scenarios import scenario_path
 
 pytestmark = pytest.mark.system
 
-# The shortest flight there is: take off, one view pose 0.8 m ahead, land (~15 s of flight in
-# the shipped grove, its start kept clear of trunks).
-HOP = f"""
-name = "hop"
-forest = "{scenario_path("circle").parent / "grove.toml"}"
-[start]
-position_m = [1.0, 1.0]
-[[task]]
-kind = "view_poses"
-dwell_s = 0.5
-targets = [{{ position_m = [1.8, 1.0, 0.8], yaw_deg = 0.0 }}]
-"""
+# The shortest flight there is: take off, one view pose 0.8 m ahead, land (~15 s of flight).
+HOP = Path(__file__).resolve().parents[2] / "benchmarks" / "campaign" / "hop.toml"
 
 
 def _campaign_file(folder: Path, out: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "hop.toml").write_text(HOP)
     path = folder / "campaign.toml"
     path.write_text(f"""
 [campaign]
-scenarios = ["hop.toml"]
+scenarios = ["{HOP}"]
 controllers = ["pid"]
 seeds = [0, 1]
 speed = 4.0
