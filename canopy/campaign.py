@@ -334,7 +334,8 @@ def finished_report(run_dir: Path, spec: RunSpec) -> dict[str, Any] | None:
 
     Finished: ``run.json`` says this very run, and ``report.json`` is whole (valid JSON with
     every key of :data:`canopy.fly.REPORT_KEYS`; :func:`canopy.fly.write_report` writes it
-    atomically) and not the report of an interrupted flight.
+    atomically) and neither the report of an interrupted flight nor of a stack that never flew
+    (:data:`STACK_FAILURES`).
     """
     from canopy.fly import INTERRUPTED, REPORT_KEYS
 
@@ -346,9 +347,24 @@ def finished_report(run_dir: Path, spec: RunSpec) -> dict[str, Any] | None:
         return None
     if not isinstance(report, dict) or not set(REPORT_KEYS) <= set(report):
         return None
-    if report["failure"] == INTERRUPTED:
+    if report["failure"] == INTERRUPTED or str(report["failure"]).startswith(STACK_FAILURES):
         return None
     return report
+
+
+STACK_FAILURES = ("the stack did not come up", "the stack cannot run")
+"""How :func:`canopy.fly.fly`'s ``failure`` begins when the stack never flew (it did not come
+up in time on a loaded machine, or a process could not run as configured): such a run says
+nothing of the flight, so a resumed campaign flies it again."""
+
+
+def _read_report(run_dir: Path) -> dict[str, Any] | None:
+    """``report.json`` as it is (None: absent or not JSON), whether finished or not."""
+    try:
+        report = json.loads((run_dir / "report.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) else None
 
 
 def passed(report: dict[str, Any]) -> bool:
@@ -477,9 +493,12 @@ class CampaignBusyError(RuntimeError):
 
 
 def _progress(done: int, total: int, spec: RunSpec, report: dict[str, Any] | None,
-              started: float) -> None:
-    verdict = "no report" if report is None else "pass" if passed(report) else \
-        f"FAIL ({report.get('failure')})"
+              started: float, *, run_dir: Path) -> None:
+    raw = report or _read_report(run_dir)
+    verdict = "no report" if raw is None else "pass" if passed(raw) else \
+        f"FAIL ({raw.get('failure')})"
+    if report is None and raw is not None:
+        verdict += ": not finished, flown again when the campaign is run again"
     elapsed = time.monotonic() - started
     print(f"[{done}/{total}] {spec.run_id}: {verdict}  ({elapsed:.0f} s)", flush=True)
 
@@ -509,7 +528,8 @@ def _run_pool(todo: list[RunSpec], out_dir: Path, options: FlightOptions, worker
             del running[run_id]
             report = finished_report(out_dir / "runs" / run_id, spec)
             reports[run_id] = report
-            _progress(len(reports), len(todo), spec, report, started)
+            _progress(len(reports), len(todo), spec, report, started,
+                      run_dir=out_dir / "runs" / run_id)
         if stop.requested and not running:
             break
         time.sleep(0.2)
@@ -568,7 +588,7 @@ def _run_ray(todo: list[RunSpec], out_dir: Path, options: FlightOptions, address
                 report = finished_report(run_dir, spec)
                 reports[spec.run_id] = report
                 if not cancelled:
-                    _progress(len(reports), len(todo), spec, report, started)
+                    _progress(len(reports), len(todo), spec, report, started, run_dir=run_dir)
     finally:
         ray.shutdown()
     return reports

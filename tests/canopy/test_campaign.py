@@ -140,6 +140,9 @@ def test_that_only_a_whole_uninterrupted_report_of_the_same_run_counts_as_finish
     del partial["min_clearance_m"]
     write_report(run_dir / "report.json", partial)
     assert finished_report(run_dir, SPEC) is None  # not every key
+    write_report(run_dir / "report.json", _report(
+        completed=False, failure="the stack did not come up within 60 s"))
+    assert finished_report(run_dir, SPEC) is None  # it never flew (a loaded machine): again
     write_report(run_dir / "report.json", _report(completed=False, failure="collision (1)"))
     assert finished_report(run_dir, SPEC)["failure"] == "collision (1)"  # a failed run is done
     other = RunSpec(**{**SPEC.to_dict(), "seed": 2})
