@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import os
-import socket
 import tempfile
 import threading
 import time
@@ -36,7 +35,7 @@ from protocol.codec import decode_motor_command, decode_vehicle_state
 from protocol.keys import Keys
 from protocol.messages import VehicleState
 from protocol.px4 import PX4_AUTO_LOITER, MavCmd
-from protocol.session import ZenohConfig, free_loopback_port, open_session
+from protocol.session import ZenohConfig, open_session
 from sim_bridge.physics import VehicleSim
 
 logger = logging.getLogger(__name__)
@@ -200,11 +199,13 @@ def measure_stack(controller: str, steps: int, *, hover: bool = True,
         hover: Arm and hover at 1 m before timing (else time the disarmed vehicle).
         timeout_s: Bound on each wait (start-up, take-off, the window), s.
     """
+    from canopy.fly import private_stack
     from canopy.supervisor import StackConfig, Supervisor
 
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    keys = Keys(namespace=f"bench{os.getpid()}{controller}{time.monotonic_ns() % 10**6}")
-    api_port, gcs_port = (free_loopback_port(socket.SOCK_DGRAM) for _ in range(2))
+    stack = private_stack(f"bench{controller}")
+    endpoint = stack.endpoint
+    keys = Keys(namespace=stack.namespace)
+    api_port, gcs_port = stack.mavlink_ports
     with tempfile.TemporaryDirectory(prefix="canopy-bench-sim-") as logs:
         config = StackConfig(
             endpoint=endpoint, namespace=keys.namespace, vehicle_id=keys.vehicle_id,
@@ -339,16 +340,17 @@ def measure_fleet(vehicles: int, controller: str, steps: int, *,
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    from canopy.fly import private_stack
     from canopy.supervisor import StackConfig, Supervisor
     from protocol.fleet import fleet_vehicle_ids
     from protocol.session import free_loopback_port_block
 
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    namespace = f"benchfleet{os.getpid()}n{vehicles}{time.monotonic_ns() % 10**6}"
+    private = private_stack(f"benchfleet{vehicles}")
+    endpoint, namespace = private.endpoint, private.namespace
     ids = fleet_vehicle_ids(vehicles)
     all_keys = [Keys(namespace=namespace, vehicle_id=vid) for vid in ids]
-    api_base = free_loopback_port_block(vehicles)
-    gcs_port = free_loopback_port(socket.SOCK_DGRAM)
+    api_base = free_loopback_port_block(vehicles)  # the fleet's API links: a block of N
+    gcs_port = private.mavlink_ports[1]
     with tempfile.TemporaryDirectory(prefix="canopy-bench-fleet-") as logs:
         config = StackConfig(
             endpoint=endpoint, namespace=namespace, speed=None, controller=controller,
