@@ -14,7 +14,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 $(DEVSTAMP): $(STAMP) pyproject.toml
-	$(PY) -m pip install -q -e '.[dev]'
+	# The ray extra too, so the campaign's Ray test runs in `make test` (~20 s, ~240 MB).
+	$(PY) -m pip install -q -e '.[dev,ray]'
 	# MAVProxy's full dependency set is ~1 GB (vtk, opencv, wxPython); its console needs only
 	# pymavlink, pyserial and pexpect, installed above.
 	$(PY) -m pip install -q --no-deps mavproxy==1.8.75
