@@ -52,7 +52,6 @@ import math
 import os
 import re
 import signal
-import sys
 import threading
 import time
 from collections import defaultdict
@@ -76,6 +75,7 @@ from protocol.messages import SEGMENT_KINDS, MotorCommand, PlannedReference, Veh
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
+    exit_process,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
@@ -472,4 +472,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 
 import zenoh
 
@@ -17,6 +16,7 @@ from protocol.process import (
     add_common_arguments,
     add_state_dir_argument,
     die_with_supervisor,
+    exit_process,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
@@ -159,4 +159,4 @@ def _fleet_gateways(session: zenoh.Session, args: argparse.Namespace,
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

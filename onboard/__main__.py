@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,6 +29,7 @@ from protocol.process import (
     add_common_arguments,
     add_state_dir_argument,
     die_with_supervisor,
+    exit_process,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
@@ -198,4 +198,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -8,11 +8,15 @@ options are defined once here so the supervisor and the process shells cannot dr
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import signal
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
+from typing import NoReturn
 
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID, Keys
 from protocol.security import (
@@ -136,6 +140,22 @@ def install_stop_handlers(on_stop: Callable[[], None]) -> None:
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
+
+
+def exit_process(code: int) -> NoReturn:
+    """End a process shell whose ``main`` has returned ``code`` (its sessions closed, its files
+    written): flush logging and the standard streams, then leave with ``os._exit``.
+
+    This skips the interpreter's teardown, which after importing torch (the onboard process)
+    or pyarrow (the recorder) is the slowest part of a stop — long enough on a loaded machine
+    to break the promise that a stopped stack's children are gone within 2 s (ARCHITECTURE.md,
+    "Failure semantics"). Call it only where nothing is left to run at exit.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed or broken pipe: nothing left to say
+            stream.flush()
+    os._exit(code)
 
 
 EXIT_CONFIG = 78

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import sys
 from typing import TYPE_CHECKING
 
 from protocol.airframe import CRAZYFLIE_21
@@ -21,6 +20,7 @@ from protocol.keys import DEFAULT_VEHICLE_ID, Keys
 from protocol.process import (
     add_common_arguments,
     die_with_supervisor,
+    exit_process,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
@@ -168,4 +168,4 @@ def _run_fleet(args: argparse.Namespace, params: VehicleParams, forest: Forest |
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())
