@@ -73,7 +73,8 @@ class SimConfig:
         ground_collision_speed_m_s: Impact speed above which meeting the ground is a collision.
         noise: Odometry noise on the published state (the truth is kept apart).
         wind: Steady wind force and horizontal gusts (see :mod:`protocol.conditions`).
-        seed: Seed of the noise and gust generator.
+        seed: Seed of the noise and gust generator (its streams restart at the first
+            spin-up of the rotors, so a flight of one seed meets the same draws).
     """
 
     ground_collision_speed_m_s: float = 0.8
@@ -224,6 +225,7 @@ class VehicleSim:
         self._step_id = 0
         self._rng = np.random.default_rng(self.config.seed)
         self._gust = np.zeros(3)
+        self._flight_streams = False
         self._trunks_in_contact: set[int] = set()
         self._vehicles_in_contact: set[str] = set()
         self._on_ground = False
@@ -234,6 +236,22 @@ class VehicleSim:
         return self.state()
 
     # ------------------------------------------------------------------ stepping
+    def _start_flight_streams(self) -> None:
+        """Restart the noise and gust streams at the first tick with a rotor commanded.
+
+        The steps a vehicle rests before its rotors first spin (the lockstep's free-wheeling,
+        the stack's start, a mission's submission) depend on the wall clock, so streams drawn
+        from the reset on would meet a flight of the same seed with other gusts and noise. From
+        the spin-up on they are the same for the same seed: a stream of its own
+        (``SeedSequence((seed, 1))``), the gust drawn from its stationary distribution.
+        """
+        self._flight_streams = True
+        self._rng = np.random.default_rng((self.config.seed, 1))
+        self._gust = np.zeros(3)
+        std = self.config.wind.gust_std_n
+        if self.config.wind.enabled and std > 0:
+            self._gust[:2] = std * self._rng.standard_normal(2)
+
     def _wind_force(self) -> FloatArray:
         wind = self.config.wind
         force = np.asarray(wind.force_world_n, dtype=float)
@@ -297,6 +315,8 @@ class VehicleSim:
         and advances the step counter.
         """
         c0, c1, c2, c3 = command
+        if not self._flight_streams and (c0 > 0.0 or c1 > 0.0 or c2 > 0.0 or c3 > 0.0):
+            self._start_flight_streams()
         # Scalar Python maths below: for 4-vectors it is several times faster than numpy,
         # and this loop is the sim's hot path (5 substeps per tick).
         (k0, k1, k2, k3), (x0, x1, x2, x3), (y0, y1, y2, y3), (z0, z1, z2, z3) = self._mixer_rows

@@ -237,3 +237,33 @@ def test_that_gusts_push_only_horizontally() -> None:
         assert abs(state.vel_world_m_s[2]) < 1e-6
     finally:
         sut.close()
+
+
+def test_that_noise_and_gusts_of_a_seed_are_the_same_from_the_spin_up_however_long_it_rested(
+) -> None:
+    breeze = load_conditions("breeze")
+    config = SimConfig(noise=breeze.noise, wind=breeze.wind, seed=5)
+    climb = [(HOVER * 1.05,) * 4] * 100 + [(HOVER,) * 4] * 200
+    flights = []
+    for rest_ticks in (30, 173):  # e.g. a mission submitted sooner or later after start-up
+        sut = VehicleSim(config=config)
+        try:
+            sut.reset()
+            for _ in range(rest_ticks):
+                sut.step((0.0,) * 4)
+            noise, truth = [], []
+            for command in climb:
+                odom = sut.step(command)
+                assert sut.last_truth is not None
+                noise.append(np.subtract(odom.pos_world_m, sut.last_truth.pos_world_m))
+                truth.append(sut.last_truth.pos_world_m)
+            flights.append((np.array(noise), np.array(truth)))
+        finally:
+            sut.close()
+    (noise_a, truth_a), (noise_b, truth_b) = flights
+    assert truth_a[-1][2] > 0.3  # it flew
+    np.testing.assert_allclose(noise_a, noise_b, rtol=0, atol=1e-15)  # the same draws (to rounding)
+    # The same gusts pushed it: over this open-loop flight (it drifts ~1.7 m) the paths agree
+    # to 0.2 mm, what the resting vehicle's micrometre jitter at the spin-up grows into; with
+    # another seed's gusts they part by ~0.7 m (measured).
+    np.testing.assert_allclose(truth_a - truth_a[0], truth_b - truth_b[0], rtol=0, atol=1e-3)
