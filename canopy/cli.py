@@ -374,6 +374,7 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--conditions", type=_conditions_list, default=None,
                    metavar="NAME[,NAME|FILE.toml...]",
                    help="comma-separated flight conditions, a table each (default paper)")
+    _add_policy(p)
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
     p.add_argument("--disarmed", action="store_true",
@@ -450,7 +451,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print("canopy bench: --seeds must be >= 1", file=sys.stderr)
         return 2
     return bench_scenarios(scenarios, controllers, args.out, speed=args.speed, seeds=args.seeds,
-                           conditions=args.conditions)
+                           conditions=args.conditions, policy=args.policy)
 
 
 def _add_stack_target(p: argparse.ArgumentParser) -> None:

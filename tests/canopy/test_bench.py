@@ -39,3 +39,29 @@ def test_that_a_median_call_times_whole_blocks_after_a_warm_up_block() -> None:
 
 def test_that_bench_controllers_refuses_a_non_positive_count() -> None:
     assert main(["bench", "controllers", "--calls", "0"]) == 2
+
+
+def test_that_bench_flies_every_run_with_the_policy_it_is_given(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import canopy.fly
+
+    flown: list[tuple[str, str, str | None]] = []
+
+    def fake_fly(target: str, *, controller: str, out_dir: Path, conditions: str,
+                 policy: str | None = None, **_options: object) -> int:
+        flown.append((target, controller, policy))
+        out_dir.mkdir(parents=True)
+        (out_dir / "report.json").write_text(json.dumps({
+            "scenario": target, "controller": controller, "completed": True, "collisions": 0,
+            "fallback_engaged": False, "conditions": {"name": conditions},
+            "policy": {"file": f"{policy}.pt"}}))
+        return 0
+
+    monkeypatch.setattr(canopy.fly, "fly", fake_fly)
+    code = main(["bench", "--scenarios", "circle", "--controllers", "rl", "--seeds", "2",
+                 "--policy", "paper_hover", "--out", str(tmp_path)])
+    assert code == 0
+    assert flown == [("circle", "rl", "paper_hover")] * 2
+    runs = json.loads((tmp_path / "bench.json").read_text())["runs"]
+    assert [r["policy"]["file"] for r in runs] == ["paper_hover.pt"] * 2
