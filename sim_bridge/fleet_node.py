@@ -35,13 +35,20 @@ from protocol.airframe import CONTROL_RATE_HZ
 from protocol.codec import encode
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
-from sim_bridge.node import WAKE, SimNodeConfig, _RateLimitedLog, accept_command
+from sim_bridge.node import (
+    WAKE,
+    LockstepShell,
+    SimNodeConfig,
+    _RateLimitedLog,
+    accept_command,
+    truth_with_link_counters,
+)
 from sim_bridge.physics import FleetSim
 
 logger = logging.getLogger(__name__)
 
 
-class FleetNode:
+class FleetNode(LockstepShell):
     """Runs a :class:`FleetSim` in lockstep over Zenoh, one key set per vehicle.
 
     Args:
@@ -51,6 +58,8 @@ class FleetNode:
         config: Lockstep options.
         world_map: msgpack-ready forest map served on every vehicle's world queryable.
     """
+
+    WATCHDOG_NAME = "fleet-watchdog"
 
     def __init__(self, fleet: FleetSim, session: zenoh.Session, keys: Sequence[Keys],
                  config: SimNodeConfig | None = None, world_map: bytes | None = None) -> None:
@@ -100,31 +109,18 @@ class FleetNode:
         return lambda query: self._on_world_query(query, key)
 
     def _on_world_query(self, query: zenoh.Query, key: str) -> None:
-        with query:
-            if self._world_map is None:
-                query.reply_err(b"no forest loaded")
-            else:
-                query.reply(key, self._world_map)
+        self._reply_world(query, key)
 
     # --------------------------------------------------------------- publishing
     def _publish(self, states: Sequence[VehicleState]) -> None:
         """Publish each vehicle's odometry, then the truth it was made from (same tick)."""
         with self._publish_lock:
             for i, state in enumerate(states):
-                truth = self.fleet.vehicles[i].last_truth
-                if truth is not None and (truth.stall_count != state.stall_count
-                                          or truth.rejected_commands != state.rejected_commands):
-                    truth = dataclasses.replace(truth, stall_count=state.stall_count,
-                                                rejected_commands=state.rejected_commands)
+                truth = truth_with_link_counters(self.fleet.vehicles[i].last_truth, state)
                 self._current[i] = state
                 self._state_pubs[i].put(encode(state))
                 if truth is not None and truth.step_id == state.step_id:
                     self._truth_pubs[i].put(encode(truth))
-
-    def stop(self) -> None:
-        """Ask the loop to finish (thread-safe; wakes a blocking receive)."""
-        self._stop.set()
-        self._wake_pub.put(WAKE)
 
     def close(self) -> None:
         """Undeclare everything this node declared (the session stays open)."""
@@ -200,21 +196,9 @@ class FleetNode:
                 self._take(self._motor_sub.recv(), step)
             return not self._stop.is_set()
         finally:
-            waited = time.monotonic() - self._waiting_since
-            self._waiting_since = None
-            if waited >= self.config.stall_timeout_s and self._lockstep:
-                logger.info("lockstep resumed at step %d after %.2f s", step, waited)
+            self._end_wait(step)
 
     # --------------------------------------------------------------- main loop
-    def run(self) -> None:
-        """Run until :meth:`stop` or ``max_steps``; the caller closes the session afterwards."""
-        watchdog = threading.Thread(target=self._watchdog, name="fleet-watchdog", daemon=True)
-        watchdog.start()
-        try:
-            self._loop()
-        finally:
-            self._stop.set()
-            watchdog.join(timeout=2.0)
 
     def _loop(self) -> None:
         fleet, cfg = self.fleet, self.config

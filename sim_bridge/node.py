@@ -114,7 +114,69 @@ def accept_command(payload: bytes, step: int, *, lockstep: bool, lockstep_start_
     return None
 
 
-class SimNode:
+def truth_with_link_counters(truth: VehicleState | None,
+                             state: VehicleState) -> VehicleState | None:
+    """``truth`` stamped with the link counters of ``state`` (the odometry published with it)."""
+    if truth is not None and (truth.stall_count != state.stall_count
+                              or truth.rejected_commands != state.rejected_commands):
+        return dataclasses.replace(truth, stall_count=state.stall_count,
+                                   rejected_commands=state.rejected_commands)
+    return truth
+
+
+class LockstepShell:
+    """What the one-vehicle (:class:`SimNode`) and the fleet (``FleetNode``) lockstep shells
+    share: stopping, the run with its watchdog thread, the world reply, the end of a wait.
+
+    The subclass declares the attributes below and defines ``_loop`` and ``_watchdog``.
+    """
+
+    WATCHDOG_NAME = "sim-watchdog"
+    config: SimNodeConfig
+    _stop: threading.Event
+    _wake_pub: zenoh.Publisher
+    _world_map: bytes | None
+    _waiting_since: float | None
+    _lockstep: bool
+
+    def stop(self) -> None:
+        """Ask the loop to finish (thread-safe; wakes a blocking receive)."""
+        self._stop.set()
+        self._wake_pub.put(WAKE)
+
+    def run(self) -> None:
+        """Run until :meth:`stop` or ``max_steps``; the caller closes the session afterwards."""
+        watchdog = threading.Thread(target=self._watchdog, name=self.WATCHDOG_NAME, daemon=True)
+        watchdog.start()
+        try:
+            self._loop()
+        finally:
+            self._stop.set()
+            watchdog.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        raise NotImplementedError
+
+    def _watchdog(self) -> None:
+        raise NotImplementedError
+
+    def _reply_world(self, query: zenoh.Query, key: str) -> None:
+        with query:
+            if self._world_map is None:
+                query.reply_err(b"no forest loaded")
+            else:
+                query.reply(key, self._world_map)
+
+    def _end_wait(self, step: int) -> None:
+        """The wait for ``step``'s command(s) is over: log a resumed lockstep after a stall."""
+        assert self._waiting_since is not None
+        waited = time.monotonic() - self._waiting_since
+        self._waiting_since = None
+        if waited >= self.config.stall_timeout_s and self._lockstep:
+            logger.info("lockstep resumed at step %d after %.2f s", step, waited)
+
+
+class SimNode(LockstepShell):
     """Runs one :class:`VehicleSim` in lockstep over Zenoh.
 
     Args:
@@ -154,11 +216,7 @@ class SimNode:
 
     # --------------------------------------------------------------- queryable
     def _on_world_query(self, query: zenoh.Query) -> None:
-        with query:
-            if self._world_map is None:
-                query.reply_err(b"no forest loaded")
-            else:
-                query.reply(self.keys.world, self._world_map)
+        self._reply_world(query, self.keys.world)
 
     # --------------------------------------------------------------- publishing
     def _publish(self, state: VehicleState) -> None:
@@ -168,21 +226,12 @@ class SimNode:
         ``sim.last_truth``; only the link counters are re-stamped here (the watchdog thread
         re-publishes without touching PyBullet).
         """
-        truth = self.sim.last_truth
-        if truth is not None and (truth.stall_count != state.stall_count
-                                  or truth.rejected_commands != state.rejected_commands):
-            truth = dataclasses.replace(truth, stall_count=state.stall_count,
-                                        rejected_commands=state.rejected_commands)
+        truth = truth_with_link_counters(self.sim.last_truth, state)
         with self._publish_lock:
             self._current = state
             self._state_pub.put(encode(state))
             if truth is not None and truth.step_id == state.step_id:
                 self._truth_pub.put(encode(truth))
-
-    def stop(self) -> None:
-        """Ask the loop to finish (thread-safe; wakes a blocking receive)."""
-        self._stop.set()
-        self._wake_pub.put(WAKE)
 
     def close(self) -> None:
         """Undeclare everything this node declared (the session stays open)."""
@@ -250,22 +299,9 @@ class SimNode:
                     return command
             return None
         finally:
-            waited = time.monotonic() - self._waiting_since
-            self._waiting_since = None
-            if waited >= self.config.stall_timeout_s and self._lockstep:
-                logger.info("lockstep resumed at step %d after %.2f s", step, waited)
+            self._end_wait(step)
 
     # --------------------------------------------------------------- main loop
-    def run(self) -> None:
-        """Run until :meth:`stop` or ``max_steps``; the caller closes the session afterwards."""
-        watchdog = threading.Thread(target=self._watchdog, name="sim-watchdog", daemon=True)
-        watchdog.start()
-        try:
-            self._loop()
-        finally:
-            self._stop.set()
-            watchdog.join(timeout=2.0)
-
     def _loop(self) -> None:
         sim, cfg = self.sim, self.config
         tick_s = 1.0 / CONTROL_RATE_HZ
