@@ -62,6 +62,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from protocol.errors import field_path
+
 logger = logging.getLogger(__name__)
 
 CONTROLLERS = ("rl", "pid")
@@ -110,16 +112,12 @@ class _CampaignFile(BaseModel):
     campaign: _CampaignTable
 
 
+_UNION_LABELS = ("float", "literal['max']", "constrained-float")
+"""pydantic's union branch labels in an error location (no field of the file)."""
+
+
 def _field(loc: Sequence[int | str]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif part in ("float", "literal['max']", "constrained-float"):
-            continue  # pydantic's union branch labels
-        else:
-            out += f".{part}" if out else str(part)
-    return out or "<document>"
+    return field_path(loc, _UNION_LABELS)
 
 
 def _describe(error: dict[str, Any]) -> str:

@@ -70,7 +70,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from protocol.airframe import CRAZYFLIE_21
-from protocol.errors import FileFormatError
+from protocol.errors import FileFormatError, field_path
 from protocol.forest import Forest, ForestFileError, load_forest
 from protocol.separation import MIN_SEPARATION_M
 
@@ -338,16 +338,8 @@ class Mission:
 
 # ----------------------------------------------------------------------------- loading
 def _field(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif part in TASK_KINDS or part in ("_PoseTarget", "_TrunkTarget", "_Start", "str",
-                                             "int"):
-            continue  # pydantic's union branch labels
-        else:
-            out += f".{part}" if out else str(part)
-    return out or "<document>"
+    # pydantic's union branch labels in an error location name no field of the file
+    return field_path(loc, (*TASK_KINDS, "_PoseTarget", "_TrunkTarget", "_Start", "str", "int"))
 
 
 def _describe(error: dict[str, Any]) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection, Sequence
 from typing import ClassVar
 
 
@@ -34,3 +35,20 @@ class FileFormatError(ValueError):
         self.problems = tuple(f"{field}: {text}" for field, text in problems)
         lines = "\n  ".join(self.problems)
         super().__init__(f"invalid {self.kind} file {source}:\n  {lines}")
+
+
+def field_path(loc: Sequence[int | str], skip: Collection[str] = ()) -> str:
+    """A validation error's location as a field path (``campaign.seeds[2]``).
+
+    ``loc`` is pydantic's ``error["loc"]``; ``skip`` the labels pydantic puts in it for the
+    branches of a union (they name no field of the file).
+    """
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in skip:
+            continue
+        else:
+            out += f".{part}" if out else str(part)
+    return out or "<document>"
