@@ -11,12 +11,22 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.axes import Axes
 from matplotlib.patches import Circle
 
 from ground_station.fleet import FleetPlan
 from ground_station.mission import Mission
 from ground_station.plan import Hold, MissionPlan, build_segments
+from protocol.forest import Bounds
 
+
+def _top_view_axes(ax: Axes, bounds: Bounds) -> None:
+    """A top view's axes: the forest's bounds, equal scale, world ENU metres."""
+    ax.set_xlim(*bounds.x_m)
+    ax.set_ylim(*bounds.y_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
 
 def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
     """Trunks, inflated trunks, targets with yaw arrows and TSP order, planned legs."""
@@ -42,12 +52,7 @@ def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
                      color="tab:green", length_includes_head=True)
             ax.annotate(str(n), (x, y), xytext=(5, 5), textcoords="offset points")
     ax.plot(*plan.start_m[:2], "k^", ms=9, label="start")
-    b = mission.forest.bounds_m
-    ax.set_xlim(*b.x_m)
-    ax.set_ylim(*b.y_m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
+    _top_view_axes(ax, mission.forest.bounds_m)
     tsp = plan.tsp
     title = f"{plan.mission}: {len(plan.legs)} legs"
     if tsp:
@@ -85,12 +90,7 @@ def plot_fleet_top_view(mission: Mission, fleet: FleetPlan, path: Path) -> None:
                          color=colour, length_includes_head=True)
                 ax.annotate(str(n), (x, y), xytext=(5, 5), textcoords="offset points")
         ax.plot(*v.plan.start_m[:2], "^", color=colour, mec="k", ms=9)
-    b = mission.forest.bounds_m
-    ax.set_xlim(*b.x_m)
-    ax.set_ylim(*b.y_m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
+    _top_view_axes(ax, mission.forest.bounds_m)
     title = (f"{fleet.mission}: {len(fleet.vehicles)} vehicles, makespan {fleet.makespan_s:.0f} s, "
              f"min separation {fleet.min_separation_m:.2f} m")
     if fleet.makespan_ratio is not None:
@@ -204,12 +204,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
                      0.5 * math.sin(math.radians(yaw[k])), width=0.015, color="tab:red",
                      length_includes_head=True)
     ax.plot(pos[0, 0], pos[0, 1], "k^", ms=9)
-    b = forest.bounds_m
-    ax.set_xlim(*b.x_m)
-    ax.set_ylim(*b.y_m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
+    _top_view_axes(ax, forest.bounds_m)
     what = "distance to the mission items" if via_items else "error"
     ax.set_title(f"{plan.get('mission', '')}: planned (dashed), flown (colour = {what}); "
                  "green target yaw, red body +x", fontsize=9)
@@ -291,12 +286,7 @@ def plot_fleet_flight(flight_dir: Path, out_dir: Path, vehicle_ids: tuple[str, .
             pos = np.column_stack([truth["x_m"], truth["y_m"]]).astype(float)
             ax.plot(pos[:, 0], pos[:, 1], "-", color=colour, lw=1.6, label=f"{vid} flown")
             ax.plot(pos[0, 0], pos[0, 1], "^", color=colour, mec="k", ms=9)
-    b = forest.bounds_m
-    ax.set_xlim(*b.x_m)
-    ax.set_ylim(*b.y_m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
+    _top_view_axes(ax, forest.bounds_m)
     mission = plans[vehicle_ids[0]].get("mission", "")
     ax.set_title(f"{mission}: {len(vehicle_ids)} vehicles, planned (dashed), flown (solid)",
                  fontsize=9)
