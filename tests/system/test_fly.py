@@ -129,7 +129,7 @@ def test_that_killing_the_recorder_mid_flight_keeps_the_log_whole(tmp_path: Path
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "canopy" / "scenarios"
 
-SHORT_CIRCLE = f"""# The circle scenario cut short for the speed check: start 1 m from the circle, half a lap.
+SHORT_CIRCLE = f"""# The circle scenario cut short: start 1 m from the circle, half a lap.
 name = "short-circle"
 forest = "{SCENARIOS / 'grove.toml'}"
 
