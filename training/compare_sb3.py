@@ -38,7 +38,7 @@ from onboard.policy import ActorMlp
 from training.bars import SUCCESS_RATE_MIN, meets_bars
 from training.env import EnvConfig, HoverVecEnv
 from training.evaluate import eval_score, evaluate_batched
-from training.ppo import PpoArgs, curriculum_scale, learning_rate, train, trim_actor
+from training.ppo import PpoArgs, curriculum_scale, learning_rate, torch_threads, train, trim_actor
 
 logger = logging.getLogger(__name__)
 
@@ -86,7 +86,7 @@ def run_sb3(seconds: float, seed: int, args: PpoArgs | None = None) -> dict[str,
     from training.sb3_adapter import HoverSb3VecEnv
 
     a = args if args is not None else PpoArgs(seed=seed)
-    torch.set_num_threads(a.torch_threads)
+    torch.set_num_threads(torch_threads(a.torch_threads))
     env = HoverVecEnv(EnvConfig(num_envs=a.num_envs, randomize=a.randomize,
                                 at_target_fraction=a.at_target_fraction), seed=seed)
     venv = VecNormalize(HoverSb3VecEnv(env, reward_scale=a.reward_scale), norm_obs=True,

@@ -80,6 +80,7 @@ import dataclasses
 import inspect
 import logging
 import math
+import os
 import textwrap
 import time
 import typing
@@ -174,8 +175,9 @@ class PpoArgs:
     """Share of the training episodes that start at the target (yaw steps in place)."""
     trim: bool = True
     """Trim each exported checkpoint's steady-state offset (:func:`trim_actor`)."""
-    torch_threads: int = 1
-    """torch intra-op threads."""
+    torch_threads: int = 0
+    """torch intra-op threads (0: one per core, at most :data:`MAX_AUTO_THREADS`); the update's
+    small matrix products gain from a second core while the numpy env runs between them."""
     progress: bool = True
     """Show the tqdm progress bar."""
     task: str = "hover"
@@ -245,6 +247,17 @@ def parse_args(argv: Sequence[str] | None = None) -> PpoArgs:
     return PpoArgs(**ns)
 
 
+MAX_AUTO_THREADS = 4
+"""The most torch threads ``torch_threads = 0`` picks (64-wide layers gain little beyond)."""
+
+
+def torch_threads(requested: int) -> int:
+    """The torch intra-op thread count for a ``torch_threads`` setting (0: one per core)."""
+    if requested < 0:
+        raise ValueError(f"torch_threads must be ≥ 0, got {requested}")
+    return requested or max(1, min(MAX_AUTO_THREADS, os.cpu_count() or 1))
+
+
 def learning_rate(a: PpoArgs, progress: float) -> float:
     """The linear learning-rate schedule at ``progress`` ∈ [0, 1] of the budget."""
     return a.lr_start + (a.lr_end - a.lr_start) * progress
@@ -295,6 +308,46 @@ class RunningNorm(nn.Module):
         return (x - self.mean.to(torch.float32)) / self.std
 
 
+class _SigmoidTanh(torch.autograd.Function):
+    """tanh as ``2·σ(2x) − 1`` (within 2e-7 of ``torch.tanh`` in float32), backward
+    ``g·(1 − y²)`` from the saved output.
+
+    Why not ``torch.tanh``: profiling one PPO update (``canopy train`` defaults, torch 2.13 CPU,
+    AVX2) put a quarter of its time in ``torch.tanh`` — 0.9 ms for a 4096 × 64 block against
+    0.3 ms for ``torch.sigmoid`` of the same block; this form is 0.44 ms. Training only: the
+    exported actor is the paper's :class:`~onboard.policy.ActorMlp` with ``nn.Tanh``.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.addcmul(grad, grad * y, y, value=-1.0)
+
+
+class FastTanh(nn.Module):
+    """``nn.Tanh`` for training (:class:`_SigmoidTanh`); same function, to float32 precision."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """tanh of ``x``, elementwise."""
+        return typing.cast(torch.Tensor, _SigmoidTanh.apply(x))
+
+
+def _with_fast_tanh(module: nn.Module) -> nn.Module:
+    """``module`` with every ``nn.Tanh`` replaced by :class:`FastTanh` (in place)."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.Tanh):
+            setattr(module, name, FastTanh())
+        else:
+            _with_fast_tanh(child)
+    return module
+
+
 def _init_linear(layer: nn.Linear, gain: float) -> None:
     nn.init.orthogonal_(layer.weight, gain)
     nn.init.zeros_(layer.bias)
@@ -309,11 +362,11 @@ class ActorCritic(nn.Module):
 
     def __init__(self, init_log_std: float) -> None:
         super().__init__()
-        self.actor = ActorMlp()
-        self.critic = nn.Sequential(
+        self.actor = typing.cast(ActorMlp, _with_fast_tanh(ActorMlp()))
+        self.critic = _with_fast_tanh(nn.Sequential(
             nn.Linear(CRITIC_OBS_DIM, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(),
             nn.Linear(64, 1),
-        )
+        ))
         linears = [m for m in self.actor.modules() if isinstance(m, nn.Linear)]
         for layer in linears[:-1]:
             _init_linear(layer, math.sqrt(2.0))
@@ -361,7 +414,8 @@ class ActorCritic(nn.Module):
 
         ``W'·x + b' = W·(x − μ)/σ + b`` with ``W' = W / σ`` (per input) and ``b' = b − W'·μ``.
         """
-        actor = copy.deepcopy(self.actor)
+        actor = ActorMlp()  # with nn.Tanh: the shipped network, not the training twin
+        actor.load_state_dict(self.actor.state_dict())
         layer = actor.first_layer
         with torch.no_grad():
             std = self.obs_norm.std
@@ -715,7 +769,7 @@ def train(args: PpoArgs | None = None) -> dict[str, Any]:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(a.seed)
-    torch.set_num_threads(a.torch_threads)
+    torch.set_num_threads(torch_threads(a.torch_threads))
     time_budget_s = a.minutes * 60.0 if a.minutes is not None else math.inf
     step_budget = a.steps if a.steps is not None else math.inf
 

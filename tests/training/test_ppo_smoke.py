@@ -14,12 +14,15 @@ import torch
 from onboard.observation import OBS_DIM, POS_ERR
 from onboard.policy import DEFAULT_POLICY_PATH, Policy, load_actor
 from training.ppo import (
+    MAX_AUTO_THREADS,
     ActorCritic,
+    FastTanh,
     PpoArgs,
     build_parser,
     compute_gae,
     measure_equilibrium,
     parse_args,
+    torch_threads,
     train,
     trim_actor,
 )
@@ -67,6 +70,41 @@ def test_that_the_exported_actor_folds_the_observation_normalisation() -> None:
     exported = sut.export_actor()
 
     torch.testing.assert_close(exported(obs), sut.mean_action(obs), atol=1e-5, rtol=1e-5)
+
+
+def test_that_the_training_tanh_equals_torch_tanh_and_its_gradient() -> None:
+    x = (torch.randn(4096, 64) * 3.0).requires_grad_()
+    grad = torch.randn(4096, 64)
+
+    fast, exact = FastTanh()(x), torch.tanh(x)
+
+    torch.testing.assert_close(fast, exact, atol=3e-7, rtol=0.0)
+    (g_fast,) = torch.autograd.grad(fast, x, grad)
+    (g_exact,) = torch.autograd.grad(exact, x, grad)
+    torch.testing.assert_close(g_fast, g_exact, atol=2e-6, rtol=0.0)
+    assert torch.all(FastTanh()(torch.tensor([-1e4, 1e4])) == torch.tensor([-1.0, 1.0]))
+
+
+def test_that_training_uses_the_fast_tanh_and_exports_the_papers_network() -> None:
+    sut = ActorCritic(init_log_std=-0.7)
+
+    exported = sut.export_actor()
+
+    assert any(isinstance(m, FastTanh) for m in sut.actor.modules())
+    assert any(isinstance(m, FastTanh) for m in sut.critic.modules())
+    assert not any(isinstance(m, FastTanh) for m in exported.modules())
+    assert sum(isinstance(m, torch.nn.Tanh) for m in exported.modules()) == 2
+
+
+def test_that_torch_threads_zero_means_one_per_core_within_the_cap(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    assert torch_threads(0) == 2
+    monkeypatch.setattr("os.cpu_count", lambda: 64)
+    assert torch_threads(0) == MAX_AUTO_THREADS
+    assert torch_threads(3) == 3
+    with pytest.raises(ValueError, match="torch_threads"):
+        torch_threads(-1)
 
 
 def test_that_gae_matches_a_hand_computation_and_stops_at_episode_ends() -> None:
