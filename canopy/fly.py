@@ -226,11 +226,6 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         print(f"canopy fly: {mission_path}: a fleet mission ({mission.vehicles} vehicles) is "
               f"flown offboard only, not --via {via}", file=sys.stderr)
         return 2
-    if mission.is_fleet and (secure or certs_dir is not None):
-        print(f"canopy fly: {mission_path}: a fleet mission ({mission.vehicles} vehicles) "
-              "cannot fly on the secure bus yet (its certificates and access rules name one "
-              "vehicle)", file=sys.stderr)
-        return 2
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = out_dir or Path("runs") / f"{mission.name}-{controller}-{stamp}"
     flight_dir = run_dir / "flight"

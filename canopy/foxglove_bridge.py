@@ -79,10 +79,12 @@ from protocol.frames import quat_xyzw_from_yaw_rad_scalar
 from protocol.keys import Keys
 from protocol.process import (
     add_common_arguments,
+    add_view_vehicles_argument,
     die_with_supervisor,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
+    view_vehicle_ids,
     zenoh_config_from_args,
 )
 from protocol.session import open_session
@@ -312,9 +314,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-rate", type=float, default=MAX_RATE_HZ, metavar="HZ",
                         help=f"messages per topic, vehicle and second of wall time (default "
                              f"{MAX_RATE_HZ:g})")
+    add_view_vehicles_argument(parser)
     args = parser.parse_args(argv)
     if not args.max_rate > 0:
         parser.error("--max-rate must be > 0")
+    try:
+        vehicle_ids = view_vehicle_ids(args)
+    except ValueError as exc:
+        parser.error(f"--vehicles {args.vehicles}: {exc}")
     setup_logging(args.log_level, PROCESS_NAME)
     die_with_supervisor()
     keys = keys_from_args(args)
@@ -323,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     session = open_session(zenoh_config_from_args(args, "foxglove_bridge"))
     try:
         try:
-            bridge = FoxgloveBridge(session, args.namespace, [args.vehicle_id], port=args.port,
+            bridge = FoxgloveBridge(session, args.namespace, vehicle_ids, port=args.port,
                                     max_rate_hz=args.max_rate)
         except RuntimeError as exc:
             logger.error("cannot serve Foxglove on %s:%d: %s", HOST, args.port, exc)

@@ -71,10 +71,12 @@ from protocol.keys import Keys
 from protocol.messages import VehicleState
 from protocol.process import (
     add_common_arguments,
+    add_view_vehicles_argument,
     die_with_supervisor,
     install_stop_handlers,
     keys_from_args,
     setup_logging,
+    view_vehicle_ids,
 )
 from protocol.session import ZenohConfig, open_session
 
@@ -199,9 +201,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-rate", type=float, default=MAX_RATE_HZ, metavar="HZ",
                         help=f"states per vehicle and second of wall time (default "
                              f"{MAX_RATE_HZ:g})")
+    add_view_vehicles_argument(parser)
     args = parser.parse_args(argv)
     if not args.max_rate > 0:
         parser.error("--max-rate must be > 0")
+    try:
+        vehicle_ids = view_vehicle_ids(args)
+    except ValueError as exc:
+        parser.error(f"--vehicles {args.vehicles}: {exc}")
     setup_logging(args.log_level, PROCESS_NAME)
     die_with_supervisor()
     keys = keys_from_args(args)
@@ -213,10 +220,10 @@ def main(argv: list[str] | None = None) -> int:
     # router alone did not see another peer's tokens). --listen is therefore unused.
     session = open_session(ZenohConfig.for_client(args.zenoh_endpoint))
     try:
-        bridge = Ros2Bridge(session, args.namespace, [args.vehicle_id],
+        bridge = Ros2Bridge(session, args.namespace, vehicle_ids,
                             domain_id=args.ros_domain, max_rate_hz=args.max_rate)
         token = session.liveliness().declare_token(keys.alive(PROCESS_NAME))
-        logger.info("ROS 2 view of %s in domain %d (node /%s)", args.vehicle_id,
+        logger.info("ROS 2 view of %s in domain %d (node /%s)", ", ".join(vehicle_ids),
                     args.ros_domain, NODE_NAME)
         try:
             bridge.run(stop)

@@ -232,7 +232,7 @@ class StackConfig:
         if not self.is_secure:
             return None
         return Security(TlsIdentity.from_dir(self.certs, cert_name), namespace=self.namespace,
-                        vehicle_ids=(self.vehicle_id,))
+                        vehicle_ids=self.vehicle_ids)
     ros2_domain: int | None = None
     foxglove_port: int | None = None
     state_dir: Path | None = None
@@ -247,9 +247,6 @@ class StackConfig:
                              f"must stay cf1, got {self.vehicle_id!r}")
         if self.starts is not None:
             object.__setattr__(self, "starts", check_starts(self.starts, self.vehicles))
-        if self.vehicles > 1 and self.is_secure:
-            raise ValueError("a fleet (vehicles > 1) on the secure bus is not supported yet: "
-                             "its certificates and access rules name one vehicle")
 
     @property
     def vehicle_ids(self) -> tuple[str, ...]:
@@ -322,6 +319,8 @@ class StackConfig:
             argv += ["--ros-domain", str(self.ros2_domain)]
         elif process == "canopy.foxglove_bridge":
             argv += ["--port", str(self.foxglove_port)]
+        if process in ("canopy.ros2_bridge", "canopy.foxglove_bridge") and self.vehicles > 1:
+            argv += ["--vehicles", str(self.vehicles)]  # a view of every vehicle
         if self.state_dir is not None and process in ("onboard", "ground_station"):
             argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))
@@ -451,7 +450,7 @@ class Supervisor:
         if self.config.is_secure:
             from canopy.certs import init_certs
 
-            made = init_certs(self.config.certs, [self.config.vehicle_id],
+            made = init_certs(self.config.certs, self.config.vehicle_ids,
                               hosts=self.config.cert_hosts)
             if made:
                 logger.info("made %d certificate files in %s", len(made), self.config.certs)

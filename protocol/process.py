@@ -18,6 +18,7 @@ from pathlib import Path
 from types import FrameType
 from typing import NoReturn
 
+from protocol.fleet import fleet_vehicle_ids
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID, Keys
 from protocol.security import (
     Security,
@@ -61,6 +62,28 @@ def vehicle_state_dir_from_args(args: argparse.Namespace) -> VehicleStateDir:
     return VehicleStateDir(root, args.namespace, args.vehicle_id)
 
 
+def view_vehicle_ids(args: argparse.Namespace) -> tuple[str, ...]:
+    """The vehicles a live view shows: ``cf1`` … ``cfN`` with ``--vehicles N`` > 1, else the
+    one ``--vehicle-id``.
+
+    Raises:
+        ValueError: ``--vehicles`` out of range, or a fleet with another ``--vehicle-id``.
+    """
+    if args.vehicles == 1:
+        return (args.vehicle_id,)
+    ids = fleet_vehicle_ids(args.vehicles)
+    if args.vehicle_id not in (DEFAULT_VEHICLE_ID, ids[0]):
+        raise ValueError(f"a fleet's vehicles are {ids[0]} … {ids[-1]}, not --vehicle-id "
+                         f"{args.vehicle_id}")
+    return ids
+
+
+def add_view_vehicles_argument(parser: argparse.ArgumentParser) -> None:
+    """Add --vehicles N (a live view of a whole fleet, :func:`view_vehicle_ids`)."""
+    parser.add_argument("--vehicles", type=int, default=1, metavar="N",
+                        help="show the fleet cf1 … cfN (default 1: the one --vehicle-id)")
+
+
 def add_certs_arguments(parser: argparse.ArgumentParser, cert_help: str) -> None:
     """Add --certs DIR and --cert NAME (the secure bus: mutual TLS and access control)."""
     parser.add_argument("--certs", type=Path, default=None, metavar="DIR",
@@ -87,7 +110,14 @@ def security_from_args(args: argparse.Namespace, default_cert: str) -> Security 
     if certs is None:
         return None
     return Security(TlsIdentity.from_dir(certs, args.cert or default_cert),
-                    namespace=args.namespace, vehicle_ids=(args.vehicle_id,))
+                    namespace=args.namespace, vehicle_ids=_vehicle_ids(args))
+
+
+def _vehicle_ids(args: argparse.Namespace) -> tuple[str, ...]:
+    """The vehicles whose rules a session enforces: a fleet's every vehicle for the processes
+    that serve them all (``--vehicles N``: the simulator, the ground station), else its own."""
+    vehicles = getattr(args, "vehicles", 1)
+    return fleet_vehicle_ids(vehicles) if vehicles > 1 else (args.vehicle_id,)
 
 
 def zenoh_config_from_args(args: argparse.Namespace, process: str) -> ZenohConfig:

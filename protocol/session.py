@@ -192,7 +192,10 @@ def open_session(config: ZenohConfig) -> zenoh.Session:
 
     A process with callback subscribers hangs at exit unless its session is closed.
     """
-    logger.debug("opening zenoh %s session: listen=%s connect=%s%s", config.mode, config.listen,
-                 config.connect, "" if config.security is None
-                 else f" (mutual TLS as {config.security.identity.cert.stem})")
+    # A secure session says so at info level: which certificate a process linked as is what an
+    # operator checks first when the hub refuses it.
+    logger.log(logging.DEBUG if config.security is None else logging.INFO,
+               "opening zenoh %s session: listen=%s connect=%s%s", config.mode, config.listen,
+               config.connect, "" if config.security is None
+               else f" (mutual TLS as {config.security.identity.cert.stem})")
     return zenoh.open(config.to_zenoh())

@@ -64,7 +64,6 @@ def test_that_start_poses_are_given_per_vehicle() -> None:
     (["--vehicles", "2", "--start", "0", "0", "0", "--start", "0.1", "0", "0"],
      "cf1 and cf2 are 0.100 m apart"),
     (["--vehicles", "2", "--vehicle-id", "drone"], "vehicle_id must stay cf1"),
-    (["--vehicles", "2", "--secure"], "secure bus is not supported yet"),
     (["--vehicles", "4", "--api-port", "65534"], "must be in 1..65535"),
     (["--vehicles", "2", "--spawn", "0", "0", "0", "--start", "0", "0", "0", "--start", "1",
       "0", "0"], "not both"),

@@ -78,3 +78,38 @@ def test_that_a_process_shell_picks_its_roles_certificate_and_names_a_missing_on
     with pytest.raises(SystemExit, match=r"onboard\.cf2\.pem"):
         zenoh_config_from_args(_shell_args("--certs", str(tmp_path), "--vehicle-id", "cf2"),
                                "onboard")
+
+
+def test_that_a_secure_fleet_gives_each_autopilot_its_own_certificate_and_the_hub_every_rule(
+        tmp_path: Path) -> None:
+    sut = StackConfig(endpoint="tcp/127.0.0.1:7447", secure=True, certs_dir=tmp_path,
+                      vehicles=3, record_dir=tmp_path / "flight")
+    init_certs(tmp_path, sut.vehicle_ids)
+
+    argvs = {p: sut.child_argv(p) for p in sut.processes}
+    hub = sut.security()
+
+    for k in (1, 2, 3):
+        argv = argvs[f"onboard@cf{k}"]
+        assert argv[argv.index("--cert") + 1] == f"onboard.cf{k}"
+        recorder = argvs[f"canopy.recorder@cf{k}"]
+        assert recorder[recorder.index("--cert") + 1] == "recorder"
+    assert hub is not None and hub.vehicle_ids == ("cf1", "cf2", "cf3")
+    assert all((tmp_path / f"onboard.cf{k}.pem").is_file() for k in (1, 2, 3))
+
+
+def test_that_the_fleet_wide_processes_enforce_every_vehicles_rules_and_an_autopilot_its_own(
+        tmp_path: Path) -> None:
+    init_certs(tmp_path, ("cf1", "cf2"))
+    parser = argparse.ArgumentParser()
+    add_common_arguments(parser)
+    parser.add_argument("--vehicles", type=int, default=1)
+
+    sim = zenoh_config_from_args(
+        parser.parse_args(["--certs", str(tmp_path), "--vehicles", "2"]), "sim_bridge")
+    onboard2 = zenoh_config_from_args(
+        _shell_args("--certs", str(tmp_path), "--vehicle-id", "cf2"), "onboard")
+
+    assert sim.security is not None and sim.security.vehicle_ids == ("cf1", "cf2")
+    assert onboard2.security is not None and onboard2.security.vehicle_ids == ("cf2",)
+    assert onboard2.security.identity.cert == tmp_path / "onboard.cf2.pem"

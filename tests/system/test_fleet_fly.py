@@ -1,4 +1,6 @@
-"""`canopy fly fleet-gap`: two vehicles through one narrow gap, end to end at --speed max."""
+"""`canopy fly fleet-gap`: two vehicles through one narrow gap, end to end at --speed max, on
+the secure bus (mutual TLS, each autopilot with its own ``onboard.cf<k>`` certificate, the
+access rules of both vehicles)."""
 
 from __future__ import annotations
 
@@ -19,14 +21,21 @@ pytestmark = pytest.mark.system
 
 def test_that_fleet_gap_flies_both_vehicles_through_the_gap_apart(tmp_path: Path,
                                                                   zenoh_endpoint: str) -> None:
-    out = tmp_path / "fleet-gap"
+    out, certs = tmp_path / "fleet-gap", tmp_path / "certs"
     proc = subprocess.run(
         [sys.executable, "-m", "canopy", "fly", "fleet-gap", "--controller", "pid",
          "--speed", "max", "--out", str(out), "--zenoh-endpoint", zenoh_endpoint,
-         "--timeout", "420"],
+         "--timeout", "420", "--secure", "--certs", str(certs)],
         capture_output=True, text=True, timeout=600, check=False)
     report = json.loads((out / "report.json").read_text())
     assert proc.returncode == 0, (report["failure"], proc.stderr[-2000:])
+    assert {p.name for p in certs.glob("onboard.*.pem")} == {"onboard.cf1.pem",
+                                                             "onboard.cf2.pem"}
+    # Each autopilot linked over TLS with its own certificate; the hub admits its liveliness
+    # token and motor commands only under that role, so a flight that completed had both.
+    for vid in ("cf1", "cf2"):
+        assert f"mutual TLS as onboard.{vid})" in (out / "logs" / f"onboard@{vid}.log").read_text()
+    assert "mutual TLS as sim)" in (out / "logs" / "sim_bridge.log").read_text()
     assert set(report) == {*REPORT_KEYS, *FLEET_REPORT_KEYS}
     assert report["completed"] is True and report["failure"] is None
     assert report["collisions"] == 0

@@ -43,9 +43,9 @@ FOREST = Forest(Bounds((-1.0, 6.0), (-1.0, 6.0), (0.0, 3.0)), TRUNKS)
 WANTED = 5
 
 
-def truth(step: int) -> VehicleState:
+def truth(step: int, y_m: float = 1.0) -> VehicleState:
     t = step * 0.01
-    return VehicleState(step_id=step, t_sim_s=t, pos_world_m=(0.1 * step, 1.0, 1.5),
+    return VehicleState(step_id=step, t_sim_s=t, pos_world_m=(0.1 * step, y_m, 1.5),
                         vel_world_m_s=(10.0, 0.0, 0.0), quat_world_xyzw=(0.0, 0.0, 0.6, 0.8),
                         omega_body_rad_s=(0.0, 0.0, 0.0), motor_rpm=(15000.0,) * 4)
 
@@ -53,8 +53,10 @@ def truth(step: int) -> VehicleState:
 class Simulator:
     """Truth, state and references at about 100 Hz; the world; a STATUSTEXT now and then."""
 
-    def __init__(self, endpoint: str, namespace: str) -> None:
-        keys = Keys(namespace, "cf1")
+    def __init__(self, endpoint: str, namespace: str, vehicle_id: str = "cf1",
+                 y_m: float = 1.0) -> None:
+        keys = Keys(namespace, vehicle_id)
+        self.y_m = y_m
         self.session = open_session(ZenohConfig.for_stack(endpoint))
         self.truth = self.session.declare_publisher(keys.vehicle_truth)
         self.state = self.session.declare_publisher(keys.vehicle_state)
@@ -74,7 +76,7 @@ class Simulator:
         mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         step = 0
         while not self._stop.is_set():
-            s = truth(step)
+            s = truth(step, self.y_m)
             self.sent[round(s.t_sim_s * 1e9)] = s
             self.truth.put(encode(s))
             self.state.put(encode(s))
@@ -169,6 +171,31 @@ def test_that_a_foxglove_client_receives_the_poses_the_scene_and_the_events(
     assert cylinder["pose"]["position"] == {"x": 2.0, "y": 3.0, "z": 1.0}
     assert got["/events"][0][1]["message"] == "canopy live"
     assert late["/forest"][0][1] == scene  # a client that comes later gets the scene too
+
+
+def test_that_a_fleet_view_shows_every_vehicle_on_its_own_topics(
+        zenoh_endpoint: str, namespace: str) -> None:
+    hub = open_session(ZenohConfig.for_hub(zenoh_endpoint))
+    session = open_session(ZenohConfig.for_stack(zenoh_endpoint))
+    view = FoxgloveBridge(session, namespace, ["cf1", "cf2"], port=free_loopback_port())
+    stop = threading.Event()
+    thread = threading.Thread(target=view.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        with Simulator(zenoh_endpoint, namespace, "cf1", 1.0), \
+                Simulator(zenoh_endpoint, namespace, "cf2", 3.0):
+            got = asyncio.run(asyncio.wait_for(
+                _watch(view.port, ("/cf1/pose", "/cf2/pose", "/tf")), 60))
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        view.close()
+        session.close()
+        hub.close()
+
+    assert {msg["pose"]["position"]["y"] for _, msg in got["/cf1/pose"]} == {1.0}
+    assert {msg["pose"]["position"]["y"] for _, msg in got["/cf2/pose"]} == {3.0}
+    assert {msg["child_frame_id"] for _, msg in got["/tf"]} <= {"cf1/base_link", "cf2/base_link"}
 
 
 def test_that_a_client_offering_only_the_old_subprotocol_name_is_refused(
