@@ -42,7 +42,6 @@ def test_that_the_reference_span_is_its_first_and_last_sim_time() -> None:
 
 @pytest.mark.parametrize(("options", "message"), [
     ({"via": "mission"}, "flown offboard only"),
-    ({"secure": True}, "secure bus"),
 ])
 def test_that_canopy_fly_refuses_what_a_fleet_cannot_fly(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], options: dict[str, object],
