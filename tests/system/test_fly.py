@@ -127,39 +127,14 @@ def test_that_killing_the_recorder_mid_flight_keeps_the_log_whole(tmp_path: Path
         proc.wait(timeout=60)
 
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "canopy" / "scenarios"
-
-SHORT_CIRCLE = f"""# The circle scenario cut short: start 1 m from the circle, half a lap.
-name = "short-circle"
-forest = "{SCENARIOS / 'grove.toml'}"
-
-[start]
-position_m = [2.5, 5.76]
-yaw_deg = 0.0
-
-[[task]]
-kind = "circle"
-trunk = 8
-radius_m = 0.5
-altitude_m = 1.0
-speed_m_s = 0.25
-laps = 0.5
-"""
-
-
 def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
         tmp_path: Path, zenoh_endpoint: str) -> None:
-    """The shipped circle's task (trunk 8 of the grove, 0.5 m at 0.25 m/s) cut to half a lap
-    from a start 1 m away, so the real-time flight takes ~20 s instead of ~55 s."""
-    mission = tmp_path / "short-circle.toml"
-    mission.write_text(SHORT_CIRCLE)
     reports = {}
     for speed in ("1", "max"):
         out = tmp_path / f"circle-{speed}"
         proc = subprocess.run(
-            [sys.executable, "-m", "canopy", "fly", str(mission), "--controller", "pid",
-             "--speed", speed, "--out", str(out), "--zenoh-endpoint", zenoh_endpoint,
-             "--timeout", "240"],
+            [sys.executable, "-m", "canopy", "fly", "circle", "--controller", "pid", "--speed",
+             speed, "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "240"],
             capture_output=True, text=True, timeout=300, check=False)
         assert proc.returncode == 0, proc.stdout[-2000:]
         reports[speed] = json.loads((out / "report.json").read_text())
