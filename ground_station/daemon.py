@@ -37,7 +37,12 @@ from typing import Any
 
 import zenoh
 
-from ground_station.executor import FINAL_PHASES, GCS_HEARTBEAT_PERIOD_S, MissionExecutor
+from ground_station.executor import (
+    FINAL_PHASES,
+    GCS_HEARTBEAT_PERIOD_S,
+    GCS_HEARTBEAT_PERIOD_SIM_S,
+    MissionExecutor,
+)
 from ground_station.fleet import FleetOptions, FleetPlan, fleet_to_json, plan_fleet
 from ground_station.fleet_executor import FleetExecutor
 from ground_station.mission import Mission, MissionFileError, load_mission
@@ -149,6 +154,7 @@ class MissionDaemon:
         self._pool: ProcessPoolExecutor | None = None
         self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
         self._idle_heartbeat_wall = -math.inf
+        self._idle_heartbeat_sim = -math.inf  # the vehicle's sim time at the last idle heartbeat
         self._idle_key: bytes | None = None  # the signing key of the idle heartbeats
         self._first_look_done = False  # was the vehicle already flying when this process began?
         self._planning: Future[tuple[str, Any]] | None = None
@@ -405,6 +411,8 @@ class MissionDaemon:
                 busy = True
                 if executor is None and not self._first_look_done:
                     self._first_look(sample.payload.to_bytes(), now)
+                elif executor is None:  # the vehicle's sim time paces the idle heartbeat
+                    self._idle_client.feed(sample.payload.to_bytes(), now)
                 if executor is not None:
                     executor.on_frame(sample.payload.to_bytes(), now)
                     for frame in executor.tick(now):
@@ -420,11 +428,17 @@ class MissionDaemon:
                 for reference in executor.take_references():
                     self._reference.put(encode(reference))
             self._record(executor.progress.phase if executor is not None else self.phase)
+            t_sim = self._idle_client.telemetry.t_sim_s
             if (executor is None or executor.progress.phase in FINAL_PHASES) and (
-                    now - self._idle_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S):
+                    now - self._idle_heartbeat_wall >= GCS_HEARTBEAT_PERIOD_S
+                    or t_sim - self._idle_heartbeat_sim >= GCS_HEARTBEAT_PERIOD_SIM_S
+                    or t_sim < self._idle_heartbeat_sim):
                 # A GCS says it is there even without a mission (a restarted ground station
-                # too): the vehicle's GCS-loss failsafe judges the link, not the mission.
+                # too): the vehicle's GCS-loss failsafe judges the link, not the mission. The
+                # failsafe counts sim time, so at --speed max (many sim seconds per wall second)
+                # the heartbeat is paced by the vehicle's sim time too, as the executor's is.
                 self._idle_heartbeat_wall = now
+                self._idle_heartbeat_sim = t_sim
                 key = self._signing_key() if self._signing_key is not None else None
                 if key != self._idle_key:  # a vehicle that signs hears only signed heartbeats
                     self._idle_key = key

@@ -147,3 +147,48 @@ def test_that_the_fleet_must_begin_with_the_daemons_own_vehicle(zenoh_endpoint: 
     finally:
         session.close()
 
+
+
+def test_that_the_idle_heartbeat_keeps_pace_with_a_vehicle_that_runs_faster_than_real_time(
+        zenoh_endpoint: str, namespace: str) -> None:
+    """The GCS-loss failsafe counts sim time: at --speed max a heartbeat paced by the wall clock
+    alone (1 s) leaves many sim seconds between heartbeats; the idle daemon paces it by the
+    vehicle's sim time too (every 0.5 s of it)."""
+    import threading
+    import time
+
+    keys = Keys(namespace, "cf1")
+    hub = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    vehicle = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    daemon = MissionDaemon(hub, keys)
+    thread = threading.Thread(target=daemon.run, daemon=True)
+    sent_sim = [0.0]
+    heartbeats: list[float] = []  # the vehicle's sim time when each GCS heartbeat came
+
+    def on_up(sample: object) -> None:
+        msg = mavlink2.MAVLink(None).parse_char(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        if msg is not None and msg.get_type() == "HEARTBEAT":
+            heartbeats.append(sent_sim[0])
+
+    sub = vehicle.declare_subscriber(keys.mavlink_up, on_up)
+    down = vehicle.declare_publisher(keys.mavlink_down)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    thread.start()
+    try:
+        start = time.monotonic()
+        while time.monotonic() - start < 1.5:  # 1.5 s of wall, the sim at ~50× real time
+            t_ms = round(sent_sim[0] * 1000)
+            down.put(bytes(mav.heartbeat_encode(2, 12, 0, 0, 3).pack(mav)))
+            down.put(bytes(mav.local_position_ned_encode(t_ms, 0, 0, 0, 0, 0, 0).pack(mav)))
+            time.sleep(0.01)
+            sent_sim[0] += 0.5
+    finally:
+        daemon.stop()
+        thread.join(timeout=10)
+        sub.undeclare()
+        daemon.close()
+        vehicle.close()
+        hub.close()
+    gaps = np.diff(heartbeats)
+    assert len(heartbeats) >= 10, heartbeats
+    assert float(np.max(gaps)) <= 2.0, heartbeats  # well inside the 5 s failsafe timeout
