@@ -20,7 +20,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
 from protocol.airframe import CRAZYFLIE_21
 from sim_bridge.physics import VehicleSim
@@ -60,16 +59,6 @@ def pybullet_steps_per_s(seconds: float) -> float:
         sim.close()
 
 
-def _exact_tanh(module: nn.Module) -> nn.Module:
-    """``module`` with every training :class:`~training.ppo.FastTanh` back to ``nn.Tanh``."""
-    for name, child in module.named_children():
-        if isinstance(child, ppo.FastTanh):
-            setattr(module, name, nn.Tanh())
-        else:
-            _exact_tanh(child)
-    return module
-
-
 def trainer_profile(iterations: int = 10, *, threads: int = 0, fast_tanh: bool = True,
                     seed: int = 0, settings: ppo.PpoArgs | None = None) -> dict[str, float]:
     """Time ``iterations`` PPO iterations of the default hover run (after one warm-up).
@@ -97,7 +86,7 @@ def trainer_profile(iterations: int = 10, *, threads: int = 0, fast_tanh: bool =
         env.start_scale = a.curriculum_start_scale
         agent = ppo.ActorCritic(a.init_log_std)
         if not fast_tanh:
-            _exact_tanh(agent)
+            ppo.swap_tanh(agent, fast=False)
         optimizer = torch.optim.Adam(
             [{"params": [*agent.actor.parameters(), agent.log_std]},
              {"params": list(agent.critic.parameters())}], lr=a.lr_start, eps=1e-5)

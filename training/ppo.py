@@ -338,13 +338,15 @@ class FastTanh(nn.Module):
         return typing.cast(torch.Tensor, _SigmoidTanh.apply(x))
 
 
-def _with_fast_tanh(module: nn.Module) -> nn.Module:
-    """``module`` with every ``nn.Tanh`` replaced by :class:`FastTanh` (in place)."""
+def swap_tanh(module: nn.Module, fast: bool = True) -> nn.Module:
+    """``module`` with every ``nn.Tanh`` replaced by :class:`FastTanh` (``fast``), or every
+    :class:`FastTanh` by ``nn.Tanh`` (in place)."""
+    old, new = (nn.Tanh, FastTanh) if fast else (FastTanh, nn.Tanh)
     for name, child in module.named_children():
-        if isinstance(child, nn.Tanh):
-            setattr(module, name, FastTanh())
+        if isinstance(child, old):
+            setattr(module, name, new())
         else:
-            _with_fast_tanh(child)
+            swap_tanh(child, fast)
     return module
 
 
@@ -362,8 +364,8 @@ class ActorCritic(nn.Module):
 
     def __init__(self, init_log_std: float) -> None:
         super().__init__()
-        self.actor = typing.cast(ActorMlp, _with_fast_tanh(ActorMlp()))
-        self.critic = _with_fast_tanh(nn.Sequential(
+        self.actor = typing.cast(ActorMlp, swap_tanh(ActorMlp()))
+        self.critic = swap_tanh(nn.Sequential(
             nn.Linear(CRITIC_OBS_DIM, 64), nn.Tanh(), nn.Linear(64, 64), nn.Tanh(),
             nn.Linear(64, 1),
         ))

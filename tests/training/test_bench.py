@@ -23,7 +23,7 @@ def test_that_the_trainer_profile_times_every_phase_of_an_iteration() -> None:
 def test_that_the_before_set_up_flies_torch_tanh() -> None:
     agent = ppo.ActorCritic(-0.7)
 
-    bench._exact_tanh(agent)
+    ppo.swap_tanh(agent, fast=False)
 
     assert not any(isinstance(m, ppo.FastTanh) for m in agent.modules())
     assert sum(isinstance(m, torch.nn.Tanh) for m in agent.modules()) == 4
