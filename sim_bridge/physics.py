@@ -96,8 +96,38 @@ class LinkStats:
     rejected_commands: int = 0
 
 
+#: Most child shapes PyBullet puts into one compound collision shape
+#: (``MAX_COMPOUND_COLLISION_SHAPES`` of its shared-memory API; more are silently dropped).
+TRUNKS_PER_BODY = 16
+
+
+def trunk_groups(trunks: Sequence[tuple[float, float]], size: int = TRUNKS_PER_BODY,
+                 ) -> list[list[int]]:
+    """Trunk indices in spatially compact groups of at most ``size`` (axis positions, m).
+
+    The trunks sorted along x are cut into strips of ``size·⌊√(n/size)⌋``, each strip sorted
+    along y and cut into groups, so that every group's bounding box is a small patch of the
+    forest and the broadphase culls the groups far from a vehicle.
+    """
+    order = sorted(range(len(trunks)), key=lambda i: (trunks[i][0], trunks[i][1]))
+    strip = size * max(1, math.isqrt(max(1, len(trunks) // size)))
+    groups: list[list[int]] = []
+    for start in range(0, len(order), strip):
+        column = sorted(order[start:start + strip], key=lambda i: trunks[i][1])
+        groups.extend(column[k:k + size] for k in range(0, len(column), size))
+    return groups
+
+
 class _World:
-    """One PyBullet world: the client, the ground plane, the trunks and the vehicles in it."""
+    """One PyBullet world: the client, the ground plane, the trunks and the vehicles in it.
+
+    The trunks are static cylinders, up to :data:`TRUNKS_PER_BODY` to a body (one compound
+    shape, a maximal-coordinates rigid body) rather than a body each: PyBullet steps every
+    static body of its default (multibody) kind in every substep, which made the paper
+    forest's 200 trunks cost several times the vehicle's own physics; grouped, they cost a
+    small fraction of it (``benchmarks/bench_forest_physics.py``, README "Performance"). The
+    contacts are the same cylinders'; :meth:`trunk_at` tells which trunk a contact touched.
+    """
 
     def __init__(self, gravity_m_s2: float, forest: Forest | None) -> None:
         self.client = BulletClient(connection_mode=pybullet.DIRECT)
@@ -109,20 +139,42 @@ class _World:
                                     deterministicOverlappingPairs=1)
         plane = c.createCollisionShape(pybullet.GEOM_PLANE)
         self.ground_id: int = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=plane)
-        self.trunk_ids: dict[int, int] = {}
+        self.trunk_bodies: dict[int, list[int]] = {}
+        """Body id -> the indices (into ``forest.trunks``) of the trunks it holds."""
+        self._trunks: list[tuple[float, float, float]] = []
         if forest is not None:
-            for index, trunk in enumerate(forest.trunks):
-                shape = c.createCollisionShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
-                                               height=trunk.height_m)
-                visual = c.createVisualShape(pybullet.GEOM_CYLINDER, radius=trunk.radius_m,
-                                             length=trunk.height_m, rgbaColor=[0.45, 0.3, 0.15, 1])
+            self._trunks = [(t.x_m, t.y_m, t.radius_m) for t in forest.trunks]
+            for group in trunk_groups([(x, y) for x, y, _ in self._trunks]):
+                trunks = [forest.trunks[i] for i in group]
+                n = len(trunks)
+                frames = [[t.x_m, t.y_m, t.height_m / 2] for t in trunks]
+                radii = [t.radius_m for t in trunks]
+                lengths = [t.height_m for t in trunks]
+                shape = c.createCollisionShapeArray([pybullet.GEOM_CYLINDER] * n, radii=radii,
+                                                    lengths=lengths,
+                                                    collisionFramePositions=frames)
+                visual = c.createVisualShapeArray([pybullet.GEOM_CYLINDER] * n, radii=radii,
+                                                  lengths=lengths,
+                                                  visualFramePositions=frames,
+                                                  rgbaColors=[[0.45, 0.3, 0.15, 1]] * n)
                 body = c.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=shape,
                                          baseVisualShapeIndex=visual,
-                                         basePosition=[trunk.x_m, trunk.y_m, trunk.height_m / 2])
-                self.trunk_ids[body] = index
+                                         useMaximalCoordinates=True)
+                self.trunk_bodies[body] = group
         self.vehicles: list[VehicleSim] = []
         self.vehicle_names: dict[int, str] = {}
         """Body id -> the name of the vehicle it is (collision logs)."""
+
+    def trunk_at(self, body_id: int, point_world_m: Sequence[float]) -> int | None:
+        """The trunk of body ``body_id`` whose surface is nearest ``point_world_m`` (a contact
+        point on it, world ENU, m): its index into ``forest.trunks``; None if not a trunk."""
+        group = self.trunk_bodies.get(body_id)
+        if group is None:
+            return None
+        px, py = point_world_m[0], point_world_m[1]
+        trunks = self._trunks
+        return min(group, key=lambda i: abs(math.hypot(px - trunks[i][0], py - trunks[i][1])
+                                            - trunks[i][2]))
 
 
 class VehicleSim:
@@ -171,7 +223,6 @@ class VehicleSim:
         c = self._client
         world = self._world
         self._ground_id = world.ground_id
-        self._trunk_ids = world.trunk_ids
         # PyBullet reads the file at load time only: a throw-away folder leaves nothing behind.
         with tempfile.TemporaryDirectory(prefix="canopy-urdf-") as folder:
             urdf = write_urdf(self.params, Path(folder))
@@ -363,9 +414,11 @@ class VehicleSim:
 
     def _update_contacts(self, vel_world_m_s: tuple[float, ...], *, count: bool) -> None:
         contacts = pybullet.getContactPoints(bodyA=self._body_id, physicsClientId=self._cid)
-        trunks_now = {self._trunk_ids[p[2]] for p in contacts if p[2] in self._trunk_ids}
+        world = self._world
+        trunks_now = {trunk for p in contacts
+                      if (trunk := world.trunk_at(p[2], p[6])) is not None}
         ground_now = any(p[2] == self._ground_id for p in contacts)
-        names = self._world.vehicle_names
+        names = world.vehicle_names
         vehicles_now = ({names[p[2]] for p in contacts if p[2] in names}
                         if len(names) > 1 else set())
         collided = False

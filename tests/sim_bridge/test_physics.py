@@ -11,7 +11,7 @@ from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21
 from protocol.conditions import AirframeScale, Noise, Wind, load_conditions
 from protocol.forest import Bounds, Forest, Trunk
 from sim_bridge.params import PHYSICS_DT_S
-from sim_bridge.physics import SimConfig, VehicleSim
+from sim_bridge.physics import TRUNKS_PER_BODY, SimConfig, VehicleSim, trunk_groups
 
 HOVER = CRAZYFLIE_21.hover_rpm
 
@@ -151,6 +151,52 @@ def test_that_flying_into_a_trunk_is_a_collision() -> None:
         collisions = [sut.step((HOVER,) * 4).collision for _ in range(100)]
         assert any(collisions)
         assert sut.true_state().collision_count >= 1
+    finally:
+        sut.close()
+
+
+def _grid_forest(rows: int, cols: int) -> Forest:
+    """Trunks of radius 0.1 m on a 1 m grid, listed in a shuffled order (not spatial)."""
+    cells = [(float(i), float(j)) for i in range(rows) for j in range(cols)]
+    order = np.random.default_rng(3).permutation(len(cells))
+    trunks = tuple(Trunk(x_m=cells[k][0], y_m=cells[k][1], radius_m=0.1, height_m=2.0)
+                   for k in order)
+    return Forest(bounds_m=Bounds(x_m=(-2.0, rows + 1.0), y_m=(-2.0, cols + 1.0),
+                                  z_m=(0.0, 3.0)), trunks=trunks)
+
+
+def test_that_trunk_groups_cover_every_trunk_once_in_compact_groups() -> None:
+    forest = _grid_forest(10, 10)
+    xy = [(t.x_m, t.y_m) for t in forest.trunks]
+    groups = trunk_groups(xy)
+    flat = sorted(i for g in groups for i in g)
+    assert flat == list(range(len(xy)))
+    assert all(1 <= len(g) <= TRUNKS_PER_BODY for g in groups)
+    # Compact: every group's bounding box is a small patch of the 9 m x 9 m grid.
+    for g in groups:
+        xs, ys = [xy[i][0] for i in g], [xy[i][1] for i in g]
+        assert (max(xs) - min(xs)) * (max(ys) - min(ys)) <= 16.0
+
+
+@pytest.mark.parametrize("index", [0, 17, 45, 99])
+def test_that_each_trunk_of_a_large_forest_collides_and_is_named(
+        index: int, caplog: pytest.LogCaptureFixture) -> None:
+    # More trunks than one PyBullet compound shape holds: every one must still be solid.
+    forest = _grid_forest(10, 10)
+    trunk = forest.trunks[index]
+    sut = VehicleSim(forest=forest)
+    try:
+        sut.reset((trunk.x_m - 0.35, trunk.y_m + 0.5, 1.0), vel_world_m_s=(1.0, 0.0, 0.0),
+                  motor_rpm=(HOVER,) * 4)
+        with caplog.at_level("WARNING", logger="sim_bridge.physics"):
+            collisions = [sut.step((HOVER,) * 4).collision for _ in range(60)]
+        assert not any(collisions)  # passes 0.4 m beside it: no contact
+        sut.reset((trunk.x_m - 0.35, trunk.y_m, 1.0), vel_world_m_s=(1.0, 0.0, 0.0),
+                  motor_rpm=(HOVER,) * 4)
+        with caplog.at_level("WARNING", logger="sim_bridge.physics"):
+            collisions = [sut.step((HOVER,) * 4).collision for _ in range(60)]
+        assert any(collisions)
+        assert f"collision with trunk(s) [{index}]" in caplog.text
     finally:
         sut.close()
 
