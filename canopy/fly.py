@@ -45,7 +45,12 @@ from pathlib import Path
 from typing import Any
 
 from canopy.metrics import METRIC_KEYS
-from canopy.mission_cli import MissionClientError, print_plan_summary, progress_line, request
+from canopy.mission_cli import (
+    MissionClient,
+    MissionClientError,
+    print_plan_summary,
+    progress_line,
+)
 from canopy.supervisor import StackConfig, Supervisor, install_signal_handlers
 from ground_station.mission import (
     CircleTask,
@@ -60,7 +65,6 @@ from protocol.conditions import DEFAULT_CONDITIONS, load_conditions
 from protocol.fleet import fleet_vehicle_ids
 from protocol.keys import DEFAULT_NAMESPACE, Keys
 from protocol.provenance import git_rev
-from protocol.security import Security
 from protocol.session import DEFAULT_ENDPOINT, free_loopback_port
 
 logger = logging.getLogger(__name__)
@@ -268,18 +272,18 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
             failure = f"the stack cannot run: {'; '.join(fatal)}" if fatal else \
                 "the stack did not come up within 60 s"
         else:
-            stack = _StackTarget(config.bus_endpoint, keys, config.security())
             extra: dict[str, Any] = {"via": via}
             if cruise_speed_m_s is not None:
                 extra["cruise_speed_m_s"] = cruise_speed_m_s
             plan_out = flight_dir / ("fleet.json" if mission.is_fleet else "plan.json")
-            reply = stack.request("submit", path=str(mission_path.resolve()),
-                                  plan_out=str(plan_out.resolve()), **extra)
-            if not reply["ok"]:
-                failure = f"mission refused: {reply['error']}"
-            else:
-                status, failure = _watch(stack, supervisor, started, timeout_s=timeout_s,
-                                         show=show)
+            with MissionClient(config.bus_endpoint, keys, config.security()) as stack:
+                reply = stack.request("submit", path=str(mission_path.resolve()),
+                                      plan_out=str(plan_out.resolve()), **extra)
+                if not reply["ok"]:
+                    failure = f"mission refused: {reply['error']}"
+                else:
+                    status, failure = _watch(stack, supervisor, started, timeout_s=timeout_s,
+                                             show=show)
     except MissionClientError as exc:
         failure = str(exc)
     finally:
@@ -386,19 +390,6 @@ def fly_isolated(target: str, run_dir: Path, **options: Any) -> tuple[int, dict[
     raise AssertionError("unreachable")
 
 
-@dataclass(frozen=True, slots=True)
-class _StackTarget:
-    """Where the supervisor's own mission requests go: endpoint, keys, its identity."""
-
-    endpoint: str
-    keys: Keys
-    security: Security | None
-
-    def request(self, op: str, **fields: Any) -> dict[str, Any]:
-        """One mission request (see :func:`canopy.mission_cli.request`); its reply map."""
-        return request(self.endpoint, self.keys, op, security=self.security, **fields)
-
-
 INTERRUPTED = "interrupted by the operator"
 """The report's ``failure`` after SIGINT/SIGTERM."""
 EXIT_INTERRUPTED = 130
@@ -410,7 +401,7 @@ LANDED_ALT_M = 0.05
 """Altitude below which the vehicle counts as on the ground at the end of a flight, m."""
 
 
-def _until_landed(stack: _StackTarget, supervisor: Supervisor,
+def _until_landed(stack: MissionClient, supervisor: Supervisor,
                   status: dict[str, Any]) -> dict[str, Any]:
     """After an abort (hold, then land): wait until the mission has ended and the vehicle is
     down (bounded by :data:`ABORT_LAND_TIMEOUT_S`), so the stack is never torn down with the
@@ -431,7 +422,7 @@ def _until_landed(stack: _StackTarget, supervisor: Supervisor,
     return status
 
 
-def _watch(stack: _StackTarget, supervisor: Supervisor, started: float, *,
+def _watch(stack: MissionClient, supervisor: Supervisor, started: float, *,
            timeout_s: float | None, show: bool) -> tuple[dict[str, Any], str | None]:
     printed_plan = False
     while True:

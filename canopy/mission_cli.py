@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -40,22 +41,41 @@ POLL_PERIOD_S = 0.5
 """Wall time between two status queries of a waiting client, s."""
 
 
-def request(endpoint: str, keys: Keys, op: str, timeout_s: float = 5.0,
-            security: Security | None = None, **fields: Any) -> dict[str, Any]:
-    """Send one mission request to the ground station and return its reply map.
+class MissionClient:
+    """A client session of the stack's bus for mission requests, kept open between them.
 
-    ``security``: the client's certificate on the secure bus (the endpoint becomes
-    ``tls/…``); None: the open bus. ``timeout_s``: how long to wait for an answer, s.
+    One session for many requests: opening a session costs a TCP (and on the secure bus a
+    TLS) handshake and the router's work of admitting it, which a watcher polling the status
+    several times a second should not pay each time. Use as a context manager.
+
+    Args:
+        endpoint: The stack's Zenoh endpoint.
+        keys: The stack's keys (namespace, vehicle).
+        security: The client's certificate on the secure bus (the endpoint becomes
+            ``tls/…``); None: the open bus.
+
+    Raises:
+        MissionClientError: the stack cannot be reached.
     """
-    try:
-        session = open_session(ZenohConfig.for_client(endpoint).secured(security))
-    except Exception as exc:
-        raise MissionClientError(f"cannot reach the stack at {endpoint}: {exc}") from None
-    try:
+
+    def __init__(self, endpoint: str, keys: Keys, security: Security | None = None) -> None:
+        self.endpoint = endpoint
+        self.keys = keys
+        try:
+            self._session = open_session(ZenohConfig.for_client(endpoint).secured(security))
+        except Exception as exc:
+            raise MissionClientError(f"cannot reach the stack at {endpoint}: {exc}") from None
+
+    def request(self, op: str, timeout_s: float = 5.0, **fields: Any) -> dict[str, Any]:
+        """Send one mission request to the ground station and return its reply map.
+
+        ``timeout_s``: how long to wait for an answer, s (wall).
+        """
+        keys = self.keys
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            replies = list(session.get(keys.mission, payload=encode_request(op, **fields),
-                                       timeout=timeout_s))
+            replies = list(self._session.get(keys.mission, payload=encode_request(op, **fields),
+                                             timeout=timeout_s))
             for reply in replies:
                 if reply.ok is not None:
                     try:
@@ -65,8 +85,30 @@ def request(endpoint: str, keys: Keys, op: str, timeout_s: float = 5.0,
             time.sleep(0.2)  # the ground station may still be starting
         raise MissionClientError(f"no ground station answered on {keys.mission} "
                                  f"within {timeout_s:.0f} s (is `canopy up` running?)")
-    finally:
-        session.close()
+
+    def close(self) -> None:
+        """Close the session (idempotent)."""
+        with contextlib.suppress(zenoh.ZError):
+            self._session.close()
+
+    def __enter__(self) -> MissionClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def request(endpoint: str, keys: Keys, op: str, timeout_s: float = 5.0,
+            security: Security | None = None, **fields: Any) -> dict[str, Any]:
+    """Send one mission request to the ground station over a session of its own and return
+    its reply map (:meth:`MissionClient.request`; a caller with many requests keeps a
+    :class:`MissionClient`).
+
+    ``security``: the client's certificate on the secure bus (the endpoint becomes
+    ``tls/…``); None: the open bus. ``timeout_s``: how long to wait for an answer, s.
+    """
+    with MissionClient(endpoint, keys, security) as client:
+        return client.request(op, timeout_s, **fields)
 
 
 def print_plan_summary(status: dict[str, Any]) -> None:
