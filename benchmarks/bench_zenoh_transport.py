@@ -12,7 +12,11 @@ thread, as the lockstep shells do), for each transport set-up in the same run:
   transport copies them into shared memory), both ways;
 - ``shm``: the same threshold, and every payload written into a shared-memory buffer by the
   caller (``zenoh.shm.ShmProvider``), both ways;
-- ``lowlatency``: ``transport/unicast/lowlatency`` on both sides (QoS off, as Zenoh requires).
+- ``lowlatency``: ``transport/unicast/lowlatency`` on both sides (QoS off, as Zenoh requires);
+- ``express``: both publishers declared ``express`` (each sample sent at once, not batched);
+- ``nobatch``: batching off in the transmission queue (``transport/link/tx/queue/batching``);
+- ``callback``: both sides answer inside the subscriber's callback (Zenoh's receive thread)
+  instead of a FIFO channel read by a Python thread, so no thread wakes per message.
 
     python benchmarks/bench_zenoh_transport.py [--round-trips 5000] [--repeats 3] [--size 200]
 
@@ -30,7 +34,7 @@ from collections.abc import Sequence
 
 import zenoh
 
-MODES = ("default", "shm_auto", "shm", "lowlatency")
+MODES = ("default", "shm_auto", "shm", "lowlatency", "express", "nobatch", "callback")
 
 
 def _config(mode: str, listen: str | None, connect: str | None) -> zenoh.Config:
@@ -43,6 +47,8 @@ def _config(mode: str, listen: str | None, connect: str | None) -> zenoh.Config:
         config.insert_json5("transport/shared_memory/enabled", "true")
         config.insert_json5("transport/shared_memory/transport_optimization/"
                             "message_size_threshold", "1")
+    if mode == "nobatch":
+        config.insert_json5("transport/link/tx/queue/batching/enabled", "false")
     if mode == "lowlatency":
         config.insert_json5("transport/unicast/lowlatency", "true")
         config.insert_json5("transport/unicast/qos/enabled", "false")
@@ -73,7 +79,24 @@ def respond(mode: str, endpoint: str, prefix: str) -> None:
     """The responder: echo every ``<prefix>/ping`` on ``<prefix>/pong`` until stdin closes."""
     session = zenoh.open(_config(mode, None, endpoint))
     provider = _provider(mode)
-    pong = session.declare_publisher(f"{prefix}/pong")
+    pong = session.declare_publisher(f"{prefix}/pong", express=mode == "express")
+    if mode == "callback":
+        import threading
+        done = threading.Event()
+
+        def echo(sample: zenoh.Sample) -> None:
+            data = sample.payload.to_bytes()
+            if data == b"stop":
+                done.set()
+            else:
+                pong.put(data)
+
+        cb_sub = session.declare_subscriber(f"{prefix}/ping", echo)
+        print("ready", flush=True)
+        done.wait()
+        cb_sub.undeclare()
+        session.close()
+        return
     sub = session.declare_subscriber(f"{prefix}/ping", zenoh.handlers.FifoChannel(16))
     print("ready", flush=True)
     try:
@@ -96,7 +119,7 @@ def measure(mode: str, port: int, round_trips: int, size: int) -> float:
     try:
         assert responder.stdout is not None and responder.stdout.readline().strip() == "ready"
         provider = _provider(mode)
-        ping = session.declare_publisher(f"{prefix}/ping")
+        ping = session.declare_publisher(f"{prefix}/ping", express=mode == "express")
         sub = session.declare_subscriber(f"{prefix}/pong", zenoh.handlers.FifoChannel(16))
         data = bytes(size)
         while sub.try_recv() is None:  # until the link carries samples both ways
@@ -104,6 +127,28 @@ def measure(mode: str, port: int, round_trips: int, size: int) -> float:
             time.sleep(0.05)
         while sub.try_recv() is not None:
             pass
+        if mode == "callback":
+            sub.undeclare()
+            import threading
+            finished = threading.Event()
+            left = [round_trips]
+
+            def again(sample: zenoh.Sample) -> None:
+                left[0] -= 1
+                if left[0] <= 0:
+                    finished.set()
+                else:
+                    ping.put(data)
+
+            cb = session.declare_subscriber(f"{prefix}/pong", again)
+            time.sleep(0.2)
+            start = time.perf_counter()
+            ping.put(data)
+            finished.wait()
+            rate = round_trips / (time.perf_counter() - start)
+            cb.undeclare()
+            ping.put(b"stop")
+            return rate
         start = time.perf_counter()
         for _ in range(round_trips):
             ping.put(_payload(provider, data))  # type: ignore[arg-type]
@@ -132,7 +177,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs: dict[str, list[float]] = {m: [] for m in MODES}
     for repeat in range(ns.repeats):
         for k, mode in enumerate(MODES):
-            runs[mode].append(measure(mode, ns.port + 3 * repeat + k, ns.round_trips, ns.size))
+            port = ns.port + len(MODES) * repeat + k
+            runs[mode].append(measure(mode, port, ns.round_trips, ns.size))
     best = {m: max(v) for m, v in runs.items()}
     print(json.dumps({"round_trips_per_s": {m: round(v) for m, v in best.items()},
                       "runs": {m: [round(x) for x in v] for m, v in runs.items()},
