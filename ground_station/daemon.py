@@ -30,6 +30,7 @@ import os
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
@@ -63,9 +64,33 @@ from protocol.state_dir import StateFileError, VehicleStateDir
 logger = logging.getLogger(__name__)
 
 LOOP_PERIOD_S = 0.002
+"""Longest wait of the loop for work, s (wall): telemetry wakes it at once (:class:`_Inbox`);
+mission requests and the planner are looked at least this often."""
 FIRST_LOOK_AIRBORNE_M = 0.2
 """A vehicle found armed above this height when the ground station starts is in a flight that
 began before it, m."""
+
+
+class _Inbox:
+    """A subscriber's samples, queued by its callback on Zenoh's receive thread.
+
+    Each arrival sets ``wake``, so the loop waits for telemetry instead of polling for it: a
+    fixed poll period is wall time between a telemetry sample and the setpoint that answers
+    it, which at ``--speed max`` (~12x real time) is ~10x as much sim time the vehicle
+    extrapolates its setpoint over. Unbounded: a busy loop never makes Zenoh drop telemetry.
+    """
+
+    def __init__(self, wake: threading.Event) -> None:
+        self._items: deque[zenoh.Sample] = deque()
+        self._wake = wake
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        self._items.append(sample)
+        self._wake.set()
+
+    def try_recv(self) -> zenoh.Sample | None:
+        """The oldest sample not yet taken, or None."""
+        return self._items.popleft() if self._items else None
 
 
 def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
@@ -138,12 +163,15 @@ class MissionDaemon:
         self.feedforward = feedforward
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
-        self._down = session.declare_subscriber(keys.mavlink_down)
+        self._wake = threading.Event()  # set by every telemetry sample (and by stop)
+        # The fleet's links, vehicle 1's first.
+        self._fleet_inbox = [_Inbox(self._wake) for _ in (fleet or (keys,))]
+        self._down = self._fleet_inbox[0]
+        self._fleet_down = [session.declare_subscriber(k.mavlink_down, inbox)
+                            for k, inbox in zip(fleet or (keys,), self._fleet_inbox,
+                                                strict=True)]
         self._up = session.declare_publisher(keys.mavlink_up)
         self._reference = session.declare_publisher(keys.gs_reference)
-        # The fleet's links, vehicle 1's being the three above.
-        self._fleet_down = [self._down] + [session.declare_subscriber(k.mavlink_down)
-                                           for k in fleet[1:]]
         self._fleet_up = [self._up] + [session.declare_publisher(k.mavlink_up)
                                        for k in fleet[1:]]
         self._fleet_reference = [self._reference] + [session.declare_publisher(k.gs_reference)
@@ -376,7 +404,7 @@ class MissionDaemon:
     def _fly_fleet(self, fleet: FleetExecutor, now: float) -> bool:
         """One pass of the fleet's flight loop; True if a frame came in."""
         busy = False
-        for i, down in enumerate(self._fleet_down):
+        for i, down in enumerate(self._fleet_inbox):
             while (sample := down.try_recv()) is not None:
                 busy = True
                 fleet.on_frame(i, sample.payload.to_bytes(), now)
@@ -392,10 +420,12 @@ class MissionDaemon:
     def stop(self) -> None:
         """Make :meth:`run` return."""
         self._stop.set()
+        self._wake.set()
 
     def run(self) -> None:
         """Serve requests and fly until :meth:`stop`."""
         while not self._stop.is_set():
+            self._wake.clear()  # before draining: a sample after the drain wakes the wait
             now = time.monotonic()
             busy = False
             while (query := self._queries.try_recv()) is not None:
@@ -404,7 +434,7 @@ class MissionDaemon:
                 busy = self._fly_fleet(self.fleet_executor, now)
                 self._record(self.fleet_executor.progress.phase)
                 if not busy:
-                    time.sleep(LOOP_PERIOD_S)
+                    self._wake.wait(LOOP_PERIOD_S)
                 continue
             executor = self.executor
             while (sample := self._down.try_recv()) is not None:
@@ -417,7 +447,7 @@ class MissionDaemon:
                     executor.on_frame(sample.payload.to_bytes(), now)
                     for frame in executor.tick(now):
                         self._send_up(frame)
-            for down in self._fleet_down[1:]:  # the others' telemetry, unused without a fleet
+            for down in self._fleet_inbox[1:]:  # the others' telemetry, unused without a fleet
                 while down.try_recv() is not None:
                     pass
             if self._planning is not None:
@@ -445,7 +475,7 @@ class MissionDaemon:
                     self._idle_client.use_signing(key, time.time())
                 self._send_up(self._idle_client.heartbeat())
             if not busy:
-                time.sleep(LOOP_PERIOD_S)
+                self._wake.wait(LOOP_PERIOD_S)
 
     def _first_look(self, frame: bytes, wall_s: float) -> None:
         """The vehicle's first telemetry after this process started: if it is already armed
