@@ -76,8 +76,9 @@ class _Inbox:
 
     Each arrival sets ``wake``, so the loop waits for telemetry instead of polling for it: a
     fixed poll period is wall time between a telemetry sample and the setpoint that answers
-    it, which at ``--speed max`` (~12x real time) is ~10x as much sim time the vehicle
-    extrapolates its setpoint over. Unbounded: a busy loop never makes Zenoh drop telemetry.
+    it, and at ``--speed max`` (~12x real time) each second of it is ~12 s of sim time over
+    which the vehicle extrapolates its last setpoint. Unbounded: a busy loop never makes Zenoh
+    drop or hold back telemetry.
     """
 
     def __init__(self, wake: threading.Event) -> None:
