@@ -401,12 +401,13 @@ class _Node:
 
 
 def _leg_time_s(waypoints: FloatArray, yaw_from: float, yaw: FloatArray, speed_m_s: float,
-                dwell_s: float) -> float:
+                dwell_s: float, *, limits: ref.Limits = ref.DEFAULT_LIMITS) -> float:
     """The nominal reference time of a leg as build_segments flies it (turn, path, dwell)."""
-    turn = ref.turn_segment(waypoints[0], yaw_from, float(yaw[0])).duration_s \
+    turn = ref.turn_segment(waypoints[0], yaw_from, float(yaw[0]), limits=limits).duration_s \
         if abs(math.remainder(float(yaw[0]) - yaw_from, math.tau)) > 1e-9 else 0.0
     moves = len(waypoints) >= 2 and polyline_length(waypoints) > 1e-6
-    path = ref.path_segment(waypoints, yaw, speed_m_s=speed_m_s).duration_s if moves else 0.0
+    path = ref.path_segment(waypoints, yaw, speed_m_s=speed_m_s,
+                            limits=limits).duration_s if moves else 0.0
     return turn + path + dwell_s
 
 
@@ -452,8 +453,10 @@ class _LegBook:
     def _time(self, a: int, b: int, waypoints: FloatArray) -> float:
         w = split_segments(waypoints, MAX_STEP_M)
         dwell = self.nodes[b].dwell_s if b >= self.n else 0.0
+        limits = ref.Limits(accel_m_s2=self.mission.accel_limit_m_s2,
+                            jerk_m_s3=self.mission.jerk_limit_m_s3)
         return _leg_time_s(w, self.nodes[a].yaw_rad, self._yaw(a, b, w),
-                           self.mission.cruise_speed_m_s, dwell)
+                           self.mission.cruise_speed_m_s, dwell, limits=limits)
 
     def forest(self, own_start: int) -> Forest:
         """The forest plus a column at every other vehicle's start (``own_start``: the
@@ -910,7 +913,8 @@ def vehicle_plan(mission: Mission, book_leg: Callable[..., Leg], vehicle: int, *
         tsp={"order": list(route), "length_m": length, "exact": exact,
              "method": f"fleet split ({method})"},
         legs=tuple(legs), land=mission.land, planning_s=float(sum(g.planning_s for g in legs)),
-        targets_total=len(route), target_labels=tuple(labels), release=mission.release)
+        targets_total=len(route), target_labels=tuple(labels), release=mission.release,
+        accel_limit_m_s2=mission.accel_limit_m_s2, jerk_limit_m_s3=mission.jerk_limit_m_s3)
 
 
 def plan_fleet(mission: Mission, options: FleetOptions | None = None) -> FleetPlan:

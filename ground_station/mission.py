@@ -9,6 +9,8 @@ Format::
     forest = "forest.toml"          # relative to the mission file
     inflation_m = 0.25              # optional (default DEFAULT_INFLATION_M)
     cruise_speed_m_s = 0.5          # optional
+    accel_limit_m_s2 = 1.0          # optional: |a*| of the planned reference (default 1.0)
+    jerk_limit_m_s3 = 5.0           # optional: |da*/dt| of the planned reference (default 5.0)
     land = true                     # optional: return to start and land at the end
     release = "hold"                # optional: how an inspection target is released,
                                     # "hold" (default: the view pose held within 0.1 m and
@@ -69,6 +71,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ground_station.reference import DEFAULT_ACCEL_LIMIT_M_S2, DEFAULT_JERK_LIMIT_M_S3
 from protocol.airframe import CRAZYFLIE_21
 from protocol.errors import FileFormatError, field_path
 from protocol.forest import Forest, ForestFileError, load_forest
@@ -82,6 +85,10 @@ DEFAULT_CRUISE_SPEED_M_S = 0.5
 #: Largest cruise speed a mission (or an override) may ask for, m/s.
 MAX_CRUISE_SPEED_M_S = 2.0
 MAX_YAW_RATE_DEG_S = 45.0
+#: Largest reference acceleration a mission may ask for, m/s² (~17° of tilt from hover).
+MAX_ACCEL_LIMIT_M_S2 = 3.0
+#: Largest reference jerk a mission may ask for, m/s³.
+MAX_JERK_LIMIT_M_S3 = 30.0
 #: Largest fleet a mission may name.
 MAX_FLEET_VEHICLES = 8
 
@@ -191,6 +198,10 @@ class _MissionModel(BaseModel):
     inflation_m: float = Field(default=DEFAULT_INFLATION_M, gt=0.0, le=2.0)
     cruise_speed_m_s: float = Field(default=DEFAULT_CRUISE_SPEED_M_S, gt=0.0,
                                     le=MAX_CRUISE_SPEED_M_S)
+    accel_limit_m_s2: float = Field(default=DEFAULT_ACCEL_LIMIT_M_S2, gt=0.0,
+                                    le=MAX_ACCEL_LIMIT_M_S2)
+    jerk_limit_m_s3: float = Field(default=DEFAULT_JERK_LIMIT_M_S3, gt=0.0,
+                                   le=MAX_JERK_LIMIT_M_S3)
     land: bool = True
     release: Literal["hold", "paper"] = "hold"
     vehicles: int = Field(default=1, ge=1, le=MAX_FLEET_VEHICLES)
@@ -324,6 +335,8 @@ class Mission:
     release: str = "hold"
     vehicles: int = 1
     starts: tuple[StartPose, ...] = ()
+    accel_limit_m_s2: float = DEFAULT_ACCEL_LIMIT_M_S2
+    jerk_limit_m_s3: float = DEFAULT_JERK_LIMIT_M_S3
 
     @property
     def start_poses(self) -> tuple[StartPose, ...]:
@@ -410,7 +423,8 @@ def loads_mission(text: str, source: str = "<string>", base_dir: Path | None = N
             model.start.position_m[0], model.start.position_m[1]),  # type: ignore[union-attr]
         start_yaw_enu_rad=first.yaw_enu_rad if first is not None else math.radians(
             model.start.yaw_deg),  # type: ignore[union-attr]
-        tasks=tasks, release=model.release, vehicles=model.vehicles, starts=starts)
+        tasks=tasks, release=model.release, vehicles=model.vehicles, starts=starts,
+        accel_limit_m_s2=model.accel_limit_m_s2, jerk_limit_m_s3=model.jerk_limit_m_s3)
     problems = _check_against_forest(mission) + _check_start_spacing(mission)
     if problems:
         raise MissionFileError(source, problems)

@@ -156,6 +156,14 @@ class MissionPlan:
     targets_total: int
     target_labels: tuple[str, ...] = field(default=())
     release: str = "hold"
+    accel_limit_m_s2: float = ref.DEFAULT_ACCEL_LIMIT_M_S2
+    jerk_limit_m_s3: float = ref.DEFAULT_JERK_LIMIT_M_S3
+
+    @property
+    def limits(self) -> ref.Limits:
+        """The reference's dynamic limits: the mission's acceleration and jerk, the default
+        yaw limits."""
+        return ref.Limits(accel_m_s2=self.accel_limit_m_s2, jerk_m_s3=self.jerk_limit_m_s3)
 
 
 def _vec3(v: FloatArray) -> Vec3:
@@ -257,7 +265,8 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
         start_m=(float(start[0]), float(start[1]), float(start[2])),
         start_yaw_rad=mission.start_yaw_enu_rad, tsp=tsp_info, legs=tuple(legs),
         land=mission.land, planning_s=time.perf_counter() - started,
-        targets_total=len(labels), target_labels=tuple(labels), release=mission.release)
+        targets_total=len(labels), target_labels=tuple(labels), release=mission.release,
+        accel_limit_m_s2=mission.accel_limit_m_s2, jerk_limit_m_s3=mission.jerk_limit_m_s3)
 
 
 ARRIVAL_DWELL_S = 0.3
@@ -283,6 +292,7 @@ def build_segments(plan: MissionPlan,
     place at the yaw-rate limit is inserted, so the reference is continuous in pose.
     """
     segments: list[ref.Segment] = []
+    limits = plan.limits
 
     def append(segment: ref.Segment) -> None:
         if segments:
@@ -292,7 +302,7 @@ def build_segments(plan: MissionPlan,
             if abs(delta) > 1e-9:
                 segments.append(ref.turn_segment(end_pos, end_yaw, end_yaw + delta,
                                                  yaw_rate_rad_s=yaw_rate_rad_s,
-                                                 label=segment.label))
+                                                 limits=limits, label=segment.label))
         segments.append(segment)
 
     first = np.array(plan.start_m)
@@ -306,7 +316,8 @@ def build_segments(plan: MissionPlan,
         if len(leg.waypoints_m) >= 2 and leg.length_m > 1e-6:
             append(ref.path_segment(leg.waypoints_m, leg.yaw_rad,
                                     speed_m_s=plan.cruise_speed_m_s,
-                                    yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+                                    yaw_rate_rad_s=yaw_rate_rad_s, limits=limits,
+                                    label=leg.label))
         after = leg.after
         if isinstance(after, Hold):
             append(ref.hold_segment(np.array(after.pos_world_m), after.yaw_enu_rad, after.dwell_s,
@@ -318,14 +329,16 @@ def build_segments(plan: MissionPlan,
             append(_arrival(np.array(after.pos_world_m), after.yaw_enu_rad, leg.label))
             append(ref.scan_segment(np.array(after.pos_world_m), after.yaw_enu_rad,
                                     yaw_rate_rad_s=after.yaw_rate_rad_s, turns=after.turns,
-                                    max_yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+                                    max_yaw_rate_rad_s=yaw_rate_rad_s, limits=limits,
+                                    label=leg.label))
         elif isinstance(after, Orbit):
             append(_arrival(leg.waypoints_m[-1], after.start_bearing_rad + math.pi, leg.label))
             append(ref.orbit_segment(after.centre_xy_m, after.radius_m, z_start_m=after.z_start_m,
                                      z_end_m=after.z_end_m, turns=after.turns,
                                      speed_m_s=after.speed_m_s,
                                      start_bearing_rad=after.start_bearing_rad,
-                                     yaw_rate_rad_s=yaw_rate_rad_s, label=leg.label))
+                                     yaw_rate_rad_s=yaw_rate_rad_s, limits=limits,
+                                     label=leg.label))
     return segments
 
 

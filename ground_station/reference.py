@@ -13,7 +13,8 @@ velocity, acceleration, yaw, yaw rate; :meth:`Segment.at` keeps the (position, y
   with +x pointing at the axis (ψ = bearing from the axis + π).
 
 Dynamic limits (:class:`Limits`, defaults :data:`DEFAULT_LIMITS`): besides the speed and
-yaw-rate limits, every segment keeps |a*| ≤ 1 m/s², |da*/dt| ≤ 5 m/s³, |ψ̈*| ≤ 90°/s² and
+yaw-rate limits, every segment keeps |a*| ≤ 1 m/s², |da*/dt| ≤ 5 m/s³ (a mission may set
+its own: ``accel_limit_m_s2``, ``jerk_limit_m_s3``), |ψ̈*| ≤ 90°/s² and
 |d³ψ*/dt³| ≤ 360°/s³, and starts and ends at rest (v* = a* = 0, ψ̇* = 0), so a chain of
 segments is continuous in position, velocity and acceleration. Each segment is its
 geometry (unchanged: the polyline, the circle or helix, the heading law) flown with a

@@ -215,6 +215,32 @@ targets = [{ position_m = [7.5, 2.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
                                          replan=False))
 
 
+def test_that_every_vehicle_flies_the_fleet_missions_reference_limits(tmp_path: Path) -> None:
+    forest = Forest(Bounds((0.0, 10.0), (0.0, 4.0), (0.0, 3.0)), (Trunk(9.5, 3.5, 0.1, 2.0),))
+    (tmp_path / "open.toml").write_text(dump_forest(forest))
+    text = """
+name = "gentle"
+forest = "open.toml"
+vehicles = 2
+accel_limit_m_s2 = 0.5
+jerk_limit_m_s3 = 2.0
+starts = [{ position_m = [1.0, 1.0], yaw_deg = 0.0 }, { position_m = [1.0, 3.0], yaw_deg = 0.0 }]
+[[task]]
+kind = "inspect"
+targets = [{ position_m = [6.0, 1.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
+           { position_m = [6.0, 3.0, 1.0], yaw_deg = 0.0, vehicle = 2 }]
+"""
+    gentle = plan_fleet(loads_mission(text, base_dir=tmp_path),
+                        FleetOptions(baseline=False, leg_budget_s=0.5))
+    assert {(v.plan.accel_limit_m_s2, v.plan.jerk_limit_m_s3) for v in gentle.vehicles} == {
+        (0.5, 2.0)}
+    nominal = plan_fleet(loads_mission(text.replace("accel_limit_m_s2 = 0.5\n", "")
+                                       .replace("jerk_limit_m_s3 = 2.0\n", ""),
+                                       base_dir=tmp_path),
+                         FleetOptions(baseline=False, leg_budget_s=0.5))
+    assert gentle.makespan_s > nominal.makespan_s  # the split's costs use the same limits
+
+
 def test_that_a_leg_through_a_hovering_vehicle_is_replanned_around_it(tmp_path: Path) -> None:
     """cf1 (the longer route, reserved first) inspects (5, 3) for 30 s, right on cf2's
     straight path: waiting would cost most of that dwell, flying round it a few seconds."""

@@ -100,6 +100,11 @@ def test_that_a_valid_mission_loads_with_defaults(folder: Path) -> None:
         (('forest = "forest.toml"', 'forest = "nope.toml"'), "forest", "cannot read"),
         (("dwell_s = 2.0", "dwell_s = nan"), "task[0].dwell_s", "finite"),
         (("[start]", "[start\n"), "<toml>", "not valid TOML"),
+        (('name = "demo"', 'name = "demo"\naccel_limit_m_s2 = 0.0'), "accel_limit_m_s2", "> 0"),
+        (('name = "demo"', 'name = "demo"\naccel_limit_m_s2 = 4.0'), "accel_limit_m_s2",
+         "<= 3.0"),
+        (('name = "demo"', 'name = "demo"\njerk_limit_m_s3 = 40.0'), "jerk_limit_m_s3",
+         "<= 30.0"),
     ],
 )
 def test_that_bad_missions_are_refused_naming_file_field_and_rule(
@@ -145,3 +150,16 @@ def test_that_a_cruise_speed_override_replaces_the_files_value_within_its_bounds
         load_mission(folder / "m.toml", cruise_speed_m_s=5.0)
     assert any(p.startswith("cruise_speed_m_s") and "<= 2.0" in p
                for p in info.value.problems), str(info.value)
+
+
+def test_that_the_reference_limits_default_to_the_generators_and_are_set_per_mission(
+        folder: Path) -> None:
+    from ground_station import reference as ref
+
+    sut = loads_mission(GOOD, source="m.toml", base_dir=folder)
+    assert (sut.accel_limit_m_s2, sut.jerk_limit_m_s3) == (
+        ref.DEFAULT_ACCEL_LIMIT_M_S2, ref.DEFAULT_JERK_LIMIT_M_S3)
+    soft = loads_mission(GOOD.replace('name = "demo"', 'name = "demo"\naccel_limit_m_s2 = 0.5'
+                                      '\njerk_limit_m_s3 = 2.0'),
+                         source="m.toml", base_dir=folder)
+    assert (soft.accel_limit_m_s2, soft.jerk_limit_m_s3) == (0.5, 2.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -92,6 +93,26 @@ def test_that_a_mission_plans_into_clear_legs_and_a_continuous_reference(
     assert doc["legs"][0]["waypoints_m"][0] == [1.0, 1.0, 1.0]
     assert all(set(leg) >= {"task", "waypoints_m", "yaw_deg", "length_m", "planning_s"}
                for leg in doc["legs"])
+
+
+def test_that_a_missions_reference_limits_bound_every_segment_it_flies(
+        mission_file: Path, check_reference: ReferenceChecker) -> None:
+    nominal = plan_mission(load_mission(mission_file), leg_budget_s=0.5, seed=2)
+    assert nominal.limits == ref.DEFAULT_LIMITS
+    soft = dataclasses.replace(nominal, accel_limit_m_s2=0.5, jerk_limit_m_s3=2.0)
+    assert (soft.limits.accel_m_s2, soft.limits.jerk_m_s3) == (0.5, 2.0)
+    segments = build_segments(soft)
+    assert ref.concatenate_check(segments, tol_m=1e-6) == []
+    peak_accel = 0.0
+    for seg in segments:  # every limit holds for the mission's (gentler) limits
+        maxima = check_reference(seg, speed_m_s=soft.cruise_speed_m_s,
+                                 yaw_rate_rad_s=ref.DEFAULT_YAW_RATE_RAD_S, limits=soft.limits)
+        peak_accel = max(peak_accel, maxima["accel"])
+    assert peak_accel > 0.4  # the legs do reach the gentler limit
+    # The same legs take longer to fly when they must start and stop more gently.
+    paths = [s.duration_s for s in build_segments(nominal) if s.kind == "path"]
+    gentle = [s.duration_s for s in segments if s.kind == "path"]
+    assert len(paths) == len(gentle) and all(g > p for g, p in zip(gentle, paths, strict=True))
 
 
 def test_that_the_trunk_target_faces_its_trunk(mission_file: Path) -> None:
