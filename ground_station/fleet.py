@@ -453,10 +453,8 @@ class _LegBook:
     def _time(self, a: int, b: int, waypoints: FloatArray) -> float:
         w = split_segments(waypoints, MAX_STEP_M)
         dwell = self.nodes[b].dwell_s if b >= self.n else 0.0
-        limits = ref.Limits(accel_m_s2=self.mission.accel_limit_m_s2,
-                            jerk_m_s3=self.mission.jerk_limit_m_s3)
         return _leg_time_s(w, self.nodes[a].yaw_rad, self._yaw(a, b, w),
-                           self.mission.cruise_speed_m_s, dwell, limits=limits)
+                           self.mission.cruise_speed_m_s, dwell, limits=self.mission.limits)
 
     def forest(self, own_start: int) -> Forest:
         """The forest plus a column at every other vehicle's start (``own_start``: the
@@ -914,7 +912,7 @@ def vehicle_plan(mission: Mission, book_leg: Callable[..., Leg], vehicle: int, *
              "method": f"fleet split ({method})"},
         legs=tuple(legs), land=mission.land, planning_s=float(sum(g.planning_s for g in legs)),
         targets_total=len(route), target_labels=tuple(labels), release=mission.release,
-        accel_limit_m_s2=mission.accel_limit_m_s2, jerk_limit_m_s3=mission.jerk_limit_m_s3)
+        limits=mission.limits)
 
 
 def plan_fleet(mission: Mission, options: FleetOptions | None = None) -> FleetPlan:

@@ -71,7 +71,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ground_station.reference import DEFAULT_ACCEL_LIMIT_M_S2, DEFAULT_JERK_LIMIT_M_S3
+from ground_station.reference import DEFAULT_ACCEL_LIMIT_M_S2, DEFAULT_JERK_LIMIT_M_S3, Limits
 from protocol.airframe import CRAZYFLIE_21
 from protocol.errors import FileFormatError, field_path
 from protocol.forest import Forest, ForestFileError, load_forest
@@ -337,6 +337,12 @@ class Mission:
     starts: tuple[StartPose, ...] = ()
     accel_limit_m_s2: float = DEFAULT_ACCEL_LIMIT_M_S2
     jerk_limit_m_s3: float = DEFAULT_JERK_LIMIT_M_S3
+
+    @property
+    def limits(self) -> Limits:
+        """The reference's dynamic limits: the file's acceleration and jerk, the default yaw
+        limits."""
+        return Limits(accel_m_s2=self.accel_limit_m_s2, jerk_m_s3=self.jerk_limit_m_s3)
 
     @property
     def start_poses(self) -> tuple[StartPose, ...]:

@@ -156,14 +156,8 @@ class MissionPlan:
     targets_total: int
     target_labels: tuple[str, ...] = field(default=())
     release: str = "hold"
-    accel_limit_m_s2: float = ref.DEFAULT_ACCEL_LIMIT_M_S2
-    jerk_limit_m_s3: float = ref.DEFAULT_JERK_LIMIT_M_S3
-
-    @property
-    def limits(self) -> ref.Limits:
-        """The reference's dynamic limits: the mission's acceleration and jerk, the default
-        yaw limits."""
-        return ref.Limits(accel_m_s2=self.accel_limit_m_s2, jerk_m_s3=self.jerk_limit_m_s3)
+    limits: ref.Limits = ref.DEFAULT_LIMITS
+    """The reference's dynamic limits (the mission's, :attr:`Mission.limits`)."""
 
 
 def _vec3(v: FloatArray) -> Vec3:
@@ -266,7 +260,7 @@ def plan_mission(mission: Mission, *, takeoff_alt_m: float = DEFAULT_TAKEOFF_ALT
         start_yaw_rad=mission.start_yaw_enu_rad, tsp=tsp_info, legs=tuple(legs),
         land=mission.land, planning_s=time.perf_counter() - started,
         targets_total=len(labels), target_labels=tuple(labels), release=mission.release,
-        accel_limit_m_s2=mission.accel_limit_m_s2, jerk_limit_m_s3=mission.jerk_limit_m_s3)
+        limits=mission.limits)
 
 
 ARRIVAL_DWELL_S = 0.3

@@ -232,7 +232,7 @@ targets = [{ position_m = [6.0, 1.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
 """
     gentle = plan_fleet(loads_mission(text, base_dir=tmp_path),
                         FleetOptions(baseline=False, leg_budget_s=0.5))
-    assert {(v.plan.accel_limit_m_s2, v.plan.jerk_limit_m_s3) for v in gentle.vehicles} == {
+    assert {(v.plan.limits.accel_m_s2, v.plan.limits.jerk_m_s3) for v in gentle.vehicles} == {
         (0.5, 2.0)}
     nominal = plan_fleet(loads_mission(text.replace("accel_limit_m_s2 = 0.5\n", "")
                                        .replace("jerk_limit_m_s3 = 2.0\n", ""),

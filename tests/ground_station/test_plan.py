@@ -99,7 +99,7 @@ def test_that_a_missions_reference_limits_bound_every_segment_it_flies(
         mission_file: Path, check_reference: ReferenceChecker) -> None:
     nominal = plan_mission(load_mission(mission_file), leg_budget_s=0.5, seed=2)
     assert nominal.limits == ref.DEFAULT_LIMITS
-    soft = dataclasses.replace(nominal, accel_limit_m_s2=0.5, jerk_limit_m_s3=2.0)
+    soft = dataclasses.replace(nominal, limits=ref.Limits(accel_m_s2=0.5, jerk_m_s3=2.0))
     assert (soft.limits.accel_m_s2, soft.limits.jerk_m_s3) == (0.5, 2.0)
     segments = build_segments(soft)
     assert ref.concatenate_check(segments, tol_m=1e-6) == []
