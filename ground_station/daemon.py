@@ -165,12 +165,11 @@ class MissionDaemon:
         self.plan_options = dict(plan_options or {})
         self._queries = session.declare_queryable(keys.mission)
         self._wake = threading.Event()  # set by every telemetry sample (and by stop)
-        # The fleet's links, vehicle 1's first.
+        # The fleet's links, vehicle 1's first: each vehicle's telemetry into its inbox.
         self._fleet_inbox = [_Inbox(self._wake) for _ in (fleet or (keys,))]
-        self._down = self._fleet_inbox[0]
-        self._fleet_down = [session.declare_subscriber(k.mavlink_down, inbox)
-                            for k, inbox in zip(fleet or (keys,), self._fleet_inbox,
-                                                strict=True)]
+        self._fleet_down_subs = [session.declare_subscriber(k.mavlink_down, inbox)
+                                 for k, inbox in zip(fleet or (keys,), self._fleet_inbox,
+                                                     strict=True)]
         self._up = session.declare_publisher(keys.mavlink_up)
         self._reference = session.declare_publisher(keys.gs_reference)
         self._fleet_up = [self._up] + [session.declare_publisher(k.mavlink_up)
@@ -438,7 +437,7 @@ class MissionDaemon:
                     self._wake.wait(LOOP_PERIOD_S)
                 continue
             executor = self.executor
-            while (sample := self._down.try_recv()) is not None:
+            while (sample := self._fleet_inbox[0].try_recv()) is not None:
                 busy = True
                 if executor is None and not self._first_look_done:
                     self._first_look(sample.payload.to_bytes(), now)
@@ -510,7 +509,7 @@ class MissionDaemon:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
         entities: list[zenoh.Queryable[Any] | zenoh.Subscriber[Any] | zenoh.Publisher] = [
-            self._queries, *self._fleet_down, *self._fleet_up, *self._fleet_reference]
+            self._queries, *self._fleet_down_subs, *self._fleet_up, *self._fleet_reference]
         for entity in entities:
             try:
                 entity.undeclare()
