@@ -123,7 +123,11 @@ def test_that_the_same_seeds_on_a_local_ray_instance_give_the_same_per_run_resul
         pool_run: PoolRun) -> None:
     out = pool_run.out.parent / "ray"
     env = {**os.environ, "XDG_STATE_HOME": str(pool_run.out.parent / "xdg-state")}
-    proc = _campaign(pool_run.path, "--ray", "local", "--workers", "2", "--out", str(out),
+    # One flight at a time, as the pool fixture flew them: what is compared is where a run
+    # flies (a Ray task, a pool process), not how loaded the machine is. Two flights at once on
+    # this 2-core machine fly measurably differently (a CI run: view-pose p95 0.022 vs
+    # 0.027 m), because setpoints then reach the autopilot later in sim time (README, "Load").
+    proc = _campaign(pool_run.path, "--ray", "local", "--workers", "1", "--out", str(out),
                      env=env)
     try:
         output = proc.communicate(timeout=400)[0]
