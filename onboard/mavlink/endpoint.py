@@ -139,6 +139,7 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         self._init_streams()
         self.missions = MissionServer(mission_config)
         self._last_mission_current: tuple[int, int, int] | None = None
+        self._gcs_heard: set[tuple[int, int]] = set()  # (system, component) of GCSs heard
         self._handlers: dict[int, Handler] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -403,9 +404,15 @@ class MavlinkEndpoint(StreamsMixin, services.ServicesMixin):
         )
 
     # ------------------------------------------------------------------ handlers
-    def _on_heartbeat(self, m: mavlink.MAVLink_heartbeat_message, _t: float, _o: Frames) -> None:
+    def _on_heartbeat(self, m: mavlink.MAVLink_heartbeat_message, _t: float, out: Frames) -> None:
         if m.type == MAV_TYPE_GCS:
             self.autopilot.on_gcs_heartbeat(self._t_sim_s)
+            gcs = (m.get_srcSystem(), m.get_srcComponent())
+            if gcs not in self._gcs_heard:
+                # A GCS heard for the first time gets a HEARTBEAT at once: it need not wait
+                # for the 1 Hz one (up to 1 s of wall time) to know the vehicle is there.
+                self._gcs_heard.add(gcs)
+                self.emit(self._heartbeat(), out)
 
     def _on_setup_signing(
         self, m: mavlink.MAVLink_setup_signing_message, t_wall_s: float, out: Frames,

@@ -510,6 +510,21 @@ def test_that_gcs_heartbeats_feed_the_link_loss_failsafe() -> None:
     assert rig.autopilot._gcs_last_s == pytest.approx(0.0)
 
 
+def test_that_a_gcs_heard_for_the_first_time_gets_a_heartbeat_at_once() -> None:
+    rig = Rig()
+    rig.run(0.2)  # the first 1 Hz heartbeat has gone; the next is ~0.8 s away
+    hello = rig.gcs.frame(rig.gcs.mav.heartbeat_encode(6, 8, 0, 0, 0))
+    hbs = of_type(rig.send(hello), "HEARTBEAT")
+    assert len(hbs) == 1 and hbs[0].type == 2  # the vehicle's, answering the new GCS
+    assert of_type(rig.send(hello), "HEARTBEAT") == []  # a GCS already heard: the 1 Hz one
+    other = Gcs(system=246)
+    assert len(of_type(rig.send(other.frame(other.mav.heartbeat_encode(6, 8, 0, 0, 0))),
+                       "HEARTBEAT")) == 1
+    other_vehicle = Gcs(system=7)  # a quadrotor's heartbeat, not a GCS's: no answer
+    assert of_type(rig.send(other_vehicle.frame(other_vehicle.mav.heartbeat_encode(
+        2, 12, 0, 0, 0))), "HEARTBEAT") == []
+
+
 # ----------------------------------------------------------------------------- bad input
 
 
