@@ -22,6 +22,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -66,6 +67,9 @@ logger = logging.getLogger(__name__)
 LOOP_PERIOD_S = 0.002
 """Longest wait of the loop for work, s (wall): telemetry wakes it at once (:class:`_Inbox`);
 mission requests and the planner are looked at least this often."""
+LINK_FRESH_S = 1.5
+"""A vehicle heartbeat heard within this wall time, s, lets a new mission start from what the
+idle client knows of the vehicle (the vehicle's heartbeat comes at 1 Hz of wall time)."""
 FIRST_LOOK_AIRBORNE_M = 0.2
 """A vehicle found armed above this height when the ground station starts is in a flight that
 began before it, m."""
@@ -106,6 +110,12 @@ def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
         return "ok", plan_mission(mission, **options)
     except Exception as exc:
         return "error", f"{type(exc).__name__}: {exc}"
+
+
+def _warm_up() -> None:
+    """Runs in the planning process as soon as the daemon starts: the process is spawned and
+    this module's imports (the planner, OMPL) are done before the first mission comes, not
+    after it (~0.7 s here)."""
 
 
 def fleet_summary(fleet: FleetPlan) -> dict[str, Any]:
@@ -179,7 +189,10 @@ class MissionDaemon:
         self.fleet_plan: FleetPlan | None = None
         self.fleet_executor: FleetExecutor | None = None
         self._stop = threading.Event()
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool = ProcessPoolExecutor(max_workers=1,
+                                         mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=die_with_parent, initargs=(os.getpid(),))
+        self._pool.submit(_warm_up)
         self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
         self._idle_heartbeat_wall = -math.inf
         self._idle_heartbeat_sim = -math.inf  # the vehicle's sim time at the last idle heartbeat
@@ -319,11 +332,6 @@ class MissionDaemon:
         self.via = via
         self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=1,
-                                             mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=die_with_parent,
-                                             initargs=(os.getpid(),))
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
         logger.info("mission %r (id %s) accepted; planning %d task(s)", mission.name,
                     self.mission_id, len(mission.tasks))
@@ -361,6 +369,7 @@ class MissionDaemon:
             return
         self.plan = value
         client = VehicleClient()
+        self._carry_link(client, time.monotonic())
         key = self._signing_key() if self._signing_key is not None else None
         if key is not None:
             client.use_signing(key, time.time())
@@ -380,6 +389,17 @@ class MissionDaemon:
         self.executor = executor
         logger.info("mission %r planned in %.2f s: %d legs", value.mission, value.planning_s,
                     len(value.legs))
+
+    def _carry_link(self, client: VehicleClient, wall_s: float) -> None:
+        """Start a mission's client from what the idle client heard of the vehicle (its
+        heartbeat, mode, position, parameters) when its last heartbeat is fresh
+        (:data:`LINK_FRESH_S`): the mission then need not wait up to a second for the next
+        1 Hz heartbeat before it arms."""
+        tel = self._idle_client.telemetry
+        if tel.last_heartbeat_wall_s is None or wall_s - tel.last_heartbeat_wall_s > LINK_FRESH_S:
+            return
+        client.telemetry = dataclasses.replace(tel, status_texts=list(tel.status_texts),
+                                               params=dict(tel.params))
 
     def _start_fleet(self, fleet: FleetPlan) -> None:
         """Fly a planned fleet: write its plans, then one executor per vehicle."""
@@ -506,8 +526,7 @@ class MissionDaemon:
     def close(self) -> None:
         """Undeclare everything and stop the planning worker."""
         self._stop.set()
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool.shutdown(wait=False, cancel_futures=True)
         entities: list[zenoh.Queryable[Any] | zenoh.Subscriber[Any] | zenoh.Publisher] = [
             self._queries, *self._fleet_down_subs, *self._fleet_up, *self._fleet_reference]
         for entity in entities:

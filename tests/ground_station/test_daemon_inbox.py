@@ -8,7 +8,8 @@ from typing import Any, cast
 
 import zenoh
 
-from ground_station.daemon import MissionDaemon, _Inbox
+from ground_station.daemon import LINK_FRESH_S, MissionDaemon, _Inbox
+from ground_station.vehicle_client import VehicleClient
 from protocol.keys import Keys
 from protocol.session import ZenohConfig, open_session
 
@@ -51,4 +52,23 @@ def test_that_each_vehicles_telemetry_reaches_its_own_inbox_and_wakes_the_loop(
     finally:
         daemon.close()
         vehicle.close()
+        hub.close()
+
+
+def test_that_a_mission_starts_from_the_idle_clients_fresh_view_of_the_vehicle(
+        zenoh_endpoint: str, namespace: str) -> None:
+    hub = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    daemon = MissionDaemon(hub, Keys(namespace, "cf1"))
+    try:
+        idle = daemon._idle_client.telemetry
+        idle.last_heartbeat_wall_s, idle.pos_world_m, idle.armed = 100.0, (1.0, 2.0, 0.0), False
+        idle.params["OFB_TRUST_RAD"] = 2.5
+        fresh = VehicleClient()
+        daemon._carry_link(fresh, 101.0)  # heard 1 s ago: linked at once
+        assert fresh.telemetry == idle and fresh.telemetry.params is not idle.params
+        stale = VehicleClient()
+        daemon._carry_link(stale, 100.0 + LINK_FRESH_S + 0.1)  # too long ago: wait for one
+        assert stale.telemetry.last_heartbeat_wall_s is None and stale.telemetry.params == {}
+    finally:
+        daemon.close()
         hub.close()
