@@ -27,6 +27,15 @@ SET_POSITION_TARGET_LOCAL_NED with
 stamped with the sim time of the sample; off,
 the frames are position + yaw (:data:`protocol.px4.TYPE_MASK_POSITION_YAW`) as before.
 
+Stamped preview: each setpoint is the reference at the telemetry's sim time plus
+:data:`SETPOINT_PREVIEW_S`, stamped with that time, so it reaches the vehicle before its time
+and waits there until then (:class:`onboard.offboard.SetpointQueue`): the vehicle flies each
+sample at its own time (no lead), and what it flies no longer depends on how late in sim time
+the ground station's setpoints arrive — which at ``--speed max``, or with the cores shared, is
+tens of milliseconds, over which the vehicle would otherwise extrapolate the last setpoint
+holding its acceleration. The follower (its gates and its trust-radius carrot) judges the
+vehicle's position of that telemetry sample. The planned reference is logged at the stamps.
+
 Telemetry loss (no frame for ``telemetry_timeout_s`` of wall time) pauses the mission: the
 reference clock cannot advance (it runs on telemetry time) and the last setpoint keeps
 streaming, so the vehicle holds; when telemetry returns the mission resumes, re-entering
@@ -48,6 +57,11 @@ from protocol.px4 import MavCmd, MavResult
 from protocol.setpoints import TRUST_RADIUS_PARAM, ground_trust_radius_m
 
 logger = logging.getLogger(__name__)
+
+SETPOINT_PREVIEW_S = 0.2
+"""How far ahead of the telemetry's sim time each setpoint is sampled and stamped, s: the
+setpoint's sim-time latency it absorbs (``--speed max`` at ~10x real time: 20 ms of wall time).
+Below the vehicle's stamp window (:data:`onboard.offboard.MAX_EXTRAPOLATION_S`, 0.5 s)."""
 
 SETPOINT_PERIOD_WALL_S = 0.05
 GCS_HEARTBEAT_PERIOD_S = 1.0
@@ -232,14 +246,17 @@ class MissionExecutor(ExecutorBase):
 
     def __init__(self, plan: MissionPlan, client: VehicleClient | None = None, *,
                  telemetry_timeout_s: float = 1.0,
-                 feedforward: bool = True, hold_start: bool = False) -> None:
+                 feedforward: bool = True, hold_start: bool = False,
+                 preview_s: float = SETPOINT_PREVIEW_S) -> None:
         """``hold_start``: in ``following``, hold the reference's first pose until
         :meth:`release_at` names the sim time its clock starts at (a fleet's common start;
-        :attr:`holding_start` says when it holds)."""
+        :attr:`holding_start` says when it holds). ``preview_s``: the stamped preview, s (0:
+        each setpoint is the reference at its telemetry's time)."""
         segments = build_segments(plan)
         super().__init__(plan, client, telemetry_timeout_s=telemetry_timeout_s,
                          segments_total=len(segments))
         self.feedforward = feedforward
+        self.preview_s = preview_s
         self.segments = segments
         self.follower = ReferenceFollower(self.segments)
         # Inspection targets: the gated holds, less the arrival gates of scans and orbits.
@@ -247,6 +264,8 @@ class MissionExecutor(ExecutorBase):
                        if s.release is not None and not s.label.endswith(ARRIVAL_SUFFIX)}
         self._last_setpoint_wall: float | None = None
         self._last_setpoint: ReferenceSample | None = None
+        self._last_setpoint_t_s = 0.0  # its stamp, s
+        self._done_at_s: float | None = None  # the stamp at which the reference was complete
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
         self._settled_since: float | None = None
@@ -280,15 +299,23 @@ class MissionExecutor(ExecutorBase):
         self.client.feed(frame, wall_s)
 
     # ------------------------------------------------------------------ helpers
+    @property
+    def _t_ref_s(self) -> float:
+        """The sim time the reference is sampled and stamped at: the telemetry's plus the
+        stamped preview, s."""
+        return self.client.telemetry.t_sim_s + self.preview_s
+
     def _setpoint(self, sample: ReferenceSample, wall_s: float) -> bytes:
+        if sample is not self._last_setpoint:  # a resent sample keeps its stamp
+            self._last_setpoint_t_s = self._t_ref_s
         self._last_setpoint = sample
         self._last_setpoint_wall = wall_s
         self._telemetry_t_at_send = self.client.telemetry.t_sim_s
         if not self.feedforward:
             return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
-                                        self.client.telemetry.t_sim_s)
+                                        self._last_setpoint_t_s)
         return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
-                                    self.client.telemetry.t_sim_s,
+                                    self._last_setpoint_t_s,
                                     vel_world_m_s=sample.vel_world_m_s,
                                     acc_world_m_s2=sample.acc_world_m_s2,
                                     yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
@@ -434,7 +461,7 @@ class MissionExecutor(ExecutorBase):
             return []
         assert tel.pos_world_m is not None
         if not self._clock_started:
-            if self._release_sim_s is None or tel.t_sim_s < self._release_sim_s:
+            if self._release_sim_s is None or self._t_ref_s < self._release_sim_s:
                 prog.label = "holding for the common start"
                 out = self._stream(self._first_sample(), wall_s)
                 if not tel.in_offboard and self._retry_due(wall_s):
@@ -445,13 +472,15 @@ class MissionExecutor(ExecutorBase):
             self._clock_started = True
             self._event(f"reference released at t_sim {self._release_sim_s:.3f} s")
             self.follower.update(self._release_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
-        sample = self.follower.update(tel.t_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
-        self._record_reference(tel.t_sim_s, sample)
+        sample = self.follower.update(self._t_ref_s, tel.pos_world_m, tel.yaw_enu_rad)
+        self._record_reference(self._t_ref_s, sample)
         prog.segment = sample.segment_index
         prog.label = sample.label
         prog.targets_inspected = sum(1 for i in self.follower.released if i in self._gated)
         out = self._stream(sample, wall_s)
-        if sample.done:
+        if sample.done and self._done_at_s is None:
+            self._done_at_s = self._t_ref_s
+        if self._done_at_s is not None and tel.t_sim_s >= self._done_at_s:  # preview flown too
             self._event("reference complete")
             if self.plan.land:
                 prog.phase = "landing"

@@ -78,7 +78,13 @@ from onboard.failsafe import (
 from onboard.mission import Action as MissionAction
 from onboard.mission import MissionLimits, MissionRunner, MissionStep
 from onboard.mission import StepKind as MissionStepKind
-from onboard.offboard import OffboardSetpoint, evaluate_at, integrate, setpoint_time_s
+from onboard.offboard import (
+    OffboardSetpoint,
+    SetpointQueue,
+    evaluate_at,
+    integrate,
+    setpoint_time_s,
+)
 from protocol.airframe import CONTROL_DT_S, CRAZYFLIE_21, VehicleParams
 from protocol.frames import wrap_angle_rad_scalar
 from protocol.frames import yaw_rad_from_quat_xyzw_scalar as yaw_of
@@ -348,8 +354,7 @@ class Autopilot:
         self._rtl_path: list[Vec3] = []  # RTL: the trail reversed, from where RTL began
         self._rtl_next = 0  # index in _rtl_path of the point the reference moves to
         self._touchdown_since_s: float | None = None
-        self._sp: OffboardSetpoint | None = None
-        self._sp_t_s = 0.0  # the time the setpoint's values hold at
+        self._setpoints = SetpointQueue()  # the one flown now, and those stamped for later
         self._setpoint_t_s: float | None = None  # its arrival
         self._vel_int_pos: Vec3 | None = None  # position reference of a velocity setpoint
         self._stream_start_s: float | None = None
@@ -409,12 +414,14 @@ class Autopilot:
     @property
     def _setpoint(self) -> Vec3 | None:
         """Position part of the latest accepted setpoint (None: none, or velocity only)."""
-        return self._sp.pos_world_m if self._sp is not None else None
+        sp = self._setpoints.current
+        return sp.pos_world_m if sp is not None else None
 
     @property
     def _setpoint_yaw_rad(self) -> float | None:
         """Yaw of the latest accepted setpoint (None: none, or yaw rate / keep the yaw)."""
-        return self._sp.yaw_enu_rad if self._sp is not None else None
+        sp = self._setpoints.current
+        return sp.yaw_enu_rad if sp is not None else None
 
     @property
     def armed(self) -> bool:
@@ -485,7 +492,8 @@ class Autopilot:
             OffboardSetpoint(pos_world_m, yaw_enu_rad=yaw_enu_rad), t_sim_s)
 
     def on_offboard_setpoint(self, setpoint: OffboardSetpoint, t_sim_s: float) -> SetpointResult:
-        """An offboard setpoint (world ENU), flown from the next tick on.
+        """An offboard setpoint (world ENU), flown from the next tick on (one stamped for a
+        later time than now: from that time on, :class:`~onboard.offboard.SetpointQueue`).
 
         Setpoints with a position outside the geofence or a non-finite part are rejected (the
         last valid one is kept and they do not count as proof of life); the STATUSTEXT for
@@ -507,10 +515,10 @@ class Autopilot:
         last = self._setpoint_t_s
         if last is None or t_sim_s - last > self.config.offboard_loss_timeout_s:
             self._stream_start_s = t_sim_s
+            self._setpoints.clear()  # a new stream: nothing queued by the last one is flown
         if pos is not None:
             self._vel_int_pos = None  # a later velocity-only setpoint starts afresh
-        self._sp = setpoint
-        self._sp_t_s = setpoint_time_s(setpoint.stamp_s, t_sim_s)
+        self._setpoints.push(setpoint, setpoint_time_s(setpoint.stamp_s, t_sim_s), t_sim_s)
         self._setpoint_t_s = t_sim_s
         return SetpointResult(True)
 
@@ -757,6 +765,7 @@ class Autopilot:
         self._last_t_s = t_sim_s
         self._state = state
         self._state_t_s = t_sim_s
+        self._setpoints.advance(t_sim_s)
         c = self.config
         if self.armed and self.mode != Mode.RTL and not self._on_ground():
             self._record_trail(state.pos_world_m)
@@ -891,8 +900,9 @@ class Autopilot:
     def _offboard_reference(self, state: VehicleState, t: float, dt: float) -> Reference:
         """The latest setpoint evaluated now: extrapolated, integrated, clamped."""
         c = self.config
-        assert self._sp is not None
-        ev = evaluate_at(self._sp, self._sp_t_s, t)
+        sp = self._setpoints.current
+        assert sp is not None
+        ev = evaluate_at(sp, self._setpoints.current_t_s, t)
         vel = ev.vel_world_m_s
         pos = ev.pos_world_m
         if pos is None:  # velocity only: integrate, from the vehicle's position

@@ -15,7 +15,13 @@ depend on when a frame happened to arrive (:func:`evaluate_at`): with
 ``t_sp`` is the setpoint's ``time_boot_ms`` when it is a time of this vehicle's sim clock
 (within :data:`MAX_EXTRAPOLATION_S` of the arrival, :func:`setpoint_time_s`); a stamp from
 another clock (MAVSDK stamps its own monotonic time, which PX4 ignores) counts as the
-arrival time. A velocity-only setpoint has no position: the autopilot integrates one
+arrival time.
+
+A setpoint stamped for a later time than its arrival (a *stamped preview*: the ground station
+sends the planned reference a little ahead of its time) waits in a :class:`SetpointQueue`
+until its time comes, and is flown from then on — never earlier, so it is no lead. With
+setpoints that arrive before their time, what is flown at a tick does not depend on how late
+each one was. A velocity-only setpoint has no position: the autopilot integrates one
 (:func:`integrate`), and a yaw-rate setpoint without a yaw integrates the yaw reference.
 """
 
@@ -30,6 +36,8 @@ Vec3 = tuple[float, float, float]
 
 MAX_EXTRAPOLATION_S = 0.5
 """Longest time a setpoint is extrapolated past its stamp, s (and the largest stamp age)."""
+MAX_QUEUED = 64
+"""Most setpoints that wait for their time in a :class:`SetpointQueue` (flood bound)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,3 +131,49 @@ def evaluate_at(sp: OffboardSetpoint, t_sp_s: float, t_s: float) -> Evaluated:
 def integrate(pos_world_m: Vec3, vel_world_m_s: Vec3, dt_s: float) -> Vec3:
     """One step of a velocity-only setpoint's position reference: ``p + v·dt``."""
     return _axpy(dt_s, vel_world_m_s, pos_world_m)
+
+
+class SetpointQueue:
+    """The setpoint flown now and those stamped for later, each flown from its own time.
+
+    :meth:`push` a setpoint with the time its values hold at (:func:`setpoint_time_s`) and
+    its arrival; :meth:`advance` at every tick makes the latest setpoint whose time has come
+    the current one. A setpoint drops every queued one stamped at or after its own time (the
+    newest word on the reference holds from its time on). The first setpoint of a stream is
+    current at once even when stamped ahead (there is nothing else to fly; it is held, not
+    extrapolated backwards). At most :data:`MAX_QUEUED` wait; beyond, the earliest is dropped.
+    """
+
+    def __init__(self) -> None:
+        self.current: OffboardSetpoint | None = None
+        self.current_t_s = 0.0  # the time the current setpoint's values hold at, s
+        self._ahead: list[tuple[float, OffboardSetpoint]] = []  # by time, ascending
+
+    @property
+    def queued(self) -> int:
+        """Setpoints waiting for their time."""
+        return len(self._ahead)
+
+    def clear(self) -> None:
+        """Forget every setpoint (a new stream begins)."""
+        self.current, self.current_t_s, self._ahead = None, 0.0, []
+
+    def push(self, sp: OffboardSetpoint, t_sp_s: float, arrival_s: float) -> None:
+        """A new setpoint whose values hold at ``t_sp_s``, arrived at ``arrival_s`` (s)."""
+        while self._ahead and self._ahead[-1][0] >= t_sp_s:
+            self._ahead.pop()
+        if t_sp_s <= arrival_s or self.current is None:
+            self.current, self.current_t_s = sp, t_sp_s
+            return
+        self._ahead.append((t_sp_s, sp))
+        if len(self._ahead) > MAX_QUEUED:
+            del self._ahead[0]
+
+    def advance(self, t_s: float) -> None:
+        """Make the latest setpoint whose time is at or before ``t_s`` the current one."""
+        due = 0
+        while due < len(self._ahead) and self._ahead[due][0] <= t_s:
+            due += 1
+        if due:
+            self.current_t_s, self.current = self._ahead[due - 1]
+            del self._ahead[:due]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ground_station.executor import ABORT_HOLD_SIM_S, MissionExecutor
+from ground_station.executor import ABORT_HOLD_SIM_S, SETPOINT_PREVIEW_S, MissionExecutor
 from ground_station.plan import Hold, Leg, MissionPlan
 from protocol.px4 import TYPE_MASK_FULL, TYPE_MASK_POSITION_YAW
 
@@ -40,6 +40,7 @@ class FakeVehicle:
         self.t = 0.0
         self.setpoints = 0
         self.setpoint_msgs: list[mavlink2.MAVLink_message] = []
+        self.setpoint_t: list[float] = []  # vehicle time of each setpoint's arrival, s
         self.commands: list[int] = []
         self.command_t: list[float] = []  # vehicle time of each command, s
         self.status = mavlink2.MAV_STATE_ACTIVE
@@ -70,6 +71,7 @@ class FakeVehicle:
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED":
                     self.setpoints += 1
                     self.setpoint_msgs.append(msg)
+                    self.setpoint_t.append(self.t)
                     if self.main == 6:
                         self.pos = [msg.y, msg.x, -msg.z]
                         self.yaw = math.pi / 2 - msg.yaw
@@ -222,6 +224,26 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
         assert (m.y, m.vy, m.afy, -m.yaw_rate) == pytest.approx(
             (r.pos_world_m[0], r.vel_world_m_s[0], r.acc_world_m_s2[0], r.yaw_rate_enu_rad_s),
             abs=1e-6)
+
+
+@pytest.mark.parametrize("preview_s", [SETPOINT_PREVIEW_S, 0.0])
+def test_that_each_setpoint_is_the_reference_of_its_telemetry_time_plus_the_preview(
+        preview_s: float) -> None:
+    sut, vehicle = MissionExecutor(_plan(), preview_s=preview_s), FakeVehicle()
+    _run(sut, vehicle, 400)
+    assert sut.progress.phase == "completed", sut.progress.events
+    assert SETPOINT_PREVIEW_S == 0.2
+    # Every setpoint (the pre-stream's too) is stamped the preview after the telemetry it
+    # answers (the fake vehicle's clock: the same tick), and the logged reference is that of
+    # the stamp.
+    ahead_ms = [m.time_boot_ms - int(t * 1000) for m, t in
+                zip(vehicle.setpoint_msgs, vehicle.setpoint_t, strict=True)]
+    assert set(ahead_ms) == {round(preview_s * 1000)}
+    planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
+    following = [m for m in vehicle.setpoint_msgs if m.time_boot_ms in planned]
+    assert len(following) > 50
+    for m in following:
+        assert m.y == pytest.approx(planned[m.time_boot_ms].pos_world_m[0], abs=1e-6)
 
 
 def test_that_a_restarted_simulator_aborts_the_mission_with_that_reason() -> None:

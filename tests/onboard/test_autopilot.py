@@ -45,7 +45,7 @@ from onboard.mavlink.modes import (
     heartbeat_fields,
     px4_custom_mode,
 )
-from onboard.offboard import OffboardSetpoint
+from onboard.offboard import MAX_QUEUED, OffboardSetpoint, SetpointQueue
 from protocol.airframe import CRAZYFLIE_21
 from protocol.messages import VehicleState
 from protocol.px4 import LandedState, MavResult, heartbeat_base_mode
@@ -613,6 +613,52 @@ def test_that_the_flown_reference_does_not_depend_on_when_the_setpoint_arrived()
         [p[k] + v[k] * dt + 0.5 * a[k] * dt * dt for k in range(3)])
     assert refs[0].vel_world_m_s == pytest.approx([v[k] + a[k] * dt for k in range(3)])
     assert refs[0].acc_world_m_s2 == a and refs[0].yaw_enu_rad == 0.3
+
+
+def test_that_a_setpoint_stamped_ahead_is_flown_from_its_time_whenever_it_arrived() -> None:
+    """The stamped preview: the planned reference sent before its time, each sample flown from
+    its own time on (never earlier: no lead), however far ahead it came."""
+    refs = []
+    for ahead_s in (0.01, 0.05, 0.2):  # 0.01: each sample arrives just before its tick
+        sut, clock, _ = offboard_autopilot()
+        t0 = clock.t
+        samples = [OffboardSetpoint((0.1 * k, 0.0, 1.0), (1.0, 0.0, 0.0), None, 0.0,
+                                    stamp_s=t0 + 0.02 * k) for k in range(1, 11)]
+        sent, flown = 0, []
+        for _ in range(25):
+            while sent < len(samples) and samples[sent].stamp_s <= clock.t + ahead_s + 1e-9:
+                assert sut.on_offboard_setpoint(samples[sent], clock.t).accepted
+                sent += 1
+            flown.append(tick_for(sut, clock, 0.01)[-1].reference.pos_world_m)
+        refs.append(flown)
+    assert refs[1] == refs[0] and refs[2] == refs[0]
+    sut, clock, _ = offboard_autopilot()
+    sp = OffboardSetpoint((0.5, 0.0, 1.0), stamp_s=clock.t + 0.1)
+    sut.on_offboard_setpoint(sp, clock.t)  # ahead: the hover setpoint is flown until then
+    assert tick_for(sut, clock, 0.09)[-1].reference.pos_world_m == (0.0, 0.0, 1.0)
+    assert tick_for(sut, clock, 0.02)[-1].reference.pos_world_m == (0.5, 0.0, 1.0)
+
+
+def test_that_a_newer_setpoint_drops_the_queued_ones_stamped_at_or_after_it() -> None:
+    queue = SetpointQueue()
+    first = OffboardSetpoint((0.0, 0.0, 1.0))
+    queue.push(first, 1.0, 1.2)  # arrived after its time: current at once
+    for t in (1.3, 1.4, 1.5):
+        queue.push(OffboardSetpoint((t, 0.0, 1.0)), t, 1.2)
+    assert queue.current is first and queue.queued == 3
+    newer = OffboardSetpoint((9.0, 0.0, 1.0))
+    queue.push(newer, 1.4, 1.25)  # the newest word holds from 1.4 s on
+    assert queue.queued == 2
+    queue.advance(1.45)
+    assert queue.current is newer and queue.current_t_s == 1.4 and queue.queued == 0
+    empty = SetpointQueue()
+    empty.push(first, 2.0, 1.9)  # a stream's first setpoint: current at once, even ahead
+    assert empty.current is first and empty.queued == 0
+    for k in range(MAX_QUEUED + 5):  # a flood of future stamps stays bounded
+        empty.push(first, 3.0 + k, 1.9)
+    assert empty.queued == MAX_QUEUED
+    empty.advance(1e9)
+    assert empty.current_t_s == 3.0 + MAX_QUEUED + 4 and empty.queued == 0
 
 
 def test_that_extrapolation_stops_at_half_a_second_and_foreign_stamps_count_from_arrival() -> None:

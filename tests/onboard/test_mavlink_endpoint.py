@@ -620,7 +620,7 @@ def test_that_every_accepted_local_ned_mask_reaches_the_autopilot_with_just_its_
     used = SETPOINT_TYPE_MASKS[mask]
     rig = _armed_rig()
     rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_LOCAL_NED, time_boot_ms=20))
-    sp = rig.autopilot._sp
+    sp = rig.autopilot._setpoints.current
     assert rig.endpoint.stats.rejected_setpoints == 0 and sp is not None
     approx = pytest.approx
 
@@ -643,7 +643,7 @@ def test_that_every_accepted_body_ned_mask_is_rotated_by_the_heading(mask: int) 
     here = (1.0, 1.0, REST_Z)
     rig.tick(state(0, pos=here, yaw_enu=math.pi / 2))  # facing north: forward = north
     rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_BODY_NED))
-    sp = rig.autopilot._sp
+    sp = rig.autopilot._setpoints.current
     assert sp is not None
 
     def flu_north(v):  # forward/right/down while facing north → ENU
@@ -670,7 +670,7 @@ def test_that_every_accepted_body_ned_mask_is_rotated_by_the_heading(mask: int) 
 def test_that_masks_px4_does_not_take_from_mavsdk_are_refused(mask: int) -> None:
     rig = _armed_rig()
     msgs = rig.send(rig.gcs.full_setpoint(mask, mavlink.MAV_FRAME_LOCAL_NED))
-    assert rig.autopilot._sp is None and rig.endpoint.stats.rejected_setpoints == 1
+    assert rig.autopilot._setpoints.current is None and rig.endpoint.stats.rejected_setpoints == 1
     assert f"type_mask {mask} unsupported" in of_type(msgs, "STATUSTEXT")[0].text
 
 
