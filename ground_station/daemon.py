@@ -115,7 +115,7 @@ def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
 def _warm_up() -> None:
     """Runs in the planning process as soon as the daemon starts: the process is spawned and
     this module's imports (the planner, OMPL) are done before the first mission comes, not
-    after it (~0.7 s here)."""
+    after it."""
 
 
 def fleet_summary(fleet: FleetPlan) -> dict[str, Any]:
