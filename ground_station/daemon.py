@@ -425,10 +425,13 @@ class MissionDaemon:
         """One pass of the fleet's flight loop; True if a frame came in."""
         busy = False
         for i, down in enumerate(self._fleet_inbox):
+            got = False
             while (sample := down.try_recv()) is not None:
-                busy = True
+                got = True
                 fleet.on_frame(i, sample.payload.to_bytes(), now)
-                for frame in fleet.tick_vehicle(i, now):  # a setpoint per telemetry sample
+            if got:  # one answer to the newest telemetry of the drain (see run)
+                busy = True
+                for frame in fleet.tick_vehicle(i, now):
                     self._send_up(frame, i)
         for i, frame in fleet.tick(now):
             self._send_up(frame, i)
@@ -464,9 +467,12 @@ class MissionDaemon:
                 elif executor is None:  # the vehicle's sim time paces the idle heartbeat
                     self._idle_client.feed(sample.payload.to_bytes(), now)
                 if executor is not None:
+                    # Every frame updates the telemetry; the tick after the drain answers the
+                    # newest. A backlog (the ground station busy or starved of CPU) is answered
+                    # once, not sample by sample: answering each sample of a backlog in turn
+                    # sent setpoints for times the vehicle had already flown past, and a
+                    # ground station slower than the stream fell behind without bound.
                     executor.on_frame(sample.payload.to_bytes(), now)
-                    for frame in executor.tick(now):
-                        self._send_up(frame)
             for down in self._fleet_inbox[1:]:  # the others' telemetry, unused without a fleet
                 while down.try_recv() is not None:
                     pass

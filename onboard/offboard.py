@@ -139,7 +139,9 @@ class SetpointQueue:
     :meth:`push` a setpoint with the time its values hold at (:func:`setpoint_time_s`) and
     its arrival; :meth:`advance` at every tick makes the latest setpoint whose time has come
     the current one. A setpoint drops every queued one stamped at or after its own time (the
-    newest word on the reference holds from its time on). The first setpoint of a stream is
+    newest word on the reference holds from its time on); one that is current at once (its
+    time has come) drops every queued one too (those were sent before it: none is flown after
+    it). The first setpoint of a stream is
     current at once even when stamped ahead (there is nothing else to fly; it is held, not
     extrapolated backwards). At most :data:`MAX_QUEUED` wait; beyond, the earliest is dropped.
     """
@@ -164,6 +166,7 @@ class SetpointQueue:
             self._ahead.pop()
         if t_sp_s <= arrival_s or self.current is None:
             self.current, self.current_t_s = sp, t_sp_s
+            self._ahead.clear()  # what is left was stamped before it: never flown after it
             return
         self._ahead.append((t_sp_s, sp))
         if len(self._ahead) > MAX_QUEUED:

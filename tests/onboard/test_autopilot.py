@@ -651,6 +651,14 @@ def test_that_a_newer_setpoint_drops_the_queued_ones_stamped_at_or_after_it() ->
     assert queue.queued == 2
     queue.advance(1.45)
     assert queue.current is newer and queue.current_t_s == 1.4 and queue.queued == 0
+    late = SetpointQueue()  # a setpoint that comes after its time, queued ones before it
+    late.push(first, 1.0, 1.0)
+    for t in (1.3, 1.4):
+        late.push(OffboardSetpoint((t, 0.0, 1.0)), t, 1.1)
+    behind = OffboardSetpoint((1.35, 0.0, 1.0))
+    late.push(behind, 1.35, 1.36)
+    late.advance(1.5)  # the 1.3 s one was sent before it: never flown after it
+    assert late.current is behind and late.queued == 0
     empty = SetpointQueue()
     empty.push(first, 2.0, 1.9)  # a stream's first setpoint: current at once, even ahead
     assert empty.current is first and empty.queued == 0
