@@ -97,6 +97,11 @@ class _Inbox:
         """The oldest sample not yet taken, or None."""
         return self._items.popleft() if self._items else None
 
+    def take_all(self) -> list[zenoh.Sample]:
+        """The samples queued now, oldest first; those that arrive meanwhile stay queued (a
+        drain that took them too would never end while the stream outpaces the loop)."""
+        return [self._items.popleft() for _ in range(len(self._items))]
+
 
 def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
     """Runs in the planning process; errors come back as text (exceptions may not pickle).
@@ -425,11 +430,10 @@ class MissionDaemon:
         """One pass of the fleet's flight loop; True if a frame came in."""
         busy = False
         for i, down in enumerate(self._fleet_inbox):
-            got = False
-            while (sample := down.try_recv()) is not None:
-                got = True
+            samples = down.take_all()
+            for sample in samples:
                 fleet.on_frame(i, sample.payload.to_bytes(), now)
-            if got:  # one answer to the newest telemetry of the drain (see run)
+            if samples:  # one answer to the newest telemetry of the drain (see run)
                 busy = True
                 for frame in fleet.tick_vehicle(i, now):
                     self._send_up(frame, i)
@@ -460,22 +464,23 @@ class MissionDaemon:
                     self._wake.wait(LOOP_PERIOD_S)
                 continue
             executor = self.executor
-            while (sample := self._fleet_inbox[0].try_recv()) is not None:
+            for sample in self._fleet_inbox[0].take_all():
                 busy = True
                 if executor is None and not self._first_look_done:
                     self._first_look(sample.payload.to_bytes(), now)
                 elif executor is None:  # the vehicle's sim time paces the idle heartbeat
                     self._idle_client.feed(sample.payload.to_bytes(), now)
                 if executor is not None:
-                    # Every frame updates the telemetry; the tick after the drain answers the
-                    # newest. A backlog (the ground station busy or starved of CPU) is answered
-                    # once, not sample by sample: answering each sample of a backlog in turn
-                    # sent setpoints for times the vehicle had already flown past, and a
-                    # ground station slower than the stream fell behind without bound.
+                    # Every frame queued at the drain's start updates the telemetry; the tick
+                    # after it answers the newest. A backlog (the ground station busy or
+                    # starved of CPU) is answered once, not sample by sample: answering each
+                    # sample of a backlog in turn sent setpoints for times the vehicle had
+                    # already flown past, and a ground station slower than the stream fell
+                    # behind without bound. Frames arriving during the drain wait for the next
+                    # pass (draining those too starved the vehicle of setpoints).
                     executor.on_frame(sample.payload.to_bytes(), now)
             for down in self._fleet_inbox[1:]:  # the others' telemetry, unused without a fleet
-                while down.try_recv() is not None:
-                    pass
+                down.take_all()
             if self._planning is not None:
                 self._collect_plan()
             if executor is not None:

@@ -72,3 +72,16 @@ def test_that_a_mission_starts_from_the_idle_clients_fresh_view_of_the_vehicle(
     finally:
         daemon.close()
         hub.close()
+
+
+def test_that_take_all_takes_what_is_queued_and_leaves_later_arrivals() -> None:
+    wake = threading.Event()
+    inbox = _Inbox(wake)
+    first = [object(), object()]
+    for s in first:
+        inbox(cast(zenoh.Sample, s))
+    taken = inbox.take_all()
+    later = object()
+    inbox(cast(zenoh.Sample, later))  # arrives while the loop works on what it took
+    assert taken == first
+    assert inbox.take_all() == [later] and inbox.take_all() == []
