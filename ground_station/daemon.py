@@ -117,12 +117,6 @@ def _plan_worker(mission: Mission, options: dict[str, Any]) -> tuple[str, Any]:
         return "error", f"{type(exc).__name__}: {exc}"
 
 
-def _warm_up() -> None:
-    """Runs in the planning process as soon as the daemon starts: the process is spawned and
-    this module's imports (the planner, OMPL) are done before the first mission comes, not
-    after it."""
-
-
 def fleet_summary(fleet: FleetPlan) -> dict[str, Any]:
     """The fleet part of the status: makespan, baseline, separation, each vehicle's share."""
     return {"makespan_s": round(fleet.makespan_s, 3),
@@ -194,10 +188,7 @@ class MissionDaemon:
         self.fleet_plan: FleetPlan | None = None
         self.fleet_executor: FleetExecutor | None = None
         self._stop = threading.Event()
-        self._pool = ProcessPoolExecutor(max_workers=1,
-                                         mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=die_with_parent, initargs=(os.getpid(),))
-        self._pool.submit(_warm_up)
+        self._pool: ProcessPoolExecutor | None = None  # spawned for the first mission
         self._idle_client = VehicleClient()  # idle: the GCS heartbeat, the first look
         self._idle_heartbeat_wall = -math.inf
         self._idle_heartbeat_sim = -math.inf  # the vehicle's sim time at the last idle heartbeat
@@ -337,6 +328,11 @@ class MissionDaemon:
         self.via = via
         self._plan_out = Path(plan_out) if plan_out else None
         self.phase = "planning"
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=1,
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=die_with_parent,
+                                             initargs=(os.getpid(),))
         self._planning = self._pool.submit(_plan_worker, mission, self.plan_options)
         logger.info("mission %r (id %s) accepted; planning %d task(s)", mission.name,
                     self.mission_id, len(mission.tasks))
@@ -537,7 +533,8 @@ class MissionDaemon:
     def close(self) -> None:
         """Undeclare everything and stop the planning worker."""
         self._stop.set()
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
         entities: list[zenoh.Queryable[Any] | zenoh.Subscriber[Any] | zenoh.Publisher] = [
             self._queries, *self._fleet_down_subs, *self._fleet_up, *self._fleet_reference]
         for entity in entities:
