@@ -427,11 +427,10 @@ class MissionDaemon:
         busy = False
         for i, down in enumerate(self._fleet_inbox):
             samples = down.take_all()
-            for sample in samples:
-                fleet.on_frame(i, sample.payload.to_bytes(), now)
-            if samples:  # one answer to the newest telemetry of the drain (see run)
+            for k, sample in enumerate(samples):  # each judged, the newest answered (see run)
                 busy = True
-                for frame in fleet.tick_vehicle(i, now):
+                fleet.on_frame(i, sample.payload.to_bytes(), now)
+                for frame in fleet.tick_vehicle(i, now, setpoint=k == len(samples) - 1):
                     self._send_up(frame, i)
         for i, frame in fleet.tick(now):
             self._send_up(frame, i)
@@ -460,21 +459,24 @@ class MissionDaemon:
                     self._wake.wait(LOOP_PERIOD_S)
                 continue
             executor = self.executor
-            for sample in self._fleet_inbox[0].take_all():
+            samples = self._fleet_inbox[0].take_all()
+            for k, sample in enumerate(samples):
                 busy = True
                 if executor is None and not self._first_look_done:
                     self._first_look(sample.payload.to_bytes(), now)
                 elif executor is None:  # the vehicle's sim time paces the idle heartbeat
                     self._idle_client.feed(sample.payload.to_bytes(), now)
                 if executor is not None:
-                    # Every frame queued at the drain's start updates the telemetry; the tick
-                    # after it answers the newest. A backlog (the ground station busy or
-                    # starved of CPU) is answered once, not sample by sample: answering each
-                    # sample of a backlog in turn sent setpoints for times the vehicle had
-                    # already flown past, and a ground station slower than the stream fell
-                    # behind without bound. Frames arriving during the drain wait for the next
-                    # pass (draining those too starved the vehicle of setpoints).
+                    # Every frame queued at the drain's start is judged in order (phases,
+                    # gates and the reference's clock move on sample by sample, as fast or
+                    # slow as the machine is); only the newest is answered with a setpoint.
+                    # Answering each sample of a backlog in turn sent setpoints for times the
+                    # vehicle had already flown past, and a ground station slower than the
+                    # stream fell behind without bound. Frames arriving during the drain
+                    # wait for the next pass (draining those too starved the vehicle).
                     executor.on_frame(sample.payload.to_bytes(), now)
+                    for frame in executor.tick(now, setpoint=k == len(samples) - 1):
+                        self._send_up(frame)
             for down in self._fleet_inbox[1:]:  # the others' telemetry, unused without a fleet
                 down.take_all()
             if self._planning is not None:

@@ -266,6 +266,7 @@ class MissionExecutor(ExecutorBase):
         self._last_setpoint: ReferenceSample | None = None
         self._last_setpoint_t_s = 0.0  # its stamp, s
         self._done_at_s: float | None = None  # the stamp at which the reference was complete
+        self._answer = True  # this tick may send a setpoint (see tick)
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
         self._settled_since: float | None = None
@@ -344,8 +345,14 @@ class MissionExecutor(ExecutorBase):
                                self.segments[0].label, False, False)
 
     # ------------------------------------------------------------------ the machine
-    def tick(self, wall_s: float) -> list[bytes]:
-        """Advance the mission; return the frames to send to the vehicle."""
+    def tick(self, wall_s: float, *, setpoint: bool = True) -> list[bytes]:
+        """Advance the mission; return the frames to send to the vehicle.
+
+        ``setpoint=False``: advance on this telemetry (phases, the reference's clock and gates)
+        but send no setpoint for it — a newer sample is already queued, and its tick answers
+        (the daemon's drain: every sample judged in order, only the newest answered).
+        """
+        self._answer = setpoint
         out, stop = self._tick_prelude(wall_s)
         if stop:
             return out
@@ -430,6 +437,8 @@ class MissionExecutor(ExecutorBase):
         return []
 
     def _stream(self, sample: ReferenceSample, wall_s: float) -> list[bytes]:
+        if not self._answer:
+            return []
         tel = self.client.telemetry
         if tel.t_sim_s != self._telemetry_t_at_send or self._last_setpoint_wall is None or \
                 wall_s - self._last_setpoint_wall >= SETPOINT_PERIOD_WALL_S:

@@ -79,9 +79,10 @@ class FleetExecutor:
         self._coordinate()
         return out
 
-    def tick_vehicle(self, index: int, wall_s: float) -> list[bytes]:
-        """Advance vehicle ``index + 1`` only (on its new frame); the frames to send it."""
-        frames = self.executors[index].tick(wall_s)
+    def tick_vehicle(self, index: int, wall_s: float, *, setpoint: bool = True) -> list[bytes]:
+        """Advance vehicle ``index + 1`` only (on its new frame); the frames to send it
+        (``setpoint``: :meth:`MissionExecutor.tick`'s)."""
+        frames = self.executors[index].tick(wall_s, setpoint=setpoint)
         self._coordinate()
         return frames
 

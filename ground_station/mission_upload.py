@@ -386,8 +386,11 @@ class MissionUploadExecutor(ExecutorBase):
         prog.targets_inspected = len(passed)
 
     # ------------------------------------------------------------------ the machine
-    def tick(self, wall_s: float) -> list[bytes]:
-        """Advance the mission; return the frames to send to the vehicle."""
+    def tick(self, wall_s: float, *, setpoint: bool = True) -> list[bytes]:
+        """Advance the mission; return the frames to send to the vehicle (``setpoint``: as
+        :meth:`~ground_station.executor.MissionExecutor.tick`'s; an uploaded mission streams
+        no setpoints, so it changes nothing)."""
+        del setpoint
         out, stop = self._tick_prelude(wall_s)
         # the answers to the vehicle's requests, right after the heartbeat
         out += self._outbox

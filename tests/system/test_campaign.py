@@ -33,6 +33,9 @@ HOP = Path(__file__).resolve().parents[2] / "benchmarks" / "campaign" / "hop.tom
 
 
 def _campaign_file(folder: Path, out: Path) -> Path:
+    """The hop × 2 seeds at --speed 2: half the campaign default, so that each flight's stack
+    has CPU to spare on a 2-core machine whatever else runs (a starved ground station's
+    setpoints arrive after their time, and the runs compared would differ by the load)."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "campaign.toml"
     path.write_text(f"""
@@ -40,7 +43,7 @@ def _campaign_file(folder: Path, out: Path) -> Path:
 scenarios = ["{HOP}"]
 controllers = ["pid"]
 seeds = [0, 1]
-speed = 4.0
+speed = 2.0
 timeout_s = 240.0
 out = "{out}"
 """)
