@@ -89,6 +89,10 @@ TABLES = ("states", "truth", "motors", "reference", "setpoints", "events")
 
 _CHUNK_NAME = re.compile(r"^[a-z]+-(\d{6})\.parquet$")
 
+DRAIN_BATCH = 1000
+"""Samples recorded between two looks at the flush clock (a backlog delays a chunk by one
+batch at most)."""
+
 QUIET_S = 0.2
 """At stop: the bus counts as drained once nothing arrived for this long, s (wall)."""
 
@@ -148,6 +152,17 @@ def motors_row(m: MotorCommand) -> dict[str, Any]:
 def event_row(t_sim_s: float, kind: str, text: str) -> dict[str, Any]:
     """One row of the ``events`` table: sim time (s), kind (see the module docstring), text."""
     return {"t_sim_s": t_sim_s, "kind": kind, "text": text}
+
+
+def warm_up_parquet() -> None:
+    """Convert and write one small table in memory, so that the first chunk is on time.
+
+    pyarrow's first conversion of Python rows imports pandas (hundreds of modules), which is
+    far longer than writing a chunk; done lazily, it would fall in the recorder's first flush
+    and stretch the loss a crash can cause beyond one chunk period.
+    """
+    table = pa.Table.from_pylist([{"t_sim_s": 0.0, "step_id": 0, "flag": True, "text": ""}])
+    pq.write_table(table, pa.BufferOutputStream())
 
 
 def write_table_chunk(folder: Path, table: str, chunk: int,
@@ -250,6 +265,7 @@ class FlightRecorder:
         # (an event is stamped with the sim time of the last state before it).
         self._sub = session.declare_subscriber(keys.vehicle_all,
                                                zenoh.handlers.FifoChannel(65536))
+        warm_up_parquet()  # after subscribing: what arrives meanwhile queues, nothing is missed
         self._handlers = {keys.vehicle_state: self._on_state,
                           keys.vehicle_truth: self._on_truth,
                           keys.vehicle_motors: self._on_motors,
@@ -377,10 +393,15 @@ class FlightRecorder:
         """Record until :meth:`stop`; flush every ``flush_period_s``, and once more at the end."""
         next_flush = time.monotonic() + self.flush_period_s
         while not self._stop.is_set():
-            idle = self._drain(5000) == 0
-            if time.monotonic() >= next_flush:
+            idle = self._drain(DRAIN_BATCH) == 0
+            now = time.monotonic()
+            if now >= next_flush:
                 self.flush()
-                next_flush = time.monotonic() + self.flush_period_s
+                # On the schedule, not a period after this flush ended: a slow write does not
+                # push every later chunk back (after one later than a period: a period on).
+                next_flush += self.flush_period_s
+                if next_flush <= now:
+                    next_flush = now + self.flush_period_s
             if idle:
                 time.sleep(0.005)
         # The supervisor stops the recorder after every publisher: record what is still in
