@@ -2,24 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "behaviour_spread.py"
-
-
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("behaviour_spread", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["behaviour_spread"] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def _bench(root: Path, rmse: float, nested: bool = False) -> Path:
@@ -32,8 +20,8 @@ def _bench(root: Path, rmse: float, nested: bool = False) -> Path:
 
 
 def test_that_a_value_is_inside_within_one_spread_of_the_pair_and_outside_beyond(
-        tmp_path: Path) -> None:
-    sut = _module()
+        tmp_path: Path, benchmark_script: Callable[[str], ModuleType]) -> None:
+    sut = benchmark_script("behaviour_spread")
     a = {("forest", "rl", "x"): 1.0}
     b = {("forest", "rl", "x"): 1.2}
 
@@ -42,8 +30,9 @@ def test_that_a_value_is_inside_within_one_spread_of_the_pair_and_outside_beyond
     assert sut.outside(a, b, {("forest", "rl", "x"): 1.41})[1] == [("forest", "rl", "x")]
 
 
-def test_that_the_table_reads_both_bench_layouts_and_scores_the_placebo(tmp_path: Path) -> None:
-    sut = _module()
+def test_that_the_table_reads_both_bench_layouts_and_scores_the_placebo(
+        tmp_path: Path, benchmark_script: Callable[[str], ModuleType]) -> None:
+    sut = benchmark_script("behaviour_spread")
     before = [_bench(tmp_path / f"b{i}", v) for i, v in enumerate((0.10, 0.11, 0.50))]
     after = [_bench(tmp_path / "a1", 0.105, nested=True)]
 
@@ -56,7 +45,8 @@ def test_that_the_table_reads_both_bench_layouts_and_scores_the_placebo(tmp_path
     assert "| pos_err_rmse_m | 1 |" not in table  # one cell is no spread of shifts
 
 
-def test_that_the_command_refuses_a_single_before_run(tmp_path: Path) -> None:
-    sut = _module()
+def test_that_the_command_refuses_a_single_before_run(
+        tmp_path: Path, benchmark_script: Callable[[str], ModuleType]) -> None:
+    sut = benchmark_script("behaviour_spread")
     with pytest.raises(SystemExit):
         sut.main(["--before", str(tmp_path), "--after", str(tmp_path)])
