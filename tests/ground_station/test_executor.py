@@ -255,3 +255,58 @@ def test_that_a_restarted_simulator_aborts_the_mission_with_that_reason() -> Non
     assert sut.progress.phase == "aborted"
     assert "simulator restarted" in (sut.progress.failure or "")
     assert sut.client.telemetry.sim_restarts == 1
+
+
+def test_that_a_drained_backlog_is_answered_with_each_sample_still_ahead_of_the_vehicle() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = 0.0
+    while sut.progress.phase != "following" or vehicle.t < 1.0:  # into the leg
+        wall = _run(sut, vehicle, 1, wall0=wall)
+        assert wall < 60.0, sut.progress.events
+    sent_before = len(vehicle.setpoint_msgs)
+    sut.take_references()
+    # Six telemetry samples queued while the ground station was away (50 ms of sim apart),
+    # judged in order; only the last tick answers (the daemon's drain).
+    t_ms = []
+    for k in range(6):
+        vehicle.t += 0.05
+        wall += 0.001
+        t_ms.append(int(vehicle.t * 1000))
+        for frame in vehicle.telemetry():
+            sut.on_frame(frame, wall)
+        frames = sut.tick(wall, setpoint=k == 5)
+        if k < 5:
+            assert vehicle.handle(frames) == [] and len(vehicle.setpoint_msgs) == sent_before
+    vehicle.handle(frames)
+    answer = vehicle.setpoint_msgs[sent_before:]
+    preview_ms = round(SETPOINT_PREVIEW_S * 1000)
+    # The samples whose stamp (their time + the preview) is still ahead of the newest
+    # telemetry, oldest first, then the newest: t3..t6 (t2's stamp is the newest's time).
+    assert [m.time_boot_ms for m in answer] == [t + preview_ms for t in t_ms[2:]]
+    planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
+    for m in answer:  # each the planned reference of its own stamp
+        assert m.y == pytest.approx(planned[m.time_boot_ms].pos_world_m[0], abs=1e-6)
+    _run(sut, vehicle, 400, wall0=wall)
+    assert sut.progress.phase == "completed", sut.progress.events
+
+
+def test_that_held_samples_of_an_answered_drain_are_never_sent_later() -> None:
+    sut, vehicle = MissionExecutor(_plan()), FakeVehicle()
+    wall = 0.0
+    while sut.progress.phase != "following" or vehicle.t < 1.0:
+        wall = _run(sut, vehicle, 1, wall0=wall)
+    for k in range(3):
+        vehicle.t += 0.05
+        wall += 0.001
+        for frame in vehicle.telemetry():
+            sut.on_frame(frame, wall)
+        vehicle.handle(sut.tick(wall, setpoint=k == 2))
+    sent = len(vehicle.setpoint_msgs)
+    # The next sample answers itself alone: nothing held is left over from the drain.
+    vehicle.t += 0.05
+    for frame in vehicle.telemetry():
+        sut.on_frame(frame, wall + 0.06)
+    vehicle.handle(sut.tick(wall + 0.06))
+    assert len(vehicle.setpoint_msgs) == sent + 1
+    stamps = [m.time_boot_ms for m in vehicle.setpoint_msgs]
+    assert stamps == sorted(stamps)
