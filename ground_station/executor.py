@@ -329,9 +329,9 @@ class MissionExecutor(ExecutorBase):
         """The setpoints of the samples a drain judged before ``newest``, each with its own
         stamp, oldest first — those whose stamp is still ahead of the newest telemetry (the
         vehicle flies them in turn from their times; the others it has flown past)."""
-        t_now, newest_stamp = self.client.telemetry.t_sim_s, self._t_ref_s
+        t_now = self.client.telemetry.t_sim_s
         frames = [self._frame(sample, stamp) for stamp, sample in self._held
-                  if t_now < stamp < newest_stamp and stamp > self._last_setpoint_t_s
+                  if stamp > t_now and stamp > self._last_setpoint_t_s
                   and sample is not newest and sample is not self._last_setpoint]
         self._held.clear()
         return frames
@@ -462,11 +462,7 @@ class MissionExecutor(ExecutorBase):
 
     def _stream(self, sample: ReferenceSample, wall_s: float) -> list[bytes]:
         if not self._answer:
-            stamp = self._t_ref_s
-            if self._held and self._held[-1][0] == stamp:  # another frame of that telemetry
-                self._held[-1] = (stamp, sample)
-            else:
-                self._held.append((stamp, sample))
+            self._held.append((self._t_ref_s, sample))
             return []
         tel = self.client.telemetry
         if tel.t_sim_s != self._telemetry_t_at_send or self._last_setpoint_wall is None or \

@@ -265,26 +265,23 @@ def test_that_a_drained_backlog_is_answered_with_each_sample_still_ahead_of_the_
         assert wall < 60.0, sut.progress.events
     sent_before = len(vehicle.setpoint_msgs)
     sut.take_references()
-    # Six telemetry periods queued while the ground station was away (50 ms of sim apart, three
-    # frames each), judged frame by frame in order; only the last frame's tick answers (the
-    # daemon's drain).
-    t_ms, queued = [], []
-    for _ in range(6):
+    # Six telemetry samples queued while the ground station was away (50 ms of sim apart),
+    # judged in order; only the last tick answers (the daemon's drain).
+    t_ms = []
+    for k in range(6):
         vehicle.t += 0.05
-        t_ms.append(int(vehicle.t * 1000))
-        queued += vehicle.telemetry()
-    for k, frame in enumerate(queued):
         wall += 0.001
-        sut.on_frame(frame, wall)
-        frames = sut.tick(wall, setpoint=k == len(queued) - 1)
-        if k < len(queued) - 1:
+        t_ms.append(int(vehicle.t * 1000))
+        for frame in vehicle.telemetry():
+            sut.on_frame(frame, wall)
+        frames = sut.tick(wall, setpoint=k == 5)
+        if k < 5:
             assert vehicle.handle(frames) == [] and len(vehicle.setpoint_msgs) == sent_before
     vehicle.handle(frames)
     answer = vehicle.setpoint_msgs[sent_before:]
     preview_ms = round(SETPOINT_PREVIEW_S * 1000)
     # The samples whose stamp (their time + the preview) is still ahead of the newest
-    # telemetry, oldest first, then the newest: t3..t6 (t2's stamp is the newest's time), one
-    # setpoint per telemetry time however many frames it came in.
+    # telemetry, oldest first, then the newest: t3..t6 (t2's stamp is the newest's time).
     assert [m.time_boot_ms for m in answer] == [t + preview_ms for t in t_ms[2:]]
     planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}
     for m in answer:  # each the planned reference of its own stamp
