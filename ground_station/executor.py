@@ -267,8 +267,6 @@ class MissionExecutor(ExecutorBase):
         self._last_setpoint_t_s = 0.0  # its stamp, s
         self._done_at_s: float | None = None  # the stamp at which the reference was complete
         self._answer = True  # this tick may send a setpoint (see tick)
-        # Samples a drain judged but did not answer, with their stamps (see tick).
-        self._held: list[tuple[float, ReferenceSample]] = []
         self._telemetry_t_at_send = -1.0
         self._offboard_stream_from: float | None = None
         self._settled_since: float | None = None
@@ -314,27 +312,14 @@ class MissionExecutor(ExecutorBase):
         self._last_setpoint = sample
         self._last_setpoint_wall = wall_s
         self._telemetry_t_at_send = self.client.telemetry.t_sim_s
-        return self._frame(sample, self._last_setpoint_t_s)
-
-    def _frame(self, sample: ReferenceSample, stamp_s: float) -> bytes:
-        """The setpoint frame of ``sample``, stamped ``stamp_s`` (sim time, s)."""
         if not self.feedforward:
-            return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad, stamp_s)
-        return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad, stamp_s,
+            return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
+                                        self._last_setpoint_t_s)
+        return self.client.setpoint(sample.pos_world_m, sample.yaw_enu_rad,
+                                    self._last_setpoint_t_s,
                                     vel_world_m_s=sample.vel_world_m_s,
                                     acc_world_m_s2=sample.acc_world_m_s2,
                                     yaw_rate_enu_rad_s=sample.yaw_rate_enu_rad_s)
-
-    def _held_frames(self, newest: ReferenceSample) -> list[bytes]:
-        """The setpoints of the samples a drain judged before ``newest``, each with its own
-        stamp, oldest first — those whose stamp is still ahead of the newest telemetry (the
-        vehicle flies them in turn from their times; the others it has flown past)."""
-        t_now = self.client.telemetry.t_sim_s
-        frames = [self._frame(sample, stamp) for stamp, sample in self._held
-                  if stamp > t_now and stamp > self._last_setpoint_t_s
-                  and sample is not newest and sample is not self._last_setpoint]
-        self._held.clear()
-        return frames
 
     def _record_reference(self, t_sim_s: float, sample: ReferenceSample) -> None:
         """Queue the planned reference of a new sim time (before the trust-radius clamp; its
@@ -364,19 +349,10 @@ class MissionExecutor(ExecutorBase):
         """Advance the mission; return the frames to send to the vehicle.
 
         ``setpoint=False``: advance on this telemetry (phases, the reference's clock and gates)
-        but send no setpoint for it yet — a newer sample is already queued (the daemon's drain:
-        every sample judged in order). The tick of the newest sends, before its own setpoint,
-        those of the held samples whose stamps are still ahead of the vehicle, each with its
-        own stamp, so a backlog does not thin out the stream the vehicle flies.
+        but send no setpoint for it — a newer sample is already queued, and its tick answers
+        (the daemon's drain: every sample judged in order, only the newest answered).
         """
         self._answer = setpoint
-        try:
-            return self._tick(wall_s)
-        finally:
-            if setpoint:
-                self._held.clear()  # what this tick did not send is for times flown past
-
-    def _tick(self, wall_s: float) -> list[bytes]:
         out, stop = self._tick_prelude(wall_s)
         if stop:
             return out
@@ -462,13 +438,11 @@ class MissionExecutor(ExecutorBase):
 
     def _stream(self, sample: ReferenceSample, wall_s: float) -> list[bytes]:
         if not self._answer:
-            self._held.append((self._t_ref_s, sample))
             return []
         tel = self.client.telemetry
         if tel.t_sim_s != self._telemetry_t_at_send or self._last_setpoint_wall is None or \
                 wall_s - self._last_setpoint_wall >= SETPOINT_PERIOD_WALL_S:
-            held = self._held_frames(sample)
-            return [*held, self._setpoint(sample, wall_s)]
+            return [self._setpoint(sample, wall_s)]
         return []
 
     def _phase_starting_offboard(self, wall_s: float) -> list[bytes]:
