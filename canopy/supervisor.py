@@ -72,7 +72,7 @@ from protocol.fleet import (
 from protocol.fleet import system_id as fleet_system_id
 from protocol.keys import PROCESS_NAMES, Keys
 from protocol.messages import VehicleState
-from protocol.process import EXIT_CONFIG, SUPERVISOR_PID_ENV
+from protocol.process import EXIT_CONFIG, NICE_ENV, SUPERVISOR_PID_ENV
 from protocol.security import (
     ROLE_SUPERVISOR,
     Security,
@@ -87,6 +87,16 @@ from protocol.security import (
 from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
 
 logger = logging.getLogger(__name__)
+
+CHILD_NICE = {"sim_bridge": 5, "onboard": 5, "canopy.recorder": 5}
+"""``nice`` increment per child (by name, a fleet's ``@cf<k>`` left out; others 0): the
+lockstep pair and the recorder, which take every core they can at ``--speed max``, yield to
+the ground station, whose setpoints are late in sim time whenever it waits for a core."""
+
+
+def child_nice(name: str) -> int:
+    """The ``nice`` increment the supervisor asks of child ``name`` (:data:`CHILD_NICE`)."""
+    return CHILD_NICE.get(name.partition(FLEET_CHILD_SEP)[0], 0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -524,6 +534,7 @@ class Supervisor:
         argv = self.config.child_argv(child.name)
         env = dict(os.environ)
         env[SUPERVISOR_PID_ENV] = str(os.getpid())
+        env[NICE_ENV] = str(child_nice(child.name))
         env.setdefault("PYTHONUNBUFFERED", "1")
         stdout: IO[bytes] | None = None
         if self.config.log_dir is not None:

@@ -196,20 +196,34 @@ supervisor does not restart it (the same configuration would fail again) but rep
 SUPERVISOR_PID_ENV = "CANOPY_SUPERVISOR_PID"
 """Environment variable through which the supervisor gives its children its pid."""
 
+NICE_ENV = "CANOPY_NICE"
+"""Environment variable through which the supervisor asks a child to lower its own CPU
+priority (a ``nice`` increment, 0 … 19)."""
+
 _PR_SET_PDEATHSIG = 1
 
 
 def die_with_supervisor() -> None:
-    """If started by the supervisor, get SIGTERM when it dies (Linux), so no child is orphaned.
+    """If started by the supervisor, get SIGTERM when it dies (Linux), so no child is orphaned,
+    and take the CPU priority it asks for (:data:`NICE_ENV`).
 
-    The child sets this itself (rather than through ``preexec_fn``, which is unsafe in a
-    parent that runs threads, as Zenoh's runtime does). If the supervisor is already gone, exit.
+    The child sets both itself (rather than through ``preexec_fn``, which is unsafe in a
+    parent that runs threads, as Zenoh's runtime does), before it starts any thread, so every
+    thread inherits the priority. If the supervisor is already gone, exit.
     """
     import os
 
     expected = os.environ.get(SUPERVISOR_PID_ENV)
     if expected:
         die_with_parent(int(expected))
+        nice = os.environ.get(NICE_ENV, "0")
+        try:
+            increment = int(nice)
+        except ValueError:
+            logging.getLogger(__name__).warning("%s=%r is not an integer: ignored", NICE_ENV, nice)
+            return
+        if 0 < increment <= 19:
+            os.nice(increment)
 
 
 def die_with_parent(parent_pid: int) -> None:
