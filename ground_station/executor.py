@@ -481,6 +481,11 @@ class MissionExecutor(ExecutorBase):
             self._clock_started = True
             self._event(f"reference released at t_sim {self._release_sim_s:.3f} s")
             self.follower.update(self._release_sim_s, tel.pos_world_m, tel.yaw_enu_rad)
+        if not tel.in_offboard:
+            # Out of offboard (a failsafe's hold, a restarted autopilot): the reference waits
+            # where it is, its gates too, and the vehicle resumes it from there instead of
+            # flying straight at where it would have got to meanwhile (through the trunks).
+            self.follower.hold(self._t_ref_s)
         sample = self.follower.update(self._t_ref_s, tel.pos_world_m, tel.yaw_enu_rad)
         self._record_reference(self._t_ref_s, sample)
         prog.segment = sample.segment_index

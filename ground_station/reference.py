@@ -540,6 +540,12 @@ class ReferenceFollower:
         """True once every segment is complete."""
         return self.index >= len(self.segments)
 
+    def hold(self, t_sim_s: float) -> None:
+        """Let sim time pass up to ``t_sim_s`` without the reference moving (the vehicle is
+        not following it): the next :meth:`update` advances only from there, gates included."""
+        if self._last_t_s is not None:
+            self._last_t_s = max(self._last_t_s, t_sim_s)
+
     def update(
         self, t_sim_s: float, pos_world_m: npt.ArrayLike, yaw_enu_rad: float
     ) -> ReferenceSample:

@@ -255,3 +255,37 @@ def test_that_a_restarted_simulator_aborts_the_mission_with_that_reason() -> Non
     assert sut.progress.phase == "aborted"
     assert "simulator restarted" in (sut.progress.failure or "")
     assert sut.client.telemetry.sim_restarts == 1
+
+
+class _StuckInHold(FakeVehicle):
+    """Refuses offboard while ``stuck`` (a restarted autopilot with no setpoint stream yet)."""
+
+    stuck = False
+
+    def handle(self, frames: list[bytes]) -> list[bytes]:
+        if self.stuck:
+            frames = [f for f in frames
+                      if not any(m.get_type() == "COMMAND_LONG"
+                                 and m.command == mavlink2.MAV_CMD_DO_SET_MODE
+                                 for m in self.parser.parse_buffer(f) or [])]
+        return super().handle(frames)
+
+
+def test_that_the_reference_waits_while_the_vehicle_is_out_of_offboard() -> None:
+    sut, vehicle = MissionExecutor(_plan()), _StuckInHold()
+    wall = 0.0
+    while sut.progress.phase != "following" or vehicle.pos[0] < 0.2:  # moving along the leg
+        wall = _run(sut, vehicle, 1, wall0=wall)
+        assert wall < 60.0, sut.progress.events
+    sut.take_references()
+    vehicle.main, vehicle.sub, vehicle.stuck = 4, 3, True  # a failsafe's hold (LOITER)
+    wall = _run(sut, vehicle, 40, wall0=wall)  # 2 s of sim out of offboard
+    held = [r.pos_world_m[0] for r in sut.take_references()]
+    assert len(held) > 30 and max(held) - min(held) < 1e-9  # the reference did not move
+    vehicle.stuck = False
+    wall = _run(sut, vehicle, 10, wall0=wall)
+    assert vehicle.main == 6  # back in offboard
+    resumed = [r.pos_world_m[0] for r in sut.take_references()]
+    assert resumed[0] == pytest.approx(held[-1], abs=1e-9) and resumed[-1] > held[-1]
+    _run(sut, vehicle, 400, wall0=wall)
+    assert sut.progress.phase == "completed", sut.progress.events
