@@ -36,20 +36,22 @@ print(os.nice(0), seen[0])
 """
 
 
-def test_that_a_child_of_the_supervisor_takes_the_priority_it_is_asked_for() -> None:
-    base = os.nice(0)
-    env = dict(os.environ, CANOPY_SUPERVISOR_PID=str(os.getpid()), CANOPY_NICE="3")
+def _nice_child(request: str) -> tuple[subprocess.CompletedProcess[str], int]:
+    """Run the child script as the supervisor's child asking ``CANOPY_NICE=request``; its
+    output and the nice value it started from."""
+    env = dict(os.environ, CANOPY_SUPERVISOR_PID=str(os.getpid()), CANOPY_NICE=request)
     done = subprocess.run([sys.executable, "-c", _NICE_CHILD], capture_output=True, text=True,
                           check=False, timeout=60, env=env)
     assert done.returncode == 0, done.stderr
+    return done, os.nice(0)
+
+
+def test_that_a_child_of_the_supervisor_takes_the_priority_it_is_asked_for() -> None:
+    done, base = _nice_child("3")
     assert done.stdout.split() == [str(min(base + 3, 19))] * 2  # the process and its threads
 
 
 def test_that_a_bad_priority_request_is_ignored_with_a_warning() -> None:
-    base = os.nice(0)
-    env = dict(os.environ, CANOPY_SUPERVISOR_PID=str(os.getpid()), CANOPY_NICE="high")
-    done = subprocess.run([sys.executable, "-c", _NICE_CHILD], capture_output=True, text=True,
-                          check=False, timeout=60, env=env)
-    assert done.returncode == 0, done.stderr
+    done, base = _nice_child("high")
     assert done.stdout.split() == [str(base)] * 2
     assert "CANOPY_NICE='high' is not an integer: ignored" in done.stderr
