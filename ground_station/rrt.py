@@ -202,6 +202,10 @@ class CostConvergence:
         return math.isfinite(self.ref_cost) and self.checks - self.ref_check >= self.window_checks
 
 
+def _no_cost() -> float:
+    return math.inf
+
+
 @dataclass
 class _Budget:
     """The termination condition of one ``solve`` (sticky: once true, it stays true)."""
@@ -210,7 +214,7 @@ class _Budget:
     deadline: float
     first_s: float | None = None
     cost_target: float = -math.inf
-    best: Callable[[], float] = field(default=lambda: math.inf)
+    best: Callable[[], float] = field(default=_no_cost)
     max_iterations: int | None = None
     iterations: Callable[[], int] | None = None
     convergence: CostConvergence | None = None
@@ -236,6 +240,17 @@ class _Budget:
         elif now >= self.deadline:
             self.reason = "time"
         return self.reason is not None
+
+    def detach(self) -> None:
+        """Drop the references to the planner (``best``, ``iterations``).
+
+        AORRTC keeps the termination condition, which holds :meth:`stop`, so a budget that
+        still reached the planner would close a cycle through C++ that Python's collector
+        cannot see: every solve's planner, tree and space information leaked (~0.25 MB a
+        forest leg, and nanobind's leak report at exit).
+        """
+        self.best = _no_cost
+        self.iterations = None
 
 
 def plan_path(
@@ -493,7 +508,10 @@ def _solve_ompl(
         iterations=getattr(pl, "numIterations", None),
         convergence=convergence,
     )
-    pl.solve(ob.PlannerTerminationCondition(budget.stop))
+    try:
+        pl.solve(ob.PlannerTerminationCondition(budget.stop))
+    finally:
+        budget.detach()
     if not pdef.hasExactSolution():
         raise PlanningError(
             query,

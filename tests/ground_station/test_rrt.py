@@ -254,3 +254,29 @@ def test_that_a_seeded_iteration_bounded_run_is_reproducible_across_processes() 
     ]
     assert runs[0] == runs[1]
     assert len(runs[0]) > 20
+
+
+_LEAK_SCRIPT = """
+import gc, sys
+from ground_station.forest_gen import paper_forest
+from ground_station.rrt import PLANNERS, plan_path
+f = paper_forest(0, clear_xy_m=[(0.5, 0.5), (6.0, 6.0)])
+for planner in PLANNERS:
+    plan_path(f, (0.5, 0.5, 1.0), (6.0, 6.0, 1.0), inflation_m=0.3, time_budget_s=0.5,
+              planner=planner, seed=7, max_iterations=300)
+gc.collect()
+alive = [type(o).__name__ for o in gc.get_objects()
+         if type(o).__name__ in ("_ExactMotionValidator", "SpaceInformation", "_Budget")]
+sys.stdout.write(repr(alive))
+"""
+
+
+def test_that_planning_leaves_no_ompl_objects_alive() -> None:
+    # Each solve's planner keeps its termination condition; a condition that reached the
+    # planner back closed a cycle through C++ and leaked the planner, its tree and the space
+    # information (nanobind listed them at exit).
+    run = subprocess.run([sys.executable, "-c", _LEAK_SCRIPT], capture_output=True, text=True,
+                         timeout=120, check=True)
+
+    assert run.stdout == "[]"
+    assert "leaked" not in run.stderr
