@@ -123,8 +123,9 @@ class PpoArgs:
 
     seed: int = 0
     """Seed of torch and of the environments."""
-    minutes: float | None = 7.0
-    """Wall-clock budget, min (None: no time limit; ``--steps`` alone drops it)."""
+    minutes: float | None = 3.0
+    """Wall-clock budget, min (None: no time limit; ``--steps`` alone drops it); chosen with
+    ``curriculum_steps`` by PyBullet evals over seeds (README, "The RL controller")."""
     steps: int | None = None
     """Env-step budget (None: no step limit); the run stops at the first budget reached."""
     out: Path = DEFAULT_OUT
@@ -163,7 +164,7 @@ class PpoArgs:
     """Floor of the log std."""
     curriculum_start_scale: float = 0.15
     """Start-cylinder scale at step 0 (0.15 × 2 m = 0.3 m radius)."""
-    curriculum_steps: int = 8_000_000
+    curriculum_steps: int = 4_000_000
     """Env steps over which the start cylinder grows to full size."""
     eval_every_s: float = 30.0
     """Wall-clock period of the checkpoint evaluation, s."""
