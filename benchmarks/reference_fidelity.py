@@ -10,7 +10,10 @@ busy machine), what the vehicle flew departs from the plan. This reads, for each
   :class:`canopy.metrics.ReferenceOnTruth`): the largest distance and the share of ticks
   more than 1 cm apart;
 - the setpoints' stamps (``setpoints``): the longest gap between two, s of sim time, and how
-  many gaps exceed 0.3 s.
+  many gaps exceed 0.3 s;
+- when they reached the bus (the recorder's ``rx_t_sim_s``, logs from 2026-12-25 on): how many
+  arrived after the sim time they are stamped for (the autopilot extrapolated the one before
+  meanwhile) and the latest, s of sim time after its stamp (negative: every one was early).
 
     python benchmarks/reference_fidelity.py RUN_OR_BENCH_DIR [...] [--json OUT]
 
@@ -36,6 +39,9 @@ DEVIATION_M = 0.01
 """A flown reference further than this from the planned one counts as departed, m."""
 LATE_GAP_S = 0.3
 """Setpoint stamps further apart than this count as a late stream, s of sim time."""
+ARRIVAL_SLACK_S = 0.01
+"""A setpoint on the bus more than this after its stamp arrived late, s of sim time (one
+control step: the recorder's clock is the newest state it had read)."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +54,8 @@ class Fidelity:
     departed_pct: float | None  # share of those ticks more than DEVIATION_M off, %
     longest_setpoint_gap_s: float | None
     late_gaps: int  # setpoint stamp gaps longer than LATE_GAP_S
+    arrived_after_stamp: int | None = None  # setpoints on the bus after their stamp (None: no
+    latest_arrival_s: float | None = None  # rx_t_sim_s in the log); the largest rx − stamp, s
 
 
 def flight_fidelity(flight: Path, name: str | None = None) -> Fidelity:
@@ -69,11 +77,20 @@ def flight_fidelity(flight: Path, name: str | None = None) -> Fidelity:
         if ticks:
             max_dev = float(dev.max())
             departed = float(np.mean(dev > DEVIATION_M) * 100.0)
-    stamps = np.unique(np.asarray(log["setpoints"]["t_sim_s"].to_pylist(), dtype=float)) \
-        if log["setpoints"].num_rows else np.zeros(0)
+    setpoints = log["setpoints"]
+    stamps = np.unique(np.asarray(setpoints["t_sim_s"].to_pylist(), dtype=float)) \
+        if setpoints.num_rows else np.zeros(0)
     gaps = np.round(np.diff(stamps), 3)  # stamps are whole milliseconds (time_boot_ms)
+    after: int | None = None
+    latest: float | None = None
+    if setpoints.num_rows and "rx_t_sim_s" in setpoints.column_names:
+        # A state step (10 ms) of slack: the recorder's clock is the newest state it had read.
+        late = np.round(np.asarray(setpoints["rx_t_sim_s"].to_pylist(), dtype=float)
+                        - np.asarray(setpoints["t_sim_s"].to_pylist(), dtype=float), 3)
+        after, latest = int(np.sum(late > ARRIVAL_SLACK_S)), float(late.max())
     return Fidelity(run, ticks, max_dev, departed,
-                    float(gaps.max()) if len(gaps) else None, int(np.sum(gaps > LATE_GAP_S)))
+                    float(gaps.max()) if len(gaps) else None, int(np.sum(gaps > LATE_GAP_S)),
+                    after, latest)
 
 
 def flights_under(paths: Sequence[Path]) -> list[tuple[str, Path]]:
@@ -94,6 +111,7 @@ def summarise(rows: Sequence[Fidelity]) -> dict[str, float | int]:
         "departed_over_1cm": sum(d > DEVIATION_M for d in devs),
         "departed_over_5cm": sum(d > 0.05 for d in devs),
         "with_late_setpoints": sum(r.late_gaps > 0 for r in rows),
+        "with_setpoints_after_their_stamp": sum((r.arrived_after_stamp or 0) > 0 for r in rows),
         "median_max_deviation_m": statistics.median(devs) if devs else float("nan"),
     }
 
@@ -112,14 +130,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{summary['flights']} flights: the flown reference more than 1 cm from the planned "
           f"at some tick in {summary['departed_over_1cm']}, more than 5 cm in "
           f"{summary['departed_over_5cm']}; setpoint stamps more than {LATE_GAP_S} s apart in "
-          f"{summary['with_late_setpoints']}; the median flight's largest departure "
+          f"{summary['with_late_setpoints']}; setpoints on the bus after their stamp in "
+          f"{summary['with_setpoints_after_their_stamp']}; the median flight's largest departure "
           f"{summary['median_max_deviation_m'] * 1000:.1f} mm")
     worst = sorted(rows, key=lambda r: -(r.max_deviation_m or 0.0))[:args.worst]
-    print("| flight | largest departure m | ticks > 1 cm | longest setpoint gap s | gaps > 0.3 s |")
-    print("|---|---|---|---|---|")
+    print("| flight | largest departure m | ticks > 1 cm | longest setpoint gap s | gaps > 0.3 s "
+          "| setpoints after their stamp | latest arrival after its stamp s |")
+    print("|---|---|---|---|---|---|---|")
     for r in worst:
+        arrival = "–" if r.arrived_after_stamp is None else str(r.arrived_after_stamp)
+        latest = "–" if r.latest_arrival_s is None else f"{r.latest_arrival_s:+.2f}"
         print(f"| {r.run} | {r.max_deviation_m or 0.0:.3f} | {r.departed_pct or 0.0:.2f} % | "
-              f"{r.longest_setpoint_gap_s or 0.0:.2f} | {r.late_gaps} |")
+              f"{r.longest_setpoint_gap_s or 0.0:.2f} | {r.late_gaps} | {arrival} | {latest} |")
     if args.json is not None:
         args.json.write_text(json.dumps({"summary": summary,
                                          "flights": [asdict(r) for r in rows]}, indent=1))

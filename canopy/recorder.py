@@ -29,8 +29,11 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   (``gs/reference``): seq, t_sim_s, x/y/z_m, vx/vy/vz_m_s, ax/ay/az_m_s2, yaw_rad,
   yaw_rate_rad_s, segment_index, segment_kind (``path``, ``hold``, ``turn``, ``scan``,
   ``orbit``), target_index (−1 unless a view-pose hold);
-- ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s,
-  x/y/z_m, yaw_rad, type_mask, frame;
+- ``setpoints`` (SET_POSITION_TARGET_LOCAL_NED on mavlink/up, converted to ENU): t_sim_s
+  (the setpoint's stamp, ``time_boot_ms``), x/y/z_m, yaw_rad, type_mask, frame, and
+  rx_t_sim_s: the sim time of the newest state the recorder had when the frame reached it
+  (the bus's arrival time in sim time; ``rx_t_sim_s − t_sim_s`` > 0: it came after its stamp,
+  so the autopilot extrapolated the one before);
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``, ``recorder``: a restarted
   recorder's gap), text.
 
@@ -322,7 +325,8 @@ class FlightRecorder:
                 self._rows["setpoints"].append({
                     "t_sim_s": msg.time_boot_ms / 1000.0, "x_m": x, "y_m": y,
                     "z_m": z, "yaw_rad": float(yaw_ned_to_enu_rad(msg.yaw)),
-                    "type_mask": msg.type_mask, "frame": msg.coordinate_frame})
+                    "type_mask": msg.type_mask, "frame": msg.coordinate_frame,
+                    "rx_t_sim_s": self._t_sim_s})
 
     def _on_down(self, payload: bytes) -> None:
         for kind, text in self._events.feed(payload):

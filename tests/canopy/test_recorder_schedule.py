@@ -85,3 +85,24 @@ def test_that_flushes_stay_on_their_schedule_when_a_write_is_slow(
     recorder.run()
     # Each flush is seen within two idle sleeps (5 ms each) of when it is due.
     assert started[:4] == pytest.approx(expected, abs=0.011)
+
+
+def test_that_a_setpoint_row_carries_the_sim_time_it_reached_the_bus(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from protocol.codec import encode
+    from protocol.messages import VehicleState
+
+    sut = FlightRecorder(_FakeSession([]), Keys(namespace="t"), tmp_path)  # type: ignore[arg-type]
+    state = VehicleState(step_id=123, t_sim_s=1.23, pos_world_m=(0.0, 0.0, 1.0),
+                         vel_world_m_s=(0.0, 0.0, 0.0), quat_world_xyzw=(0.0, 0.0, 0.0, 1.0),
+                         omega_body_rad_s=(0.0, 0.0, 0.0), motor_rpm=(0.0,) * 4,
+                         in_contact=False, collision=False)
+    sut._on_state(encode(state))
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    msg = gcs.set_position_target_local_ned_encode(1430, 1, 1, 1, 0b0000_1111_1111_1000,
+                                                   1.0, 2.0, -1.0, 0, 0, 0, 0, 0, 0, 0.5, 0)
+    sut._on_up(msg.pack(gcs))
+    row = sut._rows["setpoints"][0]
+    assert row["t_sim_s"] == pytest.approx(1.43)  # its stamp
+    assert row["rx_t_sim_s"] == pytest.approx(1.23)  # the newest state when it arrived
