@@ -12,12 +12,13 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
+from matplotlib.collections import PatchCollection
 from matplotlib.patches import Circle
 
 from ground_station.fleet import FleetPlan
 from ground_station.mission import Mission
 from ground_station.plan import Hold, MissionPlan, build_segments
-from protocol.forest import Bounds
+from protocol.forest import Bounds, Trunk
 
 
 def _top_view_axes(ax: Axes, bounds: Bounds) -> None:
@@ -28,13 +29,26 @@ def _top_view_axes(ax: Axes, bounds: Bounds) -> None:
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
 
+
+def _draw_trunks(ax: Axes, trunks: tuple[Trunk, ...], inflation_m: float) -> None:
+    """The trunks (brown) and their inflated margins (faint orange), world ENU metres.
+
+    Two patch collections, not a patch per circle: ``add_patch`` re-computes the axes' data
+    limits at every call, which took 0.75 s of the 3 s of a forest flight's figures (the
+    paper forest's 200 trunks, drawn in two figures; measured with cProfile).
+    """
+    ax.add_collection(PatchCollection(
+        [Circle((t.x_m, t.y_m), t.radius_m + inflation_m) for t in trunks],
+        facecolor="tab:orange", edgecolor="none", alpha=0.15, linewidths=0))
+    ax.add_collection(PatchCollection(
+        [Circle((t.x_m, t.y_m), t.radius_m) for t in trunks],
+        facecolor="saddlebrown", edgecolor="saddlebrown"))
+
+
 def plot_plan_top_view(mission: Mission, plan: MissionPlan, path: Path) -> None:
     """Trunks, inflated trunks, targets with yaw arrows and TSP order, planned legs."""
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    for trunk in mission.forest.trunks:
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + plan.inflation_m,
-                            color="tab:orange", alpha=0.15, lw=0))
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    _draw_trunks(ax, mission.forest.trunks, plan.inflation_m)
     # The whole reference (legs, orbits, holds), sampled every 0.1 s of its nominal time.
     reference = np.array([seg.at(tau)[0] for seg in build_segments(plan)
                           for tau in np.arange(0.0, seg.duration_s + 0.1, 0.1)])
@@ -68,10 +82,7 @@ def plot_fleet_top_view(mission: Mission, fleet: FleetPlan, path: Path) -> None:
     """Trunks, and every vehicle's reference (its own colour), targets and start."""
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
     inflation = fleet.vehicles[0].plan.inflation_m
-    for trunk in mission.forest.trunks:
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
-                            color="tab:orange", alpha=0.15, lw=0))
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    _draw_trunks(ax, mission.forest.trunks, inflation)
     colours = plt.get_cmap("tab10")
     for v in fleet.vehicles:
         colour = colours((v.vehicle - 1) % 10)
@@ -102,7 +113,8 @@ def plot_fleet_top_view(mission: Mission, fleet: FleetPlan, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
+def plot_flight(flight_dir: Path, out_dir: Path,
+                log: dict[str, Any] | None = None) -> list[Path]:
     """The flight's figures from its log folder alone (log + plan.json + forest.toml).
 
     ``top_view.png``: trunks and inflated trunks, targets with their yaw arrows and visiting
@@ -111,6 +123,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     yaw against the reference over sim time, and the position and yaw errors. A flight via a
     MAVLink mission has no planned reference: its path is coloured by the distance to the
     polyline through the uploaded items (``plan.json``'s ``mission_items``) instead.
+    ``log``: the flight log if already read (:func:`canopy.recorder.read_flight_log`).
     """
     import json
 
@@ -122,7 +135,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
 
     flight_dir, out_dir = Path(flight_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    log = read_flight_log(flight_dir)
+    log = read_flight_log(flight_dir) if log is None else log
     plan: dict[str, Any] = json.loads((flight_dir / "plan.json").read_text()) \
         if (flight_dir / "plan.json").is_file() else {"legs": [], "inflation_m": 0.0}
     forest = load_forest(flight_dir / "forest.toml")
@@ -174,10 +187,7 @@ def plot_flight(flight_dir: Path, out_dir: Path) -> list[Path]:
     # ---------------------------------------------------------------- top view
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
     inflation = float(plan.get("inflation_m", 0.0))
-    for trunk in forest.trunks:
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
-                            color="tab:orange", alpha=0.15, lw=0))
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    _draw_trunks(ax, forest.trunks, inflation)
     for leg in plan["legs"]:
         wp = np.asarray(leg["waypoints_m"])
         ax.plot(wp[:, 0], wp[:, 1], "--", color="tab:blue", lw=0.8)
@@ -262,10 +272,7 @@ def plot_fleet_flight(flight_dir: Path, out_dir: Path, vehicle_ids: tuple[str, .
              if (flight_dir / vid / "plan.json").is_file() else {"legs": []}
              for vid in vehicle_ids}
     inflation = float(plans[vehicle_ids[0]].get("inflation_m", 0.0))
-    for trunk in forest.trunks:
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m + inflation,
-                            color="tab:orange", alpha=0.15, lw=0))
-        ax.add_patch(Circle((trunk.x_m, trunk.y_m), trunk.radius_m, color="saddlebrown"))
+    _draw_trunks(ax, forest.trunks, inflation)
     colours = plt.get_cmap("tab10")
     for k, vid in enumerate(vehicle_ids):
         colour = colours(k % 10)

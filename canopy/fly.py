@@ -121,6 +121,17 @@ def _orbit_centres(mission: Mission) -> list[tuple[float, float, float]]:
             if isinstance(task, CircleTask | HelixTask)]
 
 
+def _flight_log(flight_dir: Path) -> dict[str, Any] | None:
+    """The flight log in ``flight_dir`` (:func:`canopy.recorder.read_flight_log`); None when
+    there is none (the stack never came up)."""
+    from canopy.recorder import read_flight_log
+
+    try:
+        return read_flight_log(flight_dir)
+    except FileNotFoundError:
+        return None
+
+
 def build_report(mission: Mission, run_dir: Path, *, controller: str, status: dict[str, Any],
                  failure: str | None, wall_s: float,
                  conditions: str = DEFAULT_CONDITIONS,
@@ -135,7 +146,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     (:func:`canopy.recorder.read_flight_log`).
     """
     from canopy.metrics import MISSION_NULL_REASON, flight_metrics, mission_flight_metrics
-    from canopy.recorder import read_flight_log, read_recorder_status
+    from canopy.recorder import read_recorder_status
 
     report: dict[str, Any] = dict.fromkeys(REPORT_KEYS)
     report.update(schema_version=REPORT_SCHEMA_VERSION, scenario=mission.name,
@@ -150,10 +161,7 @@ def build_report(mission: Mission, run_dir: Path, *, controller: str, status: di
     plan = json.loads(plan_path.read_text()) if plan_path.is_file() else {"legs": []}
     report["planning_s"] = plan.get("planning_s")
     if log is None:
-        try:
-            log = read_flight_log(flight_dir)
-        except FileNotFoundError:
-            log = None
+        log = _flight_log(flight_dir)
     collisions = 0
     if log is not None and log["truth"].num_rows:
         states = log["truth"]
@@ -294,9 +302,10 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
                                     failure=failure, wall_s=wall_s, conditions=conditions,
                                     policy=policy)
     else:
+        log = _flight_log(flight_dir)  # read once, for the report and the figures
         report = build_report(mission, run_dir, controller=controller, status=status,
                               failure=failure, wall_s=wall_s, conditions=conditions,
-                              policy=policy, via=via)
+                              policy=policy, via=via, flight_dir=flight_dir, log=log)
     write_report(run_dir / "report.json", report)
     try:
         if mission.is_fleet:
@@ -306,7 +315,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         else:
             from canopy.figures import plot_flight
 
-            plot_flight(flight_dir, run_dir / "figures")
+            plot_flight(flight_dir, run_dir / "figures", log)
     except Exception as exc:  # a figure must never hide the report
         logger.error("figures failed: %s", exc)
     if show:
@@ -478,7 +487,6 @@ def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
     """A fleet flight's report: :data:`REPORT_KEYS` over the fleet and
     :data:`FLEET_REPORT_KEYS` (see the module docstring)."""
     from canopy.metrics import fleet_separation_m, reference_span_s
-    from canopy.recorder import read_flight_log
 
     flight = run_dir / "flight"
     vehicle_ids = fleet_vehicle_ids(mission.vehicles)
@@ -489,10 +497,7 @@ def build_fleet_report(mission: Mission, run_dir: Path, *, controller: str,
         own = by_vehicle.get(vid, {"phase": status.get("phase", "not started")})
         own_failure = None if own.get("phase") == "completed" else \
             (own.get("failure") or f"ended {own.get('phase')}")
-        try:
-            log = read_flight_log(flight / vid)
-        except FileNotFoundError:
-            log = None
+        log = _flight_log(flight / vid)
         report = build_report(mission, run_dir, controller=controller, status=own,
                               failure=own_failure, wall_s=wall_s, conditions=conditions,
                               policy=policy, flight_dir=flight / vid, log=log)

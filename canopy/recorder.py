@@ -448,6 +448,11 @@ class FlightRecorder:
             logger.debug("undeclare failed", exc_info=True)
 
 
+def _read_chunk(path: Path) -> pa.Table:
+    with pq.ParquetFile(path) as chunk:
+        return chunk.read()
+
+
 def read_flight_log(folder: Path, tables: Sequence[str] = TABLES) -> dict[str, pa.Table]:
     """Read every whole chunk of a flight log; one table per kind, rows in chunk order
     (``tables``: only those kinds)."""
@@ -457,8 +462,10 @@ def read_flight_log(folder: Path, tables: Sequence[str] = TABLES) -> dict[str, p
     out = {}
     for table in tables:
         parts = sorted(folder.glob(f"{table}-*.parquet"))
-        out[table] = pa.concat_tables([pq.read_table(p) for p in parts]) if parts else \
-            pa.table({})
+        # ParquetFile.read, not read_table: the same table, without importing pyarrow.dataset
+        # (0.4 s on a fresh interpreter here) and ~2× faster per chunk file.
+        out[table] = pa.concat_tables([_read_chunk(p) for p in parts]) if parts \
+            else pa.table({})
     return out
 
 

@@ -239,6 +239,10 @@ class GridChecker:
         return True
 
 
+_CLEARANCE_BLOCK = 2048
+"""Points per block in :func:`horizontal_clearance_m`."""
+
+
 def horizontal_clearance_m(points_m: npt.ArrayLike, trunks: InflatedTrunks) -> FloatArray:
     """Horizontal distance from each point to the nearest cylinder's side surface, m.
 
@@ -254,11 +258,19 @@ def horizontal_clearance_m(points_m: npt.ArrayLike, trunks: InflatedTrunks) -> F
         (N,) distances, m.
     """
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    out = np.full(len(p), np.inf)
     if len(trunks.radii_m) == 0:
-        return np.full(len(p), np.inf)
-    d = np.linalg.norm(p[:, None, :2] - trunks.centers_xy_m[None], axis=2) - trunks.radii_m[None]
-    d = np.where(p[:, 2:3] <= trunks.tops_m[None], d, np.inf)
-    return np.asarray(d.min(axis=1), dtype=np.float64)
+        return out
+    cx, cy = trunks.centers_xy_m[:, 0], trunks.centers_xy_m[:, 1]
+    # In blocks of points, so the (points × trunks) temporaries stay small: a whole flight
+    # (20 000 points × the paper forest's 200 trunks) at once took 0.52 s in a fresh process
+    # and 0.18 s warm, in blocks 0.10–0.12 s (measured here, 2026-12-25).
+    for lo in range(0, len(p), _CLEARANCE_BLOCK):
+        b = p[lo:lo + _CLEARANCE_BLOCK]
+        d = np.hypot(b[:, 0:1] - cx, b[:, 1:2] - cy) - trunks.radii_m
+        d[b[:, 2:3] > trunks.tops_m] = np.inf
+        out[lo:lo + len(b)] = d.min(axis=1)
+    return out
 
 
 # ---------------------------------------------------------------------------

@@ -125,6 +125,26 @@ def test_that_horizontal_clearance_is_the_distance_to_the_side_of_the_trunks_bel
         Forest(bounds_m=forest.bounds_m, trunks=()), 0.0)).tolist() == [math.inf] * 5
 
 
+def test_that_a_flight_long_clearance_equals_the_point_by_point_one() -> None:
+    """Many more points than one block: every point's minimum as computed by hand."""
+    rng = np.random.default_rng(3)
+    trunks = InflatedTrunks.from_forest(Forest(
+        bounds_m=Bounds((0.0, 10.0), (0.0, 10.0), (0.0, 3.0)),
+        trunks=tuple(Trunk(float(x), float(y), float(r), float(h)) for x, y, r, h in zip(
+            rng.uniform(0, 10, 30), rng.uniform(0, 10, 30), rng.uniform(0.1, 0.4, 30),
+            rng.uniform(1.0, 3.0, 30), strict=True))), 0.0)
+    points = np.column_stack([rng.uniform(0, 10, 5000), rng.uniform(0, 10, 5000),
+                              rng.uniform(0, 3.5, 5000)])
+
+    sut = horizontal_clearance_m(points, trunks)
+
+    by_hand = [min((math.hypot(x - cx, y - cy) - r for (cx, cy), r, top in zip(
+        trunks.centers_xy_m, trunks.radii_m, trunks.tops_m, strict=True) if z <= top),
+        default=math.inf) for x, y, z in points[::7]]
+    np.testing.assert_allclose(sut[::7], by_hand, rtol=0, atol=1e-12)
+    assert np.isinf(sut).any() and np.isfinite(sut).any()
+
+
 def test_that_the_distance_to_a_polyline_is_to_its_nearest_segment() -> None:
     polyline = np.array([[0.0, 0.0, 1.0], [4.0, 0.0, 1.0], [4.0, 3.0, 1.0]])
     points = np.array([[2.0, 1.0, 1.0], [5.0, 1.5, 1.0], [-3.0, 4.0, 1.0], [4.0, 3.0, 3.0]])
