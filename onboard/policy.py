@@ -17,7 +17,9 @@ revision) and the observation the policy expects, ``"observation": {"kind": "pap
 
 The controller (:class:`RlController`) adds integral action around the policy (on by default):
 a slow world-frame integrator of the position error shifts the position reference the policy
-sees, so an airframe off nominal (mass, kf) hovers on the reference instead of a few cm off.
+sees, so an airframe off nominal (mass, kf) hovers on the reference instead of a few cm off;
+and it limits the position error the policy sees to :data:`POS_ERR_LIMIT_M` (a reference
+governor: a far reference is approached through a point at most that far ahead).
 
 Flight runs one observation per 100 Hz tick through :class:`SingleForward`, a float64 numpy
 copy of the actor on preallocated buffers (for one 17-vector it is cheaper than any torch call;
@@ -267,6 +269,15 @@ INTEGRATOR_ACTIVE_ERR_M = 0.1
 """The integrator only runs while the position error is below this, m (no wind-up on steps)."""
 INTEGRATOR_ACTIVE_VEL_ERR_M_S = 0.02
 """... and the velocity error ``‖v − v*‖`` below this, m/s (no wind-up on an approach)."""
+POS_ERR_LIMIT_M = 1.0
+"""Default limit of the position error the policy sees, m (``RL_POS_ERR_MAX``; 0: none).
+
+The policy was trained from starts up to 2 m from the target, but on an airframe off nominal
+(the mismatch corners) the steep manoeuvre of a far start with a large yaw error can flip
+it. A reference further than this is handed to the policy as the point this far along the
+line towards it, as PX4 bounds its position loop. It does not act while a reference is
+tracked (errors of centimetres). What it does and the sweep that chose the value: README,
+"Integral action and the reference governor"."""
 
 
 class RlController:
@@ -291,6 +302,12 @@ class RlController:
     table's ``RL_INT_EN`` maps to :attr:`integrator_enabled` (a change takes effect at once and
     clears the integrator).
 
+    Reference governor (``pos_err_limit_m``, :data:`POS_ERR_LIMIT_M` by default; 0: off): when
+    the reference the policy would see (``p* + i``) is further than the limit from the
+    vehicle, the policy sees instead the point at the limit on the straight line to it (its
+    velocity and yaw references unchanged). ``RL_POS_ERR_MAX`` maps to
+    :attr:`pos_err_limit_m`.
+
     Args:
         policy: The policy (default: the shipped one).
         params: Vehicle parameters (nominal hover rpm of the action mapping).
@@ -299,6 +316,7 @@ class RlController:
         integrator_enabled: Integral action on (default) or off.
         integrator_gain_per_s: k_i, 1/s.
         integrator_limit_m: Clamp of each world component of the shift, m.
+        pos_err_limit_m: Largest position error the policy sees, m (0: no limit).
     """
 
     name = "rl"
@@ -313,6 +331,7 @@ class RlController:
         integrator_enabled: bool = True,
         integrator_gain_per_s: float = INTEGRATOR_GAIN_PER_S,
         integrator_limit_m: float = INTEGRATOR_LIMIT_M,
+        pos_err_limit_m: float = POS_ERR_LIMIT_M,
     ) -> None:
         if not (math.isfinite(integrator_gain_per_s) and integrator_gain_per_s >= 0.0):
             raise ValueError(f"integrator_gain_per_s must be finite and >= 0, "
@@ -327,6 +346,7 @@ class RlController:
         self._integrator_enabled = bool(integrator_enabled)
         self.integrator_gain_per_s = float(integrator_gain_per_s)
         self.integrator_limit_m = float(integrator_limit_m)
+        self.pos_err_limit_m = pos_err_limit_m
         self.last_action: Action = (0.0, 0.0, 0.0, 0.0)  # the previous, clipped action
         self.integrator_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world ENU shift, m
         self.reset()
@@ -340,6 +360,17 @@ class RlController:
     def integrator_enabled(self, value: bool) -> None:
         self._integrator_enabled = bool(value)
         self.integrator_m = (0.0, 0.0, 0.0)
+
+    @property
+    def pos_err_limit_m(self) -> float:
+        """Largest position error the policy sees, m (0: no limit; ``RL_POS_ERR_MAX``)."""
+        return self._pos_err_limit_m
+
+    @pos_err_limit_m.setter
+    def pos_err_limit_m(self, value: float) -> None:
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"pos_err_limit_m must be finite and >= 0, got {value}")
+        self._pos_err_limit_m = float(value)
 
     def reset(self) -> None:
         """Forget the last action (back to hover, a = 0) and clear the integrator."""
@@ -368,11 +399,20 @@ class RlController:
         del t_sim_s  # the policy is time-invariant
         self._update_integrator(state, reference)
         (rx, ry, rz), (ix, iy, iz) = reference.pos_world_m, self.integrator_m
+        target = (rx + ix, ry + iy, rz + iz)
+        limit = self._pos_err_limit_m
+        if limit > 0.0:
+            (px, py, pz) = state.pos_world_m
+            ex, ey, ez = target[0] - px, target[1] - py, target[2] - pz
+            dist = math.sqrt(ex * ex + ey * ey + ez * ez)
+            if dist > limit:  # NaN: False; a non-finite reference stays non-finite
+                k = limit / dist
+                target = (px + k * ex, py + k * ey, pz + k * ez)
         tracks = self.policy.observation.tracks  # else the feed-forward stays out (None)
         obs = build_observation_scalar(
             pos_world_m=state.pos_world_m, vel_world_m_s=state.vel_world_m_s,
             quat_world_xyzw=state.quat_world_xyzw, omega_body_rad_s=state.omega_body_rad_s,
-            target_pos_world_m=(rx + ix, ry + iy, rz + iz),
+            target_pos_world_m=target,
             target_yaw_enu_rad=reference.yaw_enu_rad, last_action=self.last_action,
             noise=self.noise, rng=self.rng,
             target_vel_world_m_s=(reference.vel_world_m_s or (0.0, 0.0, 0.0)) if tracks else None,

@@ -50,7 +50,13 @@ import torch
 from torch import nn
 
 from onboard.controllers.base import Reference
-from onboard.policy import DEFAULT_POLICY_PATH, Policy, RlController, policy_path
+from onboard.policy import (
+    DEFAULT_POLICY_PATH,
+    POS_ERR_LIMIT_M,
+    Policy,
+    RlController,
+    policy_path,
+)
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
 from protocol.conditions import (
     DEFAULT_CONDITIONS,
@@ -227,8 +233,8 @@ def _reference(ref: Setpoints) -> Reference:
 
 
 def _set_up(
-    policy_path: str | Path, out_dir: str | Path, seed: int, conditions: str | Path,
-    integrator: bool,
+    policy_path: str | Path, out_dir: str | Path, seed: int, conditions: str | Path, *,
+    integrator: bool, pos_err_limit_m: float,
 ) -> tuple[FlightConditions, Path, RlController, VehicleSim]:
     """The conditions, the output folder (created), the controller and the PyBullet vehicle of
     an evaluation."""
@@ -236,7 +242,7 @@ def _set_up(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=None,
-                              integrator_enabled=integrator)
+                              integrator_enabled=integrator, pos_err_limit_m=pos_err_limit_m)
     sim = VehicleSim(flight_conditions.airframe.apply(CRAZYFLIE_21),
                      config=SimConfig(noise=flight_conditions.noise, wind=flight_conditions.wind,
                                       seed=seed + 1))
@@ -271,6 +277,7 @@ def evaluate(
     conditions: str | Path = DEFAULT_CONDITIONS,
     starts: str = "perturbed",
     integrator: bool = True,
+    pos_err_limit_m: float = POS_ERR_LIMIT_M,
 ) -> dict[str, Any]:
     """Evaluate a policy in PyBullet and write ``eval.json``, details and plots to ``out_dir``.
 
@@ -286,6 +293,8 @@ def evaluate(
             distribution's tilt, velocity and body rates).
         integrator: The controller's position integrator on (default) or off
             (:class:`onboard.policy.RlController`).
+        pos_err_limit_m: The controller's limit of the position error the policy sees, m
+            (0: none; :data:`onboard.policy.POS_ERR_LIMIT_M` by default, as in flight).
 
     Returns:
         The contents of ``eval.json`` (keys :data:`EVAL_KEYS`).
@@ -293,7 +302,8 @@ def evaluate(
     if starts not in STARTS:
         raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
     flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
-                                                      integrator)
+                                                      integrator=integrator,
+                                                      pos_err_limit_m=pos_err_limit_m)
     rng = np.random.default_rng(seed)
     bounds = EnvConfig()
     target = np.asarray(TARGET_POS_WORLD_M)
@@ -381,6 +391,7 @@ def evaluate(
     details = {
         "seed": seed,
         "integrator": integrator,
+        "pos_err_limit_m": pos_err_limit_m,
         "target_pos_world_m": TARGET_POS_WORLD_M,
         "final_att_err_p95_deg": float(np.percentile(finals_att, 95)),
         "random_start_crashes": int(np.sum(crashed)),
@@ -407,6 +418,7 @@ def evaluate_track(
     out_dir: str | Path = "runs/eval_track",
     conditions: str | Path = DEFAULT_CONDITIONS,
     integrator: bool = True,
+    pos_err_limit_m: float = POS_ERR_LIMIT_M,
 ) -> dict[str, Any]:
     """Fly a policy along moving references in PyBullet and write ``eval.json`` (``--task track``).
 
@@ -426,7 +438,8 @@ def evaluate_track(
         the settle time), ``crashes``, and ``circle_0p5_rmse_m`` / ``circle_0p5_yaw_rmse_deg``.
     """
     flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
-                                                      integrator)
+                                                      integrator=integrator,
+                                                      pos_err_limit_m=pos_err_limit_m)
     weights = tuple(0.0 if k == "hold" else 1.0 for k in KINDS)
     trajectories = sample_trajectories(np.random.default_rng(TRACK_EVAL_SEED_BASE + seed),
                                        TARGET_POS_WORLD_M, episodes, kind_weights=weights)
@@ -484,6 +497,7 @@ def evaluate_track(
                            for kind, v in per_kind.items()},
         "episodes_by_kind": {kind: len(v) for kind, v in per_kind.items()},
         "circle_0p5_max_err_m": float(circle_err.max()) if circle_err.size else None,
+        "pos_err_limit_m": pos_err_limit_m,
         "wall_s": round(time.perf_counter() - started, 2),
     }
     (out / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -683,7 +697,7 @@ def _plot(steps: dict[str, Flight], finals_pos_m: npt.NDArray[np.float64],
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``canopy eval [--task hover|track] [--policy FILE] [--episodes N] [--out DIR] [--seed N]
-    [--conditions NAME|FILE] [--no-integrator]``."""
+    [--conditions NAME|FILE] [--no-integrator] [--pos-err-limit M]``."""
     parser = argparse.ArgumentParser(prog="canopy eval", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", default=str(DEFAULT_POLICY_PATH), metavar="NAME|FILE",
                         help="a shipped policy by name (paper_hover, paper_track) or a .pt file "
@@ -701,10 +715,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "references from held-back seeds and a 0.5 m/s circle")
     parser.add_argument("--no-integrator", dest="integrator", action="store_false",
                         help="fly without the controller's position integrator")
+    parser.add_argument("--pos-err-limit", type=float, default=POS_ERR_LIMIT_M, metavar="M",
+                        help="the largest position error the controller hands the policy, m "
+                             f"(RL_POS_ERR_MAX; default {POS_ERR_LIMIT_M:g} as in flight, "
+                             "0: none)")
     parser.add_argument("--starts", choices=STARTS, default="perturbed",
                         help="random starts level and at rest, or perturbed as in training "
                              "(tilt, velocity, body rates; default perturbed)")
     ns = parser.parse_args(argv)
+    if not (math.isfinite(ns.pos_err_limit) and ns.pos_err_limit >= 0.0):
+        parser.error(f"--pos-err-limit must be a finite number of metres >= 0, "
+                     f"got {ns.pos_err_limit}")
     try:
         ns.policy = policy_path(ns.policy)
     except FileNotFoundError as exc:
@@ -717,10 +738,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if ns.task == "track":
         result = evaluate_track(ns.policy, episodes=ns.episodes or 50, seed=ns.seed,
                                 out_dir=ns.out, conditions=ns.conditions,
-                                integrator=ns.integrator)
+                                integrator=ns.integrator, pos_err_limit_m=ns.pos_err_limit)
     else:
         result = evaluate(ns.policy, ns.episodes or 200, ns.out, ns.seed,
-                          conditions=ns.conditions, starts=ns.starts, integrator=ns.integrator)
+                          conditions=ns.conditions, starts=ns.starts, integrator=ns.integrator,
+                          pos_err_limit_m=ns.pos_err_limit)
     print(json.dumps(result, indent=2))
     return 0
 

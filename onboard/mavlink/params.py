@@ -17,6 +17,7 @@ COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       [0, 3600]
 OFB_TRUST_RAD  ``trust_radius_m``             m       (0, 3] (3 m: the RL policy's training radius)
 GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
 RL_INT_EN      RL controller's integrator     0/1     1 on (default), 0 off; with the RL policy
+RL_POS_ERR_MAX RL controller's error limit    m       [0, 3] (0 = off); with the RL policy
 ============== ============================== ======= =========================================
 
 (``AutopilotConfig`` checks its own positive fields again. The timeouts count sim time, so
@@ -168,24 +169,40 @@ class _HasGains(Protocol):
     gains: PidGains
 
 
-class _HasIntegrator(Protocol):
+class _RlTunables(Protocol):
     integrator_enabled: bool
+    pos_err_limit_m: float
 
 
 def _integrator_param() -> ParamSpec:
     """``RL_INT_EN``: the RL controller's integral action on (1) or off (0), PX4 style."""
 
     def read(t: ParamTable) -> float:
-        return 1.0 if all(c.integrator_enabled for c in t._integrators) else 0.0
+        return 1.0 if all(c.integrator_enabled for c in t._rl_controllers) else 0.0
 
     def write(t: ParamTable, value: float) -> None:
         if value not in (0.0, 1.0):
             raise ValueError(f"RL_INT_EN must be 0 or 1, got {value}")
-        for c in t._integrators:
+        for c in t._rl_controllers:
             c.integrator_enabled = bool(value)
 
     # REAL32 on the wire like every parameter of this endpoint (no bytewise integer encoding).
     return ParamSpec("RL_INT_EN", read, write, "bool", minimum=0.0, maximum=1.0)
+
+
+def _pos_err_limit_param() -> ParamSpec:
+    """``RL_POS_ERR_MAX``: the largest position error the RL policy sees, m (0: no limit;
+    :attr:`onboard.policy.RlController.pos_err_limit_m`)."""
+
+    def read(t: ParamTable) -> float:
+        return t._rl_controllers[0].pos_err_limit_m
+
+    def write(t: ParamTable, value: float) -> None:
+        for c in t._rl_controllers:
+            c.pos_err_limit_m = value
+
+    return ParamSpec("RL_POS_ERR_MAX", read, write, "m", minimum=0.0,
+                     maximum=TRAINING_TERMINATION_RADIUS_M)
 
 
 class ParamTable:
@@ -200,11 +217,11 @@ class ParamTable:
     def __init__(self, autopilot: Autopilot, pid_controllers: Sequence[object] = ()) -> None:
         self.autopilot = autopilot
         self._pids = cast(list[_HasGains], [p for p in pid_controllers if hasattr(p, "gains")])
-        self._integrators = cast(list[_HasIntegrator], [
+        self._rl_controllers = cast(list[_RlTunables], [
             c for c in (autopilot.primary, autopilot.fallback)
             if c is not None and hasattr(c, "integrator_enabled")])
         specs = (GAIN_PARAMS if self._pids else ()) + AUTOPILOT_PARAMS + (
-            (_integrator_param(),) if self._integrators else ())
+            (_integrator_param(), _pos_err_limit_param()) if self._rl_controllers else ())
         self.specs: dict[str, ParamSpec] = {s.name: s for s in specs}
         self.names: list[str] = list(self.specs)
 

@@ -160,3 +160,23 @@ def test_that_rl_int_en_switches_the_rl_integrator_and_refuses_other_values() ->
         sut.set("RL_INT_EN", 0.5)
     assert not rl.integrator_enabled
     assert "RL_INT_EN" not in ParamTable(Autopilot(CascadedPidController(), None)).names
+
+
+def test_that_rl_pos_err_max_sets_the_rl_error_limit_and_refuses_what_is_out_of_range() -> None:
+    from onboard.autopilot import Autopilot
+    from onboard.controllers.pid import CascadedPidController
+    from onboard.mavlink.params import ParamTable
+    from onboard.policy import POS_ERR_LIMIT_M, RlController
+
+    rl = RlController()
+    sut = ParamTable(Autopilot(rl, CascadedPidController()))
+    assert sut.get("RL_POS_ERR_MAX") == POS_ERR_LIMIT_M == rl.pos_err_limit_m
+    sut.set("RL_POS_ERR_MAX", 0.0)  # off
+    assert rl.pos_err_limit_m == 0.0
+    sut.set("RL_POS_ERR_MAX", 2.0)
+    assert rl.pos_err_limit_m == 2.0 and sut.get("RL_POS_ERR_MAX") == 2.0
+    for bad in (-0.5, 3.5, float("nan")):
+        with pytest.raises(ValueError, match=r"not in|not finite"):
+            sut.set("RL_POS_ERR_MAX", bad)
+    assert rl.pos_err_limit_m == 2.0
+    assert "RL_POS_ERR_MAX" not in ParamTable(Autopilot(CascadedPidController(), None)).names

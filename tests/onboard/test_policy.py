@@ -16,6 +16,7 @@ from onboard.policy import (
     DEFAULT_POLICY_PATH,
     INTEGRATOR_ACTIVE_ERR_M,
     INTEGRATOR_ACTIVE_VEL_ERR_M_S,
+    POS_ERR_LIMIT_M,
     ActorMlp,
     Policy,
     RlController,
@@ -169,6 +170,44 @@ def test_that_the_integrator_is_on_by_default_clamped_conditional_and_reset() ->
     np.testing.assert_array_equal(sut.integrator_m, np.zeros(3))
     with pytest.raises(ValueError, match="integrator_gain_per_s"):
         RlController(integrator_gain_per_s=-1.0)
+
+
+# ------------------------------------------------------------------ the reference governor
+def test_that_a_far_reference_is_seen_at_the_limit_along_the_line_to_it() -> None:
+    # The state is at (0.1, -0.2, 1.4); 3 m east and 4 m up is 5 m away (a 3-4-5 triangle).
+    far = Reference((3.1, -0.2, 5.4), 0.3, vel_world_m_s=(0.2, 0.0, 0.0))
+    at_limit = Reference((0.1 + 0.6 * 1.5, -0.2, 1.4 + 0.8 * 1.5), 0.3,
+                         vel_world_m_s=(0.2, 0.0, 0.0))
+    near = Reference((0.1 + 0.3, -0.2, 1.4 + 0.4), 0.3)  # 0.5 m: within the limit
+
+    def rpm(limit_m: float, reference: Reference) -> tuple[float, ...]:
+        sut = RlController(integrator_enabled=False, pos_err_limit_m=limit_m)
+        return sut.compute(_state(), reference, 0.0)
+
+    np.testing.assert_allclose(rpm(1.5, far), rpm(0.0, at_limit), rtol=0.0, atol=1e-9)
+    assert rpm(1.5, near) == rpm(0.0, near)  # inside the limit: untouched
+    assert rpm(0.0, far) != rpm(0.0, at_limit)  # 0: no limit, the whole error is seen
+    assert RlController().pos_err_limit_m == POS_ERR_LIMIT_M == 1.0  # on by default
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
+def test_that_a_bad_error_limit_is_refused(bad: float) -> None:
+    with pytest.raises(ValueError, match="pos_err_limit_m"):
+        RlController(pos_err_limit_m=bad)
+    sut = RlController()
+    with pytest.raises(ValueError, match="pos_err_limit_m"):
+        sut.pos_err_limit_m = bad
+    assert sut.pos_err_limit_m == POS_ERR_LIMIT_M
+
+
+def test_that_a_non_finite_state_still_reaches_the_monitor_as_non_finite() -> None:
+    hover = (CRAZYFLIE_21.hover_rpm,) * 4
+    broken = VehicleState(0, 0.0, (float("nan"), -0.2, 1.4), (0.0, 0.0, 0.0),
+                          (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), hover)
+
+    out = RlController().compute(broken, Reference((3.0, 0.0, 1.0)), 0.0)  # 2.9 m away
+
+    assert not any(np.isfinite(out))  # the runtime-assurance monitor sees it
 
 
 # ------------------------------------------------------------------ the one-observation path
