@@ -57,6 +57,13 @@ acceptance: $(STAMP)
 		--out $(ACCEPT)/eval-paper
 	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions mismatch --starts perturbed \
 		--out $(ACCEPT)/eval-mismatch
+	# the other corner of the mismatch (the preset is mass +3 % / kf -3 %; this is -3 % / +3 %)
+	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --starts perturbed \
+		--conditions tests/training/conditions/mismatch_light.toml --out $(ACCEPT)/eval-mismatch-light
+	$(VENV)/bin/canopy eval --task track --policy paper_track --seed 0 --conditions paper \
+		--out $(ACCEPT)/eval-track-paper
+	$(VENV)/bin/canopy eval --task track --policy paper_track --seed 0 --conditions mismatch \
+		--out $(ACCEPT)/eval-track-mismatch
 	$(MAKE) acceptance-campaign
 
 # Issue 15's campaign acceptance: 2 scenarios x 2 conditions x 3 seeds on the local pool, then
