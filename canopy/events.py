@@ -19,10 +19,13 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from protocol.px4 import decode_px4_custom_mode, is_armed
+from protocol.px4 import decode_px4_custom_mode, is_armed, select_frames
 
 Event = tuple[str, str]
 """(kind, text)."""
+
+EVENT_MSG_IDS = frozenset((mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_STATUSTEXT))
+"""The messages events come from; the others of the downlink are not parsed."""
 
 
 class DownlinkEvents:
@@ -44,7 +47,10 @@ class DownlinkEvents:
             pymavlink's ``MAVError``: A frame that cannot be decoded even robustly.
         """
         events: list[Event] = []
-        for msg in self._parser.parse_buffer(payload) or []:
+        wanted = select_frames(payload, EVENT_MSG_IDS)  # None: not whole frames, parse it all
+        if wanted == b"":
+            return events
+        for msg in self._parser.parse_buffer(payload if wanted is None else wanted) or []:
             kind = msg.get_type()
             if kind == "STATUSTEXT":
                 raw = msg.text

@@ -84,11 +84,14 @@ from protocol.process import (
     setup_logging,
     zenoh_config_from_args,
 )
+from protocol.px4 import select_frames
 from protocol.session import open_session
 
 logger = logging.getLogger(__name__)
 
 TABLES = ("states", "truth", "motors", "reference", "setpoints", "events")
+_SETPOINT_MSG_IDS = frozenset((mavlink2.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,))
+"""The uplink messages the ``setpoints`` table records (the others are not parsed)."""
 
 _CHUNK_NAME = re.compile(r"^[a-z]+-(\d{6})\.parquet$")
 
@@ -319,7 +322,10 @@ class FlightRecorder:
         self._rows["motors"].append(motors_row(decode_motor_command(payload)))
 
     def _on_up(self, payload: bytes) -> None:
-        for msg in self._parser_up.parse_buffer(payload) or []:
+        wanted = select_frames(payload, _SETPOINT_MSG_IDS)  # None: not whole frames, parse all
+        if wanted == b"":
+            return
+        for msg in self._parser_up.parse_buffer(payload if wanted is None else wanted) or []:
             if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 x, y, z = (float(v) for v in ned_to_enu((msg.x, msg.y, msg.z)))
                 self._rows["setpoints"].append({

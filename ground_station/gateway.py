@@ -49,7 +49,7 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from protocol.keys import Keys
-from protocol.px4 import MAVLINK1_MAGIC, MAVLINK2_MAGIC, MSG_ID_PROTOCOL_VERSION, frame_msg_id
+from protocol.px4 import MSG_ID_PROTOCOL_VERSION, frame_msg_id, split_frames
 from protocol.state_dir import tag_local_frame
 
 logger = logging.getLogger(__name__)
@@ -57,8 +57,6 @@ logger = logging.getLogger(__name__)
 RECEIVE_BUFFER_BYTES = 1 << 20
 """UDP receive buffer asked for each link's socket, bytes (about 10 000 typical frames)."""
 
-_SIGNED_FLAG = mavlink.MAVLINK_IFLAG_SIGNED
-_SIGNATURE_LEN = 13
 
 # Messages a GCS must see every copy of (never rate-limited on the GCS link).
 EVENT_MESSAGE_IDS = frozenset(
@@ -78,40 +76,6 @@ EVENT_MESSAGE_IDS = frozenset(
         "STATUSTEXT",
     )
 ) | {MSG_ID_PROTOCOL_VERSION}
-
-
-def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
-    """Split a UDP datagram into whole MAVLink frames.
-
-    Returns:
-        The frames, and the number of bytes that were not part of a whole frame (dropped).
-    """
-    frames: list[bytes] = []
-    dropped = 0
-    i = 0
-    n = len(datagram)
-    while i < n:
-        magic = datagram[i]
-        if magic == MAVLINK2_MAGIC and i + 10 <= n:
-            length = 12 + datagram[i + 1]
-            if datagram[i + 2] & _SIGNED_FLAG:
-                length += _SIGNATURE_LEN
-        elif magic == MAVLINK1_MAGIC and i + 6 <= n:
-            length = 8 + datagram[i + 1]
-        else:
-            # Not at a frame start: skip to the next magic byte.
-            j = i + 1
-            while j < n and datagram[j] not in (MAVLINK2_MAGIC, MAVLINK1_MAGIC):
-                j += 1
-            dropped += j - i
-            i = j
-            continue
-        if i + length > n:
-            dropped += n - i
-            break
-        frames.append(datagram[i:i + length])
-        i += length
-    return frames, dropped
 
 
 def _is_loopback(host: str) -> bool:

@@ -74,6 +74,57 @@ def frame_msg_id(frame: bytes) -> int | None:
     return None
 
 
+MAVLINK2_SIGNATURE_LEN = 13
+"""Bytes a signed MAVLink 2 frame carries after its checksum."""
+
+
+def split_frames(datagram: bytes) -> tuple[list[bytes], int]:
+    """Split a UDP datagram into whole MAVLink frames.
+
+    Returns:
+        The frames, and the number of bytes that were not part of a whole frame (dropped).
+    """
+    frames: list[bytes] = []
+    dropped = 0
+    i = 0
+    n = len(datagram)
+    while i < n:
+        magic = datagram[i]
+        if magic == MAVLINK2_MAGIC and i + 10 <= n:
+            length = 12 + datagram[i + 1]
+            if datagram[i + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
+                length += MAVLINK2_SIGNATURE_LEN
+        elif magic == MAVLINK1_MAGIC and i + 6 <= n:
+            length = 8 + datagram[i + 1]
+        else:
+            # Not at a frame start: skip to the next magic byte.
+            j = i + 1
+            while j < n and datagram[j] not in (MAVLINK2_MAGIC, MAVLINK1_MAGIC):
+                j += 1
+            dropped += j - i
+            i = j
+            continue
+        if i + length > n:
+            dropped += n - i
+            break
+        frames.append(datagram[i:i + length])
+        i += length
+    return frames, dropped
+
+
+def select_frames(payload: bytes, msg_ids: frozenset[int]) -> bytes | None:
+    """The whole frames of ``payload`` whose message id is in ``msg_ids``, joined (``b""``:
+    none); None when ``payload`` is not a run of whole frames (the caller then parses it all).
+
+    The header check is much cheaper than pymavlink's parser (README, "Speed"), so a reader
+    that wants a few kinds of message out of a busy stream parses only those.
+    """
+    frames, dropped = split_frames(payload)
+    if dropped:
+        return None
+    return b"".join(f for f in frames if frame_msg_id(f) in msg_ids)
+
+
 def param_id_str(raw: object) -> str:
     """A PARAM_* ``param_id`` (char[16], NUL-padded, bytes or str) as a str."""
     text = raw.decode("ascii", "replace") if isinstance(raw, bytes | bytearray) else str(raw)

@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from canopy.events import DownlinkEvents
@@ -41,3 +42,22 @@ def test_that_statustext_mode_and_arming_changes_are_events_and_repeats_are_not(
 
 def test_that_bytes_that_are_no_frame_give_no_event() -> None:
     assert DownlinkEvents().feed(b"\x00\x01garbage\xfd") == []
+
+
+def test_that_a_sample_of_other_messages_is_not_parsed_and_a_mixed_one_is_read_whole(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    events = DownlinkEvents()
+    parsed: list[bytes] = []
+    parse = events._parser.parse_buffer
+    monkeypatch.setattr(events._parser, "parse_buffer",
+                        lambda data: parsed.append(bytes(data)) or parse(data))
+    attitude = _frame(mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+    text = _frame(mavlink2.MAVLink_statustext_message(4, b"geofence"))
+
+    assert events.feed(attitude) == []
+    assert parsed == []  # a frame that can hold no event costs a header check only
+    assert events.feed(attitude + text + attitude) == [("statustext", "geofence")]
+    assert parsed == [text]
+    assert events.feed(b"\x00" + text) == [("statustext", "geofence")]  # not whole frames
+    assert parsed[-1] == b"\x00" + text  # ... parsed as they came, as before

@@ -106,3 +106,19 @@ def test_that_a_setpoint_row_carries_the_sim_time_it_reached_the_bus(tmp_path: P
     row = sut._rows["setpoints"][0]
     assert row["t_sim_s"] == pytest.approx(1.43)  # its stamp
     assert row["rx_t_sim_s"] == pytest.approx(1.23)  # the newest state when it arrived
+
+
+def test_that_only_position_targets_of_the_uplink_make_setpoint_rows(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    sut = FlightRecorder(_FakeSession([]), Keys(namespace="t"), tmp_path)  # type: ignore[arg-type]
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    heartbeat = gcs.heartbeat_encode(6, 8, 0, 0, 4).pack(gcs)
+    target = gcs.set_position_target_local_ned_encode(
+        500, 1, 1, 1, 0b0000_1111_1111_1000, 1.0, 2.0, -1.0, 0, 0, 0, 0, 0, 0, 0.5, 0).pack(gcs)
+
+    sut._on_up(heartbeat)
+    sut._on_up(heartbeat + target + heartbeat)
+
+    assert [(r["t_sim_s"], r["x_m"], r["y_m"], r["z_m"]) for r in sut._rows["setpoints"]] == [
+        (0.5, 2.0, 1.0, 1.0)]  # NED (1, 2, -1) is ENU (2, 1, 1)

@@ -70,6 +70,20 @@ def test_that_frame_msg_id_reads_v1_and_v2_headers() -> None:
     assert px4.frame_msg_id(b"junk") is None
 
 
+def test_that_select_frames_keeps_the_wanted_whole_frames_in_order() -> None:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mav.heartbeat_encode(2, 12, 29, 0, 4).pack(mav)
+    att = mav.attitude_encode(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(mav)
+    text = mav.statustext_encode(6, b"hello").pack(mav)
+    wanted = frozenset((mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_STATUSTEXT))
+
+    assert px4.select_frames(att + hb + att + text, wanted) == hb + text
+    assert px4.select_frames(att + att, wanted) == b""  # nothing wanted: nothing to parse
+    assert px4.select_frames(b"", wanted) == b""
+    assert px4.select_frames(hb + att[:7], wanted) is None  # a torn frame: parse it all
+    assert px4.select_frames(b"junk" + hb, wanted) is None  # bytes before a frame: likewise
+
+
 def test_that_the_crash_signal_is_a_heartbeat_status_latched_over_the_arming_state() -> None:
     assert px4.heartbeat_system_status(armed=True, crashed=False) == mavlink.MAV_STATE_ACTIVE
     assert px4.heartbeat_system_status(armed=False, crashed=False) == mavlink.MAV_STATE_STANDBY
