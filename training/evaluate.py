@@ -2,9 +2,10 @@
 
 The same cores as the SIL fly here: :class:`sim_bridge.physics.VehicleSim` (PyBullet, 500 Hz,
 motor lag) and :class:`onboard.policy.RlController` (the shared observation builder, the
-policy, the shared action mapping), under ``--conditions`` (default ``paper``): as in flight,
-the simulator puts the odometry noise on the state the controller receives (the controller
-adds none), and wind and an off-nominal airframe act on the simulated vehicle only.
+policy, the shared action mapping; its integrator and reference governor on unless
+``--no-integrator`` / ``--pos-err-limit 0``), under ``--conditions`` (default ``paper``): as in
+flight, the simulator puts the odometry noise on the state the controller receives (the
+controller adds none), and wind and an off-nominal airframe act on the simulated vehicle only.
 
 Tests flown (target at ``TARGET_POS_WORLD_M``, world ENU):
 
