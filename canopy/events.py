@@ -19,7 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from protocol.px4 import decode_px4_custom_mode, is_armed, select_frames
+from protocol.px4 import decode_px4_custom_mode, is_armed, parse_selected
 
 Event = tuple[str, str]
 """(kind, text)."""
@@ -47,10 +47,7 @@ class DownlinkEvents:
             pymavlink's ``MAVError``: A frame that cannot be decoded even robustly.
         """
         events: list[Event] = []
-        wanted = select_frames(payload, EVENT_MSG_IDS)  # None: not whole frames, parse it all
-        if wanted == b"":
-            return events
-        for msg in self._parser.parse_buffer(payload if wanted is None else wanted) or []:
+        for msg in parse_selected(self._parser, payload, EVENT_MSG_IDS):
             kind = msg.get_type()
             if kind == "STATUSTEXT":
                 raw = msg.text

@@ -84,7 +84,7 @@ from protocol.process import (
     setup_logging,
     zenoh_config_from_args,
 )
-from protocol.px4 import select_frames
+from protocol.px4 import parse_selected
 from protocol.session import open_session
 
 logger = logging.getLogger(__name__)
@@ -322,10 +322,7 @@ class FlightRecorder:
         self._rows["motors"].append(motors_row(decode_motor_command(payload)))
 
     def _on_up(self, payload: bytes) -> None:
-        wanted = select_frames(payload, _SETPOINT_MSG_IDS)  # None: not whole frames, parse all
-        if wanted == b"":
-            return
-        for msg in self._parser_up.parse_buffer(payload if wanted is None else wanted) or []:
+        for msg in parse_selected(self._parser_up, payload, _SETPOINT_MSG_IDS):
             if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
                 x, y, z = (float(v) for v in ned_to_enu((msg.x, msg.y, msg.z)))
                 self._rows["setpoints"].append({

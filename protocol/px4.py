@@ -125,6 +125,18 @@ def select_frames(payload: bytes, msg_ids: frozenset[int]) -> bytes | None:
     return b"".join(f for f in frames if frame_msg_id(f) in msg_ids)
 
 
+def parse_selected(parser: mavlink.MAVLink, payload: bytes,
+                   msg_ids: frozenset[int]) -> list[mavlink.MAVLink_message]:
+    """The messages of ``payload`` whose id is in ``msg_ids``, decoded by ``parser`` (its
+    stream state kept); only those frames are parsed (:func:`select_frames`), unless the payload
+    is not a run of whole frames — then it is parsed as it came, every message returned.
+    """
+    wanted = select_frames(payload, msg_ids)
+    if wanted == b"":
+        return []
+    return parser.parse_buffer(payload if wanted is None else wanted) or []
+
+
 def param_id_str(raw: object) -> str:
     """A PARAM_* ``param_id`` (char[16], NUL-padded, bytes or str) as a str."""
     text = raw.decode("ascii", "replace") if isinstance(raw, bytes | bytearray) else str(raw)
