@@ -280,6 +280,18 @@ tracked (errors of centimetres). What it does and the sweep that chose the value
 "Integral action and the reference governor"."""
 
 
+
+def checked_pos_err_limit_m(value: float) -> float:
+    """``value`` as a limit of the position error the policy sees, m (0: none).
+
+    Raises:
+        ValueError: Not finite, or negative.
+    """
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"pos_err_limit_m must be finite and >= 0, got {value}")
+    return float(value)
+
+
 class RlController:
     """The RL policy behind the onboard :class:`~onboard.controllers.base.Controller` interface.
 
@@ -368,9 +380,7 @@ class RlController:
 
     @pos_err_limit_m.setter
     def pos_err_limit_m(self, value: float) -> None:
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"pos_err_limit_m must be finite and >= 0, got {value}")
-        self._pos_err_limit_m = float(value)
+        self._pos_err_limit_m = checked_pos_err_limit_m(value)
 
     def reset(self) -> None:
         """Forget the last action (back to hover, a = 0) and clear the integrator."""

@@ -56,6 +56,7 @@ from onboard.policy import (
     POS_ERR_LIMIT_M,
     Policy,
     RlController,
+    checked_pos_err_limit_m,
     policy_path,
 )
 from protocol.airframe import CONTROL_RATE_HZ, CRAZYFLIE_21
@@ -724,9 +725,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="random starts level and at rest, or perturbed as in training "
                              "(tilt, velocity, body rates; default perturbed)")
     ns = parser.parse_args(argv)
-    if not (math.isfinite(ns.pos_err_limit) and ns.pos_err_limit >= 0.0):
-        parser.error(f"--pos-err-limit must be a finite number of metres >= 0, "
-                     f"got {ns.pos_err_limit}")
+    try:
+        checked_pos_err_limit_m(ns.pos_err_limit)
+    except ValueError as exc:
+        parser.error(f"--pos-err-limit: {exc}")
     try:
         ns.policy = policy_path(ns.policy)
     except FileNotFoundError as exc:
