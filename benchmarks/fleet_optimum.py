@@ -13,6 +13,11 @@ leg plus the dwell), then solves the min-max split exactly on that complete matr
    those values; each feasibility check is a chain of subset convolutions (the ranked zeta /
    Möbius transform, O(2^M M²) per vehicle) of the per-vehicle indicator sets.
 
+``ground_station.fleet.exact_split`` computes the same optimum but refuses more than 14
+targets (pure Python, with a 3^M partition DP and the routes' orders); fleet-forest has 16,
+so the values alone are computed here, vectorised, and the tests check that both give the
+same makespan where both apply.
+
 It prints T*, the planner's split on the same run (``plan_fleet``), the single vehicle's
 optimum from vehicle 1's start on the same matrix (a lower bound on the one-vehicle baseline,
 which ``plan_fleet`` plans without the other starts' columns) and the ratios; then the same two

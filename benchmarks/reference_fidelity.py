@@ -84,7 +84,6 @@ def flight_fidelity(flight: Path, name: str | None = None) -> Fidelity:
     after: int | None = None
     latest: float | None = None
     if setpoints.num_rows and "rx_t_sim_s" in setpoints.column_names:
-        # A state step (10 ms) of slack: the recorder's clock is the newest state it had read.
         late = np.round(np.asarray(setpoints["rx_t_sim_s"].to_pylist(), dtype=float)
                         - np.asarray(setpoints["t_sim_s"].to_pylist(), dtype=float), 3)
         after, latest = int(np.sum(late > ARRIVAL_SLACK_S)), float(late.max())
