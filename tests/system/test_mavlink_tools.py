@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -439,19 +440,15 @@ def test_that_mavsdk_flies_position_velocity_and_feed_forward_setpoints_with_the
         assert sup.children["onboard"].restarts == 0
 
 
-@pytest.mark.parametrize("controller", ["pid", "rl"])
-def test_that_mavsdk_flies_a_set_position_velocity_circle_within_5_cm_with_either_controller(
-        zenoh_endpoint: str, namespace: str, tmp_path: Path, controller: str) -> None:
-    """Issue 11's stock-SDK check: a 0.75 m circle at 0.3 m/s (the scenario's default),
-    set_position_velocity_ned at 20 Hz of wall time, --speed 1, paper conditions; the RMS error
-    over the second lap from MAVSDK's telemetry and, beside it, from the truth on the bus
-    (``CANOPY_TEST_CIRCLE="R V"`` flies another radius, m, and speed, m/s)."""
-    pytest.importorskip("mavsdk")
+def _circle_on_stack(endpoint: str, namespace: str, log_dir: Path, controller: str,
+                     ) -> tuple[dict, list[tuple[float, np.ndarray]]]:
+    """Fly the MAVSDK circle on a stack of its own; the script's result and the truth as
+    (wall-clock stamp s, position NED m) pairs."""
     keys = Keys(namespace=namespace)
     truth: list[tuple[float, np.ndarray]] = []
-    with _stack(zenoh_endpoint, namespace, tmp_path, speed=1.0, controller=controller) as (
+    with _stack(endpoint, namespace, log_dir, speed=1.0, controller=controller) as (
             sup, api_port, _gcs):
-        session = open_session(ZenohConfig.for_client(zenoh_endpoint))
+        session = open_session(ZenohConfig.for_client(endpoint))
         try:
             def on_truth(sample: object) -> None:
                 state = decode_vehicle_state(sample.payload.to_bytes())  # type: ignore[attr-defined]
@@ -459,12 +456,18 @@ def test_that_mavsdk_flies_a_set_position_velocity_circle_within_5_cm_with_eithe
 
             sub = session.declare_subscriber(keys.vehicle_truth, on_truth)
             result = _mavsdk_scenario(api_port, "circle", *os.environ.get(
-            "CANOPY_TEST_CIRCLE", "").split(), timeout_s=150)
+                "CANOPY_TEST_CIRCLE", "").split(), timeout_s=150)
             sub.undeclare()
         finally:
             session.close()
-        assert sup.children["onboard"].restarts == 0
-    assert result["ok"], result
+        assert sup.children["onboard"].restarts == 0, controller
+    return result, truth
+
+
+def _circle_truth_rmse_m(result: dict, truth: list[tuple[float, np.ndarray]],
+                         ) -> tuple[float, int]:
+    """RMS distance of the truth to the commanded circle over the laps after the first, m,
+    and the number of states it averages."""
     t0, lap_s, r, w = (result[k] for k in ("circle_t0_monotonic_s", "circle_lap_s",
                                            "circle_radius_m", "circle_rate_rad_s"))
     centre = np.asarray(result["circle_centre_ned_m"])
@@ -474,14 +477,40 @@ def test_that_mavsdk_flies_a_set_position_velocity_circle_within_5_cm_with_eithe
         if lap_s <= t <= result["circle_laps"] * lap_s:
             target = centre + np.array([r * math.cos(w * t), r * math.sin(w * t), 0.0])
             errors.append(float(np.linalg.norm(pos_ned - target)))
-    truth_rmse_m = math.sqrt(sum(e * e for e in errors) / len(errors))
-    print(f"{controller}: telemetry RMSE {result['telemetry_rmse_m']:.4f} m over "
-          f"{result['telemetry_samples']} samples, truth RMSE {truth_rmse_m:.4f} m over "
-          f"{len(errors)} states")
-    if len(errors) < 0.95 * lap_s * 100:
-        # The script streams by the wall clock; a stack that fell behind real time (a loaded
-        # machine) flies a different experiment, so the bar does not apply to it.
-        pytest.skip(f"the stack kept only {len(errors) / (lap_s * 100):.0%} of real time over "
-                    "the lap: the 20 Hz wall-clock circle is not measurable on this load")
-    assert result["telemetry_rmse_m"] <= 0.05
-    assert truth_rmse_m <= 0.05
+    return math.sqrt(sum(e * e for e in errors) / len(errors)), len(errors)
+
+
+def test_that_mavsdk_flies_a_set_position_velocity_circle_within_5_cm_with_either_controller(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    """Issue 11's stock-SDK check: a 0.75 m circle at 0.3 m/s (the scenario's default),
+    set_position_velocity_ned at 20 Hz of wall time, --speed 1, paper conditions; the RMS error
+    over the second lap from MAVSDK's telemetry and, beside it, from the truth on the bus
+    (``CANOPY_TEST_CIRCLE="R V"`` flies another radius, m, and speed, m/s).
+
+    The PID and the RL stack fly side by side, each on its own endpoint, namespace and ports:
+    at --speed 1 a stack needs ~20 % of one core here, and the laps take their wall-clock time
+    whatever the load, so one after the other would only double the wait."""
+    pytest.importorskip("mavsdk")
+    stacks = {"pid": (zenoh_endpoint, namespace),
+              "rl": (f"tcp/127.0.0.1:{free_loopback_port()}", f"{namespace}rl")}
+    with ThreadPoolExecutor(max_workers=len(stacks)) as pool:
+        futures = {c: pool.submit(_circle_on_stack, endpoint, ns, tmp_path / c, c)
+                   for c, (endpoint, ns) in stacks.items()}
+        flown = {c: future.result() for c, future in futures.items()}
+    measured = {}
+    for controller, (result, truth) in flown.items():
+        assert result["ok"], (controller, result)
+        truth_rmse_m, states = _circle_truth_rmse_m(result, truth)
+        print(f"{controller}: telemetry RMSE {result['telemetry_rmse_m']:.4f} m over "
+              f"{result['telemetry_samples']} samples, truth RMSE {truth_rmse_m:.4f} m over "
+              f"{states} states")
+        if states < 0.95 * result["circle_lap_s"] * 100:
+            # The script streams by the wall clock; a stack that fell behind real time (a
+            # loaded machine) flies a different experiment, so the bar does not apply to it.
+            pytest.skip(f"the {controller} stack kept only "
+                        f"{states / (result['circle_lap_s'] * 100):.0%} of real time over the "
+                        "lap: the 20 Hz wall-clock circle is not measurable on this load")
+        measured[controller] = (result["telemetry_rmse_m"], truth_rmse_m)
+    for controller, (telemetry_rmse_m, truth_rmse_m) in measured.items():
+        assert telemetry_rmse_m <= 0.05, controller
+        assert truth_rmse_m <= 0.05, controller
