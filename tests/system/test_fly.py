@@ -23,9 +23,30 @@ from protocol.session import ZenohConfig, open_session
 pytestmark = pytest.mark.system
 
 
+# The shipped circle scenario's task (trunk 8 of the grove, 0.5 m radius, 0.25 m/s) as half a
+# lap from a start 0.6 m off the circle: ~20 s of flight instead of ~50 s, the same metrics.
+SHORT_CIRCLE = f"""
+name = "short-circle"
+forest = "{Path(__file__).resolve().parents[2] / 'canopy' / 'scenarios' / 'grove.toml'}"
+
+[start]
+position_m = [2.4, 5.8]
+yaw_deg = 0.0
+
+[[task]]
+kind = "circle"
+trunk = 8
+radius_m = 0.5
+altitude_m = 1.0
+speed_m_s = 0.25
+laps = 0.5
+"""
+
+
 def _fly(tmp_path: Path, scenario: str, endpoint: str,
          controller: str = "pid") -> tuple[int, dict[str, object]]:
-    out = tmp_path / scenario
+    """Fly a scenario (a shipped name or a file) into ``tmp_path/<its stem>``."""
+    out = tmp_path / Path(scenario).stem
     proc = subprocess.run(
         # --speed 4, not max: at max the ground station (paced by the wall clock) can starve on a
         # loaded machine and the vehicle drops out of offboard; the metrics here judge the
@@ -75,16 +96,18 @@ def test_that_a_shipped_scenario_flies_and_reports(tmp_path: Path, zenoh_endpoin
 
 def test_that_canopy_plot_regenerates_the_figures_from_the_log_alone(tmp_path: Path,
                                                                     zenoh_endpoint: str) -> None:
-    code, _report = _fly(tmp_path, "circle", zenoh_endpoint)
+    scenario = tmp_path / "short-circle.toml"
+    scenario.write_text(SHORT_CIRCLE)
+    code, _report = _fly(tmp_path, str(scenario), zenoh_endpoint)
     assert code == 0
-    flight = tmp_path / "circle" / "flight"
+    flight = tmp_path / "short-circle" / "flight"
     out = tmp_path / "replot"
     proc = subprocess.run([sys.executable, "-m", "canopy", "plot", str(flight), "--out",
                            str(out)], capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0, proc.stderr
     for name in ("top_view.png", "timeseries.png"):
         a = np.asarray(Image.open(out / name).convert("L"), dtype=float)
-        b = np.asarray(Image.open(tmp_path / "circle" / "figures" / name).convert("L"),
+        b = np.asarray(Image.open(tmp_path / "short-circle" / "figures" / name).convert("L"),
                        dtype=float)
         assert a.shape == b.shape and a.std() > 10.0
         assert np.mean(np.abs(a - b)) < 1.0  # the same picture
@@ -129,12 +152,15 @@ def test_that_killing_the_recorder_mid_flight_keeps_the_log_whole(tmp_path: Path
 
 def test_that_a_scenario_at_speed_1_and_at_max_gives_the_same_metrics(
         tmp_path: Path, zenoh_endpoint: str) -> None:
+    scenario = tmp_path / "short-circle.toml"
+    scenario.write_text(SHORT_CIRCLE)
     reports = {}
     for speed in ("1", "max"):
         out = tmp_path / f"circle-{speed}"
         proc = subprocess.run(
-            [sys.executable, "-m", "canopy", "fly", "circle", "--controller", "pid", "--speed",
-             speed, "--out", str(out), "--zenoh-endpoint", zenoh_endpoint, "--timeout", "240"],
+            [sys.executable, "-m", "canopy", "fly", str(scenario), "--controller", "pid",
+             "--speed", speed, "--out", str(out), "--zenoh-endpoint", zenoh_endpoint,
+             "--timeout", "240"],
             capture_output=True, text=True, timeout=300, check=False)
         assert proc.returncode == 0, proc.stdout[-2000:]
         reports[speed] = json.loads((out / "report.json").read_text())
