@@ -113,7 +113,7 @@ coverage (the vehicle still decodes, checks and counts each one)."""
 _COMMAND_IDS = tuple(int(c) for c in MavCmd)
 _PARAM_IDS = ("MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_DL_LOSS_T", "COM_FAIL_ACT_T",
               "OFB_TRUST_RAD", "GF_NORTH_MIN", "GF_DOWN_MAX", "CP_PKP_XY", "RL_INT_EN",
-              "RL_POS_ERR_MAX")
+              "RL_POS_ERR_MAX", "RL_DOB_EN")
 
 
 def random_message(rng: np.random.Generator, cls: type[mavlink.MAVLink_message], *,

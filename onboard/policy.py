@@ -43,6 +43,7 @@ from torch import nn
 
 from onboard.action import action_to_rpm_scalar
 from onboard.controllers.base import MotorRpm, Reference
+from onboard.disturbance import DisturbanceObserver
 from onboard.observation import (
     ACT_DIM,
     OBS_DIM,
@@ -320,6 +321,13 @@ class RlController:
     velocity and yaw references unchanged). ``RL_POS_ERR_MAX`` maps to
     :attr:`pos_err_limit_m`.
 
+    Disturbance feed-forward (``disturbance_observer_enabled``, on by default; a ``track``
+    policy only, the ``paper`` observation has no acceleration to carry it): a
+    :class:`~onboard.disturbance.DisturbanceObserver` estimates the horizontal acceleration
+    the vehicle's thrust does not explain (wind, gusts, model error), and the policy sees the
+    reference acceleration ``a* − d`` (the vehicle asked to accelerate against it). Cleared on
+    :meth:`reset`; ``RL_DOB_EN`` maps to :attr:`disturbance_observer_enabled`.
+
     Args:
         policy: The policy (default: the shipped one).
         params: Vehicle parameters (nominal hover rpm of the action mapping).
@@ -329,6 +337,7 @@ class RlController:
         integrator_gain_per_s: k_i, 1/s.
         integrator_limit_m: Clamp of each world component of the shift, m.
         pos_err_limit_m: Largest position error the policy sees, m (0: no limit).
+        disturbance_observer_enabled: The disturbance feed-forward on (default) or off.
     """
 
     name = "rl"
@@ -344,6 +353,7 @@ class RlController:
         integrator_gain_per_s: float = INTEGRATOR_GAIN_PER_S,
         integrator_limit_m: float = INTEGRATOR_LIMIT_M,
         pos_err_limit_m: float = POS_ERR_LIMIT_M,
+        disturbance_observer_enabled: bool = True,
     ) -> None:
         if not (math.isfinite(integrator_gain_per_s) and integrator_gain_per_s >= 0.0):
             raise ValueError(f"integrator_gain_per_s must be finite and >= 0, "
@@ -361,6 +371,8 @@ class RlController:
         self.pos_err_limit_m = pos_err_limit_m
         self.last_action: Action = (0.0, 0.0, 0.0, 0.0)  # the previous, clipped action
         self.integrator_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # world ENU shift, m
+        self.disturbance = DisturbanceObserver(params)
+        self._dob_enabled = bool(disturbance_observer_enabled)
         self.reset()
 
     @property
@@ -374,6 +386,16 @@ class RlController:
         self.integrator_m = (0.0, 0.0, 0.0)
 
     @property
+    def disturbance_observer_enabled(self) -> bool:
+        """Whether the disturbance feed-forward runs (``RL_DOB_EN``); setting it clears it."""
+        return self._dob_enabled
+
+    @disturbance_observer_enabled.setter
+    def disturbance_observer_enabled(self, value: bool) -> None:
+        self._dob_enabled = bool(value)
+        self.disturbance.reset()
+
+    @property
     def pos_err_limit_m(self) -> float:
         """Largest position error the policy sees, m (0: no limit; ``RL_POS_ERR_MAX``)."""
         return self._pos_err_limit_m
@@ -383,9 +405,11 @@ class RlController:
         self._pos_err_limit_m = checked_pos_err_limit_m(value)
 
     def reset(self) -> None:
-        """Forget the last action (back to hover, a = 0) and clear the integrator."""
+        """Forget the last action (back to hover, a = 0), clear the integrator and the
+        disturbance estimate."""
         self.last_action = (0.0, 0.0, 0.0, 0.0)
         self.integrator_m = (0.0, 0.0, 0.0)
+        self.disturbance.reset()
 
     def _update_integrator(self, state: VehicleState, reference: Reference) -> None:
         if not self._integrator_enabled:
@@ -406,7 +430,6 @@ class RlController:
 
     def compute(self, state: VehicleState, reference: Reference, t_sim_s: float) -> MotorRpm:
         """One control tick: state and reference → commanded rpm of motors 0..3."""
-        del t_sim_s  # the policy is time-invariant
         self._update_integrator(state, reference)
         (rx, ry, rz), (ix, iy, iz) = reference.pos_world_m, self.integrator_m
         target = (rx + ix, ry + iy, rz + iz)
@@ -419,6 +442,12 @@ class RlController:
                 k = limit / dist
                 target = (px + k * ex, py + k * ey, pz + k * ez)
         tracks = self.policy.observation.tracks  # else the feed-forward stays out (None)
+        acc = reference.acc_world_m_s2 if tracks else None
+        dob = tracks and self._dob_enabled
+        if dob:
+            dx, dy = self.disturbance.update(t_sim_s, state.vel_world_m_s, state.quat_world_xyzw)
+            ax, ay, az = acc or (0.0, 0.0, 0.0)
+            acc = (ax - dx, ay - dy, az)
         obs = build_observation_scalar(
             pos_world_m=state.pos_world_m, vel_world_m_s=state.vel_world_m_s,
             quat_world_xyzw=state.quat_world_xyzw, omega_body_rad_s=state.omega_body_rad_s,
@@ -427,6 +456,9 @@ class RlController:
             noise=self.noise, rng=self.rng,
             target_vel_world_m_s=(reference.vel_world_m_s or (0.0, 0.0, 0.0)) if tracks else None,
             target_yaw_rate_rad_s=(reference.yaw_rate_enu_rad_s or 0.0) if tracks else None,
-            target_acc_world_m_s2=reference.acc_world_m_s2 if tracks else None)
+            target_acc_world_m_s2=acc)
         self.last_action = self.policy.act_single(obs)
-        return action_to_rpm_scalar(self.last_action, self.params)
+        rpm = action_to_rpm_scalar(self.last_action, self.params)
+        if dob:
+            self.disturbance.commanded(rpm)
+        return rpm

@@ -2,10 +2,11 @@
 
 The same cores as the SIL fly here: :class:`sim_bridge.physics.VehicleSim` (PyBullet, 500 Hz,
 motor lag) and :class:`onboard.policy.RlController` (the shared observation builder, the
-policy, the shared action mapping; its integrator and reference governor on unless
-``--no-integrator`` / ``--pos-err-limit 0``), under ``--conditions`` (default ``paper``): as in
-flight, the simulator puts the odometry noise on the state the controller receives (the
-controller adds none), and wind and an off-nominal airframe act on the simulated vehicle only.
+policy, the shared action mapping; its integrator, reference governor and disturbance
+feed-forward on unless ``--no-integrator`` / ``--pos-err-limit 0`` / ``--no-dob``), under
+``--conditions`` (default ``paper``): as in flight, the simulator puts the odometry noise on
+the state the controller receives (the controller adds none), and wind and an off-nominal
+airframe act on the simulated vehicle only.
 
 Tests flown (target at ``TARGET_POS_WORLD_M``, world ENU):
 
@@ -236,7 +237,7 @@ def _reference(ref: Setpoints) -> Reference:
 
 def _set_up(
     policy_path: str | Path, out_dir: str | Path, seed: int, conditions: str | Path, *,
-    integrator: bool, pos_err_limit_m: float,
+    integrator: bool, pos_err_limit_m: float, disturbance_observer: bool,
 ) -> tuple[FlightConditions, Path, RlController, VehicleSim]:
     """The conditions, the output folder (created), the controller and the PyBullet vehicle of
     an evaluation."""
@@ -244,7 +245,8 @@ def _set_up(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     controller = RlController(Policy.load(policy_path), CRAZYFLIE_21, noise=None,
-                              integrator_enabled=integrator, pos_err_limit_m=pos_err_limit_m)
+                              integrator_enabled=integrator, pos_err_limit_m=pos_err_limit_m,
+                              disturbance_observer_enabled=disturbance_observer)
     sim = VehicleSim(flight_conditions.airframe.apply(CRAZYFLIE_21),
                      config=SimConfig(noise=flight_conditions.noise, wind=flight_conditions.wind,
                                       seed=seed + 1))
@@ -280,6 +282,7 @@ def evaluate(
     starts: str = "perturbed",
     integrator: bool = True,
     pos_err_limit_m: float = POS_ERR_LIMIT_M,
+    disturbance_observer: bool = True,
 ) -> dict[str, Any]:
     """Evaluate a policy in PyBullet and write ``eval.json``, details and plots to ``out_dir``.
 
@@ -297,6 +300,8 @@ def evaluate(
             (:class:`onboard.policy.RlController`).
         pos_err_limit_m: The controller's limit of the position error the policy sees, m
             (0: none; :data:`onboard.policy.POS_ERR_LIMIT_M` by default, as in flight).
+        disturbance_observer: The controller's disturbance feed-forward on (default, as in
+            flight) or off (a ``track`` policy only).
 
     Returns:
         The contents of ``eval.json`` (keys :data:`EVAL_KEYS`).
@@ -305,7 +310,8 @@ def evaluate(
         raise ValueError(f"starts must be one of {STARTS}, got {starts!r}")
     flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
                                                       integrator=integrator,
-                                                      pos_err_limit_m=pos_err_limit_m)
+                                                      pos_err_limit_m=pos_err_limit_m,
+                                                      disturbance_observer=disturbance_observer)
     rng = np.random.default_rng(seed)
     bounds = EnvConfig()
     target = np.asarray(TARGET_POS_WORLD_M)
@@ -394,6 +400,7 @@ def evaluate(
         "seed": seed,
         "integrator": integrator,
         "pos_err_limit_m": pos_err_limit_m,
+        "disturbance_observer": disturbance_observer,
         "target_pos_world_m": TARGET_POS_WORLD_M,
         "final_att_err_p95_deg": float(np.percentile(finals_att, 95)),
         "random_start_crashes": int(np.sum(crashed)),
@@ -421,6 +428,7 @@ def evaluate_track(
     conditions: str | Path = DEFAULT_CONDITIONS,
     integrator: bool = True,
     pos_err_limit_m: float = POS_ERR_LIMIT_M,
+    disturbance_observer: bool = True,
 ) -> dict[str, Any]:
     """Fly a policy along moving references in PyBullet and write ``eval.json`` (``--task track``).
 
@@ -441,7 +449,8 @@ def evaluate_track(
     """
     flight_conditions, out, controller, sim = _set_up(policy_path, out_dir, seed, conditions,
                                                       integrator=integrator,
-                                                      pos_err_limit_m=pos_err_limit_m)
+                                                      pos_err_limit_m=pos_err_limit_m,
+                                                      disturbance_observer=disturbance_observer)
     weights = tuple(0.0 if k == "hold" else 1.0 for k in KINDS)
     trajectories = sample_trajectories(np.random.default_rng(TRACK_EVAL_SEED_BASE + seed),
                                        TARGET_POS_WORLD_M, episodes, kind_weights=weights)
@@ -500,6 +509,7 @@ def evaluate_track(
         "episodes_by_kind": {kind: len(v) for kind, v in per_kind.items()},
         "circle_0p5_max_err_m": float(circle_err.max()) if circle_err.size else None,
         "pos_err_limit_m": pos_err_limit_m,
+        "disturbance_observer": disturbance_observer,
         "wall_s": round(time.perf_counter() - started, 2),
     }
     (out / "eval.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -699,7 +709,7 @@ def _plot(steps: dict[str, Flight], finals_pos_m: npt.NDArray[np.float64],
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``canopy eval [--task hover|track] [--policy FILE] [--episodes N] [--out DIR] [--seed N]
-    [--conditions NAME|FILE] [--no-integrator] [--pos-err-limit M]``."""
+    [--conditions NAME|FILE] [--no-integrator] [--pos-err-limit M] [--no-dob]``."""
     parser = argparse.ArgumentParser(prog="canopy eval", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", default=str(DEFAULT_POLICY_PATH), metavar="NAME|FILE",
                         help="a shipped policy by name (paper_hover, paper_track) or a .pt file "
@@ -717,6 +727,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "references from held-back seeds and a 0.5 m/s circle")
     parser.add_argument("--no-integrator", dest="integrator", action="store_false",
                         help="fly without the controller's position integrator")
+    parser.add_argument("--no-dob", dest="disturbance_observer", action="store_false",
+                        help="fly without the controller's disturbance feed-forward (RL_DOB_EN "
+                             "0; a track policy only)")
     parser.add_argument("--pos-err-limit", type=float, default=POS_ERR_LIMIT_M, metavar="M",
                         help="the largest position error the controller hands the policy, m "
                              f"(RL_POS_ERR_MAX; default {POS_ERR_LIMIT_M:g} as in flight, "
@@ -741,11 +754,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if ns.task == "track":
         result = evaluate_track(ns.policy, episodes=ns.episodes or 50, seed=ns.seed,
                                 out_dir=ns.out, conditions=ns.conditions,
-                                integrator=ns.integrator, pos_err_limit_m=ns.pos_err_limit)
+                                integrator=ns.integrator, pos_err_limit_m=ns.pos_err_limit,
+                                disturbance_observer=ns.disturbance_observer)
     else:
         result = evaluate(ns.policy, ns.episodes or 200, ns.out, ns.seed,
                           conditions=ns.conditions, starts=ns.starts, integrator=ns.integrator,
-                          pos_err_limit_m=ns.pos_err_limit)
+                          pos_err_limit_m=ns.pos_err_limit,
+                          disturbance_observer=ns.disturbance_observer)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -17,6 +17,7 @@ COM_FAIL_ACT_T ``gcs_loss_land_delay_s``      s       [0, 3600]
 OFB_TRUST_RAD  ``trust_radius_m``             m       (0, 3] (3 m: the RL policy's training radius)
 GF_{N,E,D}_*   ``geofence`` (ENU box)         m       local NED (n = y, e = x, d = −z), min < max
 RL_INT_EN      RL controller's integrator     0/1     1 on (default), 0 off; with the RL policy
+RL_DOB_EN      RL disturbance feed-forward    0/1     1 on (default), 0 off; with the RL policy
 RL_POS_ERR_MAX RL controller's error limit    m       [0, 3] (0 = off); with the RL policy
 ============== ============================== ======= =========================================
 
@@ -27,7 +28,7 @@ Every parameter is ``MAV_PARAM_TYPE_REAL32`` on the wire. A PARAM_SET is refused
 kept, answered with the unchanged PARAM_VALUE and a STATUSTEXT naming the reason, counted —
 when its ``param_type`` is not the parameter's (:meth:`ParamTable.check_type`), when the
 value is not finite, outside the range, or inconsistent (a geofence min above its max,
-RL_INT_EN not 0 or 1).
+RL_INT_EN or RL_DOB_EN not 0 or 1).
 """
 
 from __future__ import annotations
@@ -171,23 +172,26 @@ class _HasGains(Protocol):
 
 class _RlTunables(Protocol):
     integrator_enabled: bool
+    disturbance_observer_enabled: bool
     pos_err_limit_m: float
 
 
-def _integrator_param() -> ParamSpec:
-    """``RL_INT_EN``: the RL controller's integral action on (1) or off (0), PX4 style."""
+def _rl_switch_param(name: str, attr: str) -> ParamSpec:
+    """A 0/1 switch of the RL controller, PX4 style: ``RL_INT_EN`` (its integral action,
+    ``integrator_enabled``), ``RL_DOB_EN`` (its disturbance feed-forward,
+    ``disturbance_observer_enabled``); 1 = on for every RL controller of the autopilot."""
 
     def read(t: ParamTable) -> float:
-        return 1.0 if all(c.integrator_enabled for c in t._rl_controllers) else 0.0
+        return 1.0 if all(getattr(c, attr) for c in t._rl_controllers) else 0.0
 
     def write(t: ParamTable, value: float) -> None:
         if value not in (0.0, 1.0):
-            raise ValueError(f"RL_INT_EN must be 0 or 1, got {value}")
+            raise ValueError(f"{name} must be 0 or 1, got {value}")
         for c in t._rl_controllers:
-            c.integrator_enabled = bool(value)
+            setattr(c, attr, bool(value))
 
     # REAL32 on the wire like every parameter of this endpoint (no bytewise integer encoding).
-    return ParamSpec("RL_INT_EN", read, write, "bool", minimum=0.0, maximum=1.0)
+    return ParamSpec(name, read, write, "bool", minimum=0.0, maximum=1.0)
 
 
 def _pos_err_limit_param() -> ParamSpec:
@@ -221,7 +225,9 @@ class ParamTable:
             c for c in (autopilot.primary, autopilot.fallback)
             if c is not None and hasattr(c, "integrator_enabled")])
         specs = (GAIN_PARAMS if self._pids else ()) + AUTOPILOT_PARAMS + (
-            (_integrator_param(), _pos_err_limit_param()) if self._rl_controllers else ())
+            (_rl_switch_param("RL_INT_EN", "integrator_enabled"),
+             _rl_switch_param("RL_DOB_EN", "disturbance_observer_enabled"),
+             _pos_err_limit_param()) if self._rl_controllers else ())
         self.specs: dict[str, ParamSpec] = {s.name: s for s in specs}
         self.names: list[str] = list(self.specs)
 

@@ -162,6 +162,28 @@ def test_that_rl_int_en_switches_the_rl_integrator_and_refuses_other_values() ->
     assert "RL_INT_EN" not in ParamTable(Autopilot(CascadedPidController(), None)).names
 
 
+def test_that_rl_dob_en_switches_the_rl_disturbance_feed_forward_and_refuses_other_values(
+        ) -> None:
+    from onboard.autopilot import Autopilot
+    from onboard.controllers.pid import CascadedPidController
+    from onboard.mavlink.params import ParamTable
+    from onboard.policy import RlController
+
+    rl = RlController()
+    sut = ParamTable(Autopilot(rl, CascadedPidController()))
+    assert sut.get("RL_DOB_EN") == 1.0 and rl.disturbance_observer_enabled  # on by default
+    rl.disturbance.estimate_m_s2 = (0.1, 0.2)
+    sut.set("RL_DOB_EN", 0.0)
+    assert not rl.disturbance_observer_enabled and sut.get("RL_DOB_EN") == 0.0
+    assert rl.disturbance.estimate_m_s2 == (0.0, 0.0)  # cleared
+    with pytest.raises(ValueError, match="RL_DOB_EN must be 0 or 1"):
+        sut.set("RL_DOB_EN", 0.5)
+    assert not rl.disturbance_observer_enabled
+    sut.set("RL_DOB_EN", 1.0)
+    assert rl.disturbance_observer_enabled and rl.integrator_enabled  # the two are apart
+    assert "RL_DOB_EN" not in ParamTable(Autopilot(CascadedPidController(), None)).names
+
+
 def test_that_rl_pos_err_max_sets_the_rl_error_limit_and_refuses_what_is_out_of_range() -> None:
     from onboard.autopilot import Autopilot
     from onboard.controllers.pid import CascadedPidController

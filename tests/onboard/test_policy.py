@@ -11,6 +11,7 @@ import torch
 
 from onboard.action import action_to_rpm
 from onboard.controllers.base import Controller, Reference
+from onboard.disturbance import DisturbanceObserver
 from onboard.observation import OBS_DIM, PAPER_NOISE, observation_from_state
 from onboard.policy import (
     DEFAULT_POLICY_PATH,
@@ -248,13 +249,17 @@ def test_that_the_single_forward_passes_a_nan_through_and_checks_the_size() -> N
 
 def _batched_step(policy: Policy, state: VehicleState, reference: Reference, *,
                   target_pos_world_m: np.ndarray, last_action: np.ndarray,
-                  rng: np.random.Generator | None) -> np.ndarray:
-    """One RL tick through the batched builder and the torch actor (the training path)."""
+                  rng: np.random.Generator | None,
+                  disturbance_m_s2: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """One RL tick through the batched builder and the torch actor (the training path);
+    the ``track`` acceleration is the reference's less the horizontal disturbance estimate."""
     feed_forward: dict[str, object] = {}
     if policy.observation.tracks:
+        ax, ay, az = reference.acc_world_m_s2 or (0.0, 0.0, 0.0)
         feed_forward = {"target_vel_world_m_s": reference.vel_world_m_s or (0.0, 0.0, 0.0),
                         "target_yaw_rate_rad_s": reference.yaw_rate_enu_rad_s or 0.0,
-                        "target_acc_world_m_s2": reference.acc_world_m_s2}
+                        "target_acc_world_m_s2": (ax - disturbance_m_s2[0],
+                                                  ay - disturbance_m_s2[1], az)}
     obs = observation_from_state(state, target_pos_world_m, reference.yaw_enu_rad, last_action,
                                  noise=None if rng is None else PAPER_NOISE, rng=rng,
                                  **feed_forward)  # type: ignore[arg-type]
@@ -270,6 +275,8 @@ def test_that_the_rl_controller_flies_the_batched_training_path(weights: str, no
                        rng=np.random.default_rng(5) if noisy else None)
     rng_batched = np.random.default_rng(5) if noisy else None
     integrated = 0.0
+    twin = DisturbanceObserver(CRAZYFLIE_21)  # what the controller's observer should estimate
+    estimated = 0.0
 
     for tick in range(60):
         # near the reference (the integrator runs) and now and then far from it (it does not)
@@ -289,6 +296,8 @@ def test_that_the_rl_controller_flies_the_batched_training_path(weights: str, no
         integrator_before = np.array(sut.integrator_m)
 
         rpm = sut.compute(state, reference, tick * 0.01)
+        disturbance = (twin.update(tick * 0.01, state.vel_world_m_s, state.quat_world_xyzw)
+                       if policy.observation.tracks else (0.0, 0.0))
 
         err = np.asarray(reference.pos_world_m) - pos
         vel_err = np.asarray(state.vel_world_m_s) - np.asarray(reference.vel_world_m_s)
@@ -301,8 +310,13 @@ def test_that_the_rl_controller_flies_the_batched_training_path(weights: str, no
         np.testing.assert_array_equal(sut.integrator_m, expected_integrator)
         target = np.asarray(reference.pos_world_m) + expected_integrator
         expected = _batched_step(policy, state, reference, target_pos_world_m=target,
-                                 last_action=last_action, rng=rng_batched)
+                                 last_action=last_action, rng=rng_batched,
+                                 disturbance_m_s2=disturbance)
         np.testing.assert_allclose(sut.last_action, expected, rtol=0.0, atol=1e-6)
         np.testing.assert_allclose(rpm, action_to_rpm(sut.last_action), rtol=0.0, atol=1e-9)
+        if policy.observation.tracks:
+            twin.commanded(rpm)
         integrated = max(integrated, float(np.max(np.abs(sut.integrator_m))))
+        estimated = max(estimated, float(np.max(np.abs(disturbance))))
     assert integrated > 0.0  # the shift entered the observation
+    assert (estimated > 0.0) == policy.observation.tracks  # so did the disturbance estimate
