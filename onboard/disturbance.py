@@ -20,8 +20,8 @@ an off-nominal airframe (mass, kf) is a steady offset that the controller's inte
 removes. The RL controller hands the policy the reference acceleration ``a* − d`` (its
 ``track`` observation's acceleration lead, :data:`onboard.observation.TRACK_ACC_LEAD_S`): the
 vehicle is asked to accelerate against what pushes it, the classic disturbance-observer
-feed-forward. The gain is 1, the model's own (measured against 2 in "Integral action and the
-reference governor" of the README).
+feed-forward. The gain is 1, the model's own (README, "Disturbance feed-forward", has what it
+does and what it costs).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import math
 from collections.abc import Sequence
 
 from protocol.airframe import CONTROL_DT_S, VehicleParams
+from protocol.frames import body_z_axis_world_from_quat_xyzw_scalar
 
 DOB_FILTER_TAU_S = 0.2
 """Time constant of the estimate's low-pass filter, s (the breeze's gusts have 2 s)."""
@@ -87,9 +88,7 @@ class DisturbanceObserver:
             thrust_m_s2 = p.kf_n_per_rpm2 * (rotor[0] * rotor[0] + rotor[1] * rotor[1]
                                              + rotor[2] * rotor[2] + rotor[3] * rotor[3]
                                              ) / p.mass_kg
-            px, py, pz, pw = prev_quat
-            # the body z axis in the world: the third column of R(q)
-            zx, zy = 2.0 * (px * pz + pw * py), 2.0 * (py * pz - pw * px)
+            zx, zy, _ = body_z_axis_world_from_quat_xyzw_scalar(prev_quat)
             dx = (vx - prev_vel[0]) / self.dt_s - thrust_m_s2 * zx
             dy = (vy - prev_vel[1]) / self.dt_s - thrust_m_s2 * zy
             ex, ey = self.estimate_m_s2

@@ -446,6 +446,13 @@ def rotate_vector_inverse_xyzw_scalar(q_xyzw: Sequence[float], vec: Sequence[flo
     )
 
 
+def body_z_axis_world_from_quat_xyzw_scalar(q_xyzw: Sequence[float]) -> Vec3:
+    """The body +z axis in the world frame (third column of ``R(q)``: the thrust direction) of
+    one (x, y, z, w) quaternion, as floats."""
+    x, y, z, w = q_xyzw
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def quat_canonical_xyzw_scalar(q_xyzw: Sequence[float]) -> Quat:
     """The representative with w ≥ 0 of ±q for one (x, y, z, w) quaternion, as floats."""
     x, y, z, w = q_xyzw

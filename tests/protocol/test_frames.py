@@ -254,6 +254,8 @@ def test_that_each_scalar_twin_equals_its_array_version() -> None:
             float(fr.yaw_rad_from_quat_xyzw(a)), abs=1e-12)
         np.testing.assert_allclose(fr.body_z_axis_world_from_quat_xyzw(a),
                                    fr.rotation_matrix_from_quat_xyzw(a)[:, 2], atol=1e-15)
+        np.testing.assert_allclose(fr.body_z_axis_world_from_quat_xyzw_scalar(a),
+                                   fr.body_z_axis_world_from_quat_xyzw(a), atol=1e-15)
         np.testing.assert_allclose(fr.rotate_vector_inverse_xyzw_scalar(a, b[:3]),
                                    fr.rotate_vector_inverse_xyzw(a, b[:3]), atol=1e-15)
         np.testing.assert_array_equal(fr.quat_canonical_xyzw_scalar(a), fr.quat_canonical_xyzw(a))
