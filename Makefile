@@ -48,17 +48,19 @@ fuzz: $(DEVSTAMP)
 	$(PY) -m canopy.fuzz --frames 100000 --no-signing --out runs/fuzz-unsigned
 
 # Long runs (not CI): the scenario benchmark over 3 seeds and three flight conditions (90
-# flights), and the shipped policy's evaluation under paper and mismatch. The README reports
-# their results with the date and revision.
+# flights), and the flying policy's (paper_track's) evaluation under paper and mismatch. The
+# README reports their results with the date and revision.
 ACCEPT := runs/acceptance
 acceptance: $(STAMP)
 	$(VENV)/bin/canopy bench --seeds 3 --conditions paper,breeze,mismatch --out $(ACCEPT)/bench
-	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions paper --starts perturbed \
+	$(VENV)/bin/canopy eval --policy paper_track --episodes 200 --seed 3 \
+		--conditions paper --starts perturbed \
 		--out $(ACCEPT)/eval-paper
-	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --conditions mismatch --starts perturbed \
+	$(VENV)/bin/canopy eval --policy paper_track --episodes 200 --seed 3 \
+		--conditions mismatch --starts perturbed \
 		--out $(ACCEPT)/eval-mismatch
 	# the other corner of the mismatch (the preset is mass +3 % / kf -3 %; this is -3 % / +3 %)
-	$(VENV)/bin/canopy eval --episodes 200 --seed 3 --starts perturbed \
+	$(VENV)/bin/canopy eval --policy paper_track --episodes 200 --seed 3 --starts perturbed \
 		--conditions tests/training/conditions/mismatch_light.toml --out $(ACCEPT)/eval-mismatch-light
 	$(VENV)/bin/canopy eval --task track --policy paper_track --seed 0 --conditions paper \
 		--out $(ACCEPT)/eval-track-paper
