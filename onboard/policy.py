@@ -18,8 +18,10 @@ revision) and the observation the policy expects, ``"observation": {"kind": "pap
 The controller (:class:`RlController`) adds integral action around the policy (on by default):
 a slow world-frame integrator of the position error shifts the position reference the policy
 sees, so an airframe off nominal (mass, kf) hovers on the reference instead of a few cm off;
-and it limits the position error the policy sees to :data:`POS_ERR_LIMIT_M` (a reference
-governor: a far reference is approached through a point at most that far ahead).
+it limits the position error the policy sees to :data:`POS_ERR_LIMIT_M` (a reference
+governor: a far reference is approached through a point at most that far ahead); and a
+``track`` policy is fed the reference acceleration less the horizontal push its thrust does
+not explain (:mod:`onboard.disturbance`).
 
 Flight runs one observation per 100 Hz tick through :class:`SingleForward`, a float64 numpy
 copy of the actor on preallocated buffers (for one 17-vector it is cheaper than any torch call;
@@ -279,7 +281,6 @@ it. A reference further than this is handed to the policy as the point this far 
 line towards it, as PX4 bounds its position loop. It does not act while a reference is
 tracked (errors of centimetres). What it does and the sweep that chose the value: README,
 "Integral action and the reference governor"."""
-
 
 
 def checked_pos_err_limit_m(value: float) -> float:

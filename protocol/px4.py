@@ -116,7 +116,7 @@ def select_frames(payload: bytes, msg_ids: frozenset[int]) -> bytes | None:
     """The whole frames of ``payload`` whose message id is in ``msg_ids``, joined (``b""``:
     none); None when ``payload`` is not a run of whole frames (the caller then parses it all).
 
-    The header check is much cheaper than pymavlink's parser (README, "Speed"), so a reader
+    The header check is much cheaper than pymavlink's parser (README, "Performance"), so a reader
     that wants a few kinds of message out of a busy stream parses only those.
     """
     frames, dropped = split_frames(payload)
