@@ -16,7 +16,10 @@ thread, as the lockstep shells do), for each transport set-up in the same run:
 - ``express``: both publishers declared ``express`` (each sample sent at once, not batched);
 - ``nobatch``: batching off in the transmission queue (``transport/link/tx/queue/batching``);
 - ``callback``: both sides answer inside the subscriber's callback (Zenoh's receive thread)
-  instead of a FIFO channel read by a Python thread, so no thread wakes per message.
+  instead of a FIFO channel read by a Python thread, so no thread wakes per message;
+- ``unix``: a Unix socket (``unixsock-stream/``) instead of TCP on loopback;
+- ``unix_lowlatency``: a Unix socket and ``lowlatency`` — the stack's lockstep link
+  (:meth:`protocol.session.ZenohConfig.for_lockstep_link`).
 
     python benchmarks/bench_zenoh_transport.py [--round-trips 5000] [--repeats 3] [--size 200]
 
@@ -29,12 +32,14 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 
 import zenoh
 
-MODES = ("default", "shm_auto", "shm", "lowlatency", "express", "nobatch", "callback")
+MODES = ("default", "shm_auto", "shm", "lowlatency", "express", "nobatch", "callback", "unix",
+         "unix_lowlatency")
 
 
 def _config(mode: str, listen: str | None, connect: str | None) -> zenoh.Config:
@@ -49,7 +54,7 @@ def _config(mode: str, listen: str | None, connect: str | None) -> zenoh.Config:
                             "message_size_threshold", "1")
     if mode == "nobatch":
         config.insert_json5("transport/link/tx/queue/batching/enabled", "false")
-    if mode == "lowlatency":
+    if mode in ("lowlatency", "unix_lowlatency"):
         config.insert_json5("transport/unicast/lowlatency", "true")
         config.insert_json5("transport/unicast/qos/enabled", "false")
     return config
@@ -111,7 +116,8 @@ def respond(mode: str, endpoint: str, prefix: str) -> None:
 
 def measure(mode: str, port: int, round_trips: int, size: int) -> float:
     """Round trips per second of one mode (a fresh responder process)."""
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = (f"unixsock-stream/{tempfile.gettempdir()}/canopy-bench-zt-{port}.sock"
+                if mode.startswith("unix") else f"tcp/127.0.0.1:{port}")
     prefix = f"bench_zt/{mode}/{port}"
     session = zenoh.open(_config(mode, endpoint, None))
     responder = subprocess.Popen([sys.executable, __file__, "--respond", mode, endpoint, prefix],

@@ -182,7 +182,7 @@ def _take_off(session: zenoh.Session, keys: Keys, counter: _StateCounter,
 
 
 def measure_stack(controller: str, steps: int, *, hover: bool = True,
-                  timeout_s: float = 120.0) -> StackRate:
+                  lockstep_link: bool = True, timeout_s: float = 120.0) -> StackRate:
     """Control steps/s of the whole ``canopy up`` stack at ``--speed max``, seen from outside.
 
     The stack (the supervisor's router in this process; ``sim_bridge``, ``onboard`` with
@@ -197,6 +197,8 @@ def measure_stack(controller: str, steps: int, *, hover: bool = True,
         controller: The onboard controller, ``rl`` or ``pid``.
         steps: Samples in the timed window.
         hover: Arm and hover at 1 m before timing (else time the disarmed vehicle).
+        lockstep_link: The simulator and the autopilot on their private lockstep link (as
+            ``canopy up`` runs them); False: the lockstep over the bus.
         timeout_s: Bound on each wait (start-up, take-off, the window), s.
     """
     from canopy.fly import private_stack
@@ -210,7 +212,7 @@ def measure_stack(controller: str, steps: int, *, hover: bool = True,
         config = StackConfig(
             endpoint=endpoint, namespace=keys.namespace, vehicle_id=keys.vehicle_id,
             speed=None, controller=controller, log_level="warning", restart=False,
-            log_dir=Path(logs),
+            log_dir=Path(logs), lockstep_link=lockstep_link,
             extra_args={"ground_station": ("--api-port", str(api_port),
                                            "--gcs-port", str(gcs_port))})
         with Supervisor(config) as supervisor:
@@ -254,26 +256,35 @@ def _flying(session: zenoh.Session, keys: Keys, timeout_s: float) -> str:
     return "fallback" if command.fallback else "primary"
 
 
-def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,
-              controllers: tuple[str, ...] = ("pid", "rl")) -> dict[str, Any]:
-    """The in-process floor and the stack's lockstep loop per controller, in one run.
+LOCKSTEPS = ("link", "bus")
+"""Where ``canopy bench sim`` runs the lockstep: ``link`` (the private lockstep link, as
+``canopy up`` does by default) and ``bus`` (over the Zenoh bus, ``--lockstep bus``)."""
 
-    Each repeat measures the floor and then each controller's stack once (interleaved, so
-    the machine's other load hits all alike); the best of ``repeats`` is reported, with
-    every run listed.
+
+def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,
+              controllers: tuple[str, ...] = ("pid", "rl"),
+              locksteps: tuple[str, ...] = LOCKSTEPS) -> dict[str, Any]:
+    """The in-process floor and the stack's lockstep loop per controller and lockstep, in one
+    run.
+
+    Each repeat measures the floor and then each controller's stack once per lockstep
+    (interleaved, so the machine's other load hits all alike); the best of ``repeats`` is
+    reported, with every run listed. A stack over the bus is named ``<controller>_bus``.
 
     Returns:
-        ``{"in_process_steps_s": ..., "<controller>_steps_s": ..., "<controller>_ratio": ...,
+        ``{"in_process_steps_s": ..., "<name>_steps_s": ..., "<name>_ratio": ...,
         "runs": {...}}``.
     """
-    runs: dict[str, list[float]] = {"in_process": [], **{c: [] for c in controllers}}
-    details: dict[str, list[StackRate]] = {c: [] for c in controllers}
+    names = {(c, lock): c if lock == "link" else f"{c}_{lock}"
+             for c in controllers for lock in locksteps}
+    runs: dict[str, list[float]] = {"in_process": [], **{n: [] for n in names.values()}}
+    details: dict[str, list[StackRate]] = {n: [] for n in names.values()}
     for _ in tqdm(range(repeats), desc="bench sim", unit="repeat"):
         runs["in_process"].append(measure_in_process(steps))
-        for controller in controllers:
-            rate = measure_stack(controller, steps, hover=hover)
-            details[controller].append(rate)
-            runs[controller].append(rate.steps_s)
+        for (controller, lock), name in names.items():
+            rate = measure_stack(controller, steps, hover=hover, lockstep_link=lock == "link")
+            details[name].append(rate)
+            runs[name].append(rate.steps_s)
     floor = max(runs["in_process"])
     setup = "armed, hovering at 1 m" if hover else "disarmed"
     print(f"canopy bench sim: best of {repeats} x {steps} control steps "
@@ -282,19 +293,19 @@ def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,
           f"({floor / 100:5.0f}x real time)")
     result: dict[str, Any] = {"in_process_steps_s": floor, "hover": hover, "steps": steps,
                               "repeats": repeats}
-    for controller in controllers:
-        best = max(runs[controller])
-        label = f"canopy up lockstep, --controller {controller}"
+    for (controller, lock), name in names.items():
+        best = max(runs[name])
+        label = f"canopy up, --controller {controller}, lockstep on the {lock}"
         print(f"  {label:<50}{best:9.0f} steps/s ({best / 100:5.0f}x real time)  "
               f"ratio to the floor {best / floor:.3f}")
-        result[f"{controller}_steps_s"] = best
-        result[f"{controller}_ratio"] = best / floor
+        result[f"{name}_steps_s"] = best
+        result[f"{name}_ratio"] = best / floor
     for name, values in runs.items():
         print(f"  runs {name}: {[round(v) for v in values]}")
-    for controller in controllers:
-        for rate in details[controller]:
+    for name in names.values():
+        for rate in details[name]:
             alt = "-" if rate.altitude_m is None else f"{rate.altitude_m:.3f} m"
-            print(f"  {controller}: {rate.samples} samples over {rate.step_span} steps, "
+            print(f"  {name}: {rate.samples} samples over {rate.step_span} steps, "
                   f"altitude {alt}, flown by {rate.flying}")
     result["runs"] = runs
     return result

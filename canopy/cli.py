@@ -127,6 +127,7 @@ def _add_up(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                                    "stop all on Ctrl-C.")
     p.add_argument("--speed", type=_speed, default=1.0,
                    help="speed factor against the wall clock, or 'max' (default 1.0)")
+    _add_lockstep(p)
     p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID)
     p.add_argument("--namespace", default=DEFAULT_NAMESPACE)
     p.add_argument("--forest", default=None, help="forest TOML file (default: no trunks)")
@@ -289,7 +290,7 @@ def up_config(args: argparse.Namespace) -> StackConfig:
                        extra_args={"ground_station": gateway_args} if gateway_args else {},
                        secure=args.secure or args.certs is not None, certs_dir=args.certs,
                        ros2_domain=(args.ros_domain or 0) if args.ros2 else None,
-                       foxglove_port=args.foxglove)
+                       foxglove_port=args.foxglove, lockstep_link=args.lockstep == "link")
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
@@ -377,6 +378,9 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     _add_policy(p)
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
+    p.add_argument("--lockstep", default="link,bus", metavar="link[,bus]",
+                   help="sim: where the stack runs its lockstep, one measurement each "
+                        "(default link,bus: the private link and the bus)")
     p.add_argument("--disarmed", action="store_true",
                    help="sim: time the stack with the vehicle disarmed (no controller runs) "
                         "instead of armed and hovering at 1 m")
@@ -426,8 +430,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if bad:
             print(f"canopy bench: unknown controller: {', '.join(bad)}", file=sys.stderr)
             return 2
+        locksteps = tuple(v.strip() for v in args.lockstep.split(",") if v.strip())
+        if not locksteps or any(v not in ("link", "bus") for v in locksteps):
+            print(f"canopy bench: --lockstep {args.lockstep!r}: a comma-separated list of "
+                  "link and bus", file=sys.stderr)
+            return 2
         bench_sim(steps=args.steps, repeats=args.repeats, hover=not args.disarmed,
-                  controllers=controllers)
+                  controllers=controllers, locksteps=locksteps)
         return 0
     if args.what == "controllers":
         from canopy.bench import bench_controllers
@@ -471,6 +480,13 @@ def _add_cruise_speed(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cruise-speed", type=float, default=None, metavar="M_S",
                    help="override the mission's cruise_speed_m_s along planned legs, m/s "
                         "(same bounds as the file's value)")
+
+
+def _add_lockstep(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lockstep", choices=("link", "bus"), default="link",
+                   help="link (default): the simulator and the autopilot run their lockstep on "
+                        "a private lowlatency Zenoh link (one vehicle, open bus, one host; "
+                        "everything is still published on the bus); bus: over the bus")
 
 
 def _add_via(p: argparse.ArgumentParser) -> None:
@@ -689,6 +705,7 @@ def _add_fly(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_policy(p)
     _add_cruise_speed(p)
     _add_via(p)
+    _add_lockstep(p)
     p.add_argument("--timeout", type=float, default=900.0, help="give up after N s of wall time")
     p.add_argument("--zenoh-endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the stack's Zenoh endpoint (default {DEFAULT_ENDPOINT})")
@@ -709,7 +726,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return fly(args.target, controller=args.controller, speed=args.speed, out_dir=args.out,
                seed=args.seed, endpoint=args.zenoh_endpoint, timeout_s=args.timeout,
                conditions=args.conditions, policy=args.policy, cruise_speed_m_s=args.cruise_speed,
-               secure=args.secure or args.certs is not None, certs_dir=args.certs, via=args.via)
+               secure=args.secure or args.certs is not None, certs_dir=args.certs, via=args.via,
+               lockstep_link=args.lockstep == "link")
 
 
 def _add_campaign(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

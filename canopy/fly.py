@@ -215,7 +215,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         cruise_speed_m_s: float | None = None, secure: bool = False,
         certs_dir: Path | None = None, via: str = "offboard",
         namespace: str = DEFAULT_NAMESPACE,
-        mavlink_ports: tuple[int, int] | None = None) -> int:
+        mavlink_ports: tuple[int, int] | None = None, lockstep_link: bool = True) -> int:
     """Fly one scenario or mission file; return the exit code.
 
     ``cruise_speed_m_s`` (m/s) overrides the mission's cruise speed (``--cruise-speed``).
@@ -223,7 +223,9 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
     ``via``: ``offboard`` (streamed setpoints) or ``mission`` (an uploaded MAVLink mission).
     ``namespace``: the stack's key namespace; ``mavlink_ports``: the UDP ports the MAVLink
     gateway sends its API and GCS links to (None: PX4's 14540 and 14550); see
-    :func:`fly_isolated` for a stack of its own.
+    :func:`fly_isolated` for a stack of its own. ``lockstep_link``: the simulator and the
+    autopilot on their private lockstep link (``--lockstep``, see
+    :attr:`canopy.supervisor.StackConfig.lockstep_link`).
     """
     from canopy.scenarios import FLEET_SCENARIOS, SCENARIOS, scenario_path
 
@@ -265,7 +267,7 @@ def fly(target: str, *, controller: str = "rl", speed: float | None = None,
         extra_args={"sim_bridge": ("--seed", str(seed)),
                     "ground_station": ("--plan-seed", str(seed + 1), *gateway_args)},
         secure=secure, certs_dir=certs_dir,
-        vehicles=mission.vehicles,
+        vehicles=mission.vehicles, lockstep_link=lockstep_link,
         starts=tuple((p.xy_m[0], p.xy_m[1], math.degrees(p.yaw_enu_rad))
                      for p in mission.start_poses) if mission.is_fleet else None)
     supervisor = Supervisor(config)

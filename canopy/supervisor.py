@@ -84,7 +84,7 @@ from protocol.security import (
     process_common_name,
     secure_endpoint,
 )
-from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, open_session
+from protocol.session import DEFAULT_ENDPOINT, ZenohConfig, lockstep_link_endpoint, open_session
 
 logger = logging.getLogger(__name__)
 
@@ -142,6 +142,9 @@ class StackConfig:
             ``vehicle_id`` must stay ``cf1``); see :mod:`protocol.fleet`.
         starts: Each vehicle's start pose ``(x_m, y_m, yaw_deg)`` on the ground, world ENU,
             in order (None: a row from ``spawn``, :func:`protocol.fleet.default_row`).
+        lockstep_link: Give the simulator and the autopilot their private lockstep link
+            (:mod:`protocol.session`) where the stack allows it — one vehicle, the open bus,
+            both on this host (:attr:`lockstep_endpoint`); False: the lockstep over the bus.
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -248,6 +251,7 @@ class StackConfig:
     state_dir: Path | None = None
     vehicles: int = 1
     starts: tuple[StartPose, ...] | None = None
+    lockstep_link: bool = True
 
     def __post_init__(self) -> None:
         """Validate the fleet: its size, its vehicle ids and its start poses."""
@@ -257,6 +261,16 @@ class StackConfig:
                              f"must stay cf1, got {self.vehicle_id!r}")
         if self.starts is not None:
             object.__setattr__(self, "starts", check_starts(self.starts, self.vehicles))
+
+    @property
+    def lockstep_endpoint(self) -> str | None:
+        """The lockstep link's endpoint given to the simulator and the autopilot, or None when
+        the lockstep runs over the bus: asked off, a fleet (one simulator serves every
+        autopilot), the secure bus (the link would bypass its TLS and access control), or a
+        stack spread over hosts."""
+        if not self.lockstep_link or self.vehicles != 1 or self.is_secure or self.multi_host:
+            return None
+        return lockstep_link_endpoint(self.bus_endpoint, self.namespace, self.vehicle_id)
 
     @property
     def vehicle_ids(self) -> tuple[str, ...]:
@@ -331,6 +345,8 @@ class StackConfig:
             argv += ["--port", str(self.foxglove_port)]
         if process in ("canopy.ros2_bridge", "canopy.foxglove_bridge") and self.vehicles > 1:
             argv += ["--vehicles", str(self.vehicles)]  # a view of every vehicle
+        if process in ("sim_bridge", "onboard") and (link := self.lockstep_endpoint):
+            argv += ["--lockstep-endpoint", link]
         if self.state_dir is not None and process in ("onboard", "ground_station"):
             argv += ["--state-dir", str(self.state_dir)]
         argv += list(self.extra_args.get(process, ()))

@@ -27,11 +27,13 @@ from onboard.mavlink.persistence import restore
 from onboard.node import OnboardNode
 from protocol.process import (
     add_common_arguments,
+    add_lockstep_argument,
     add_state_dir_argument,
     die_with_supervisor,
     exit_process,
     install_stop_handlers,
     keys_from_args,
+    lockstep_link_config,
     setup_logging,
     vehicle_state_dir_from_args,
     zenoh_config_from_args,
@@ -73,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of the onboard process."""
     parser = argparse.ArgumentParser(prog="python -m onboard", description=__doc__)
     add_common_arguments(parser)
+    add_lockstep_argument(parser, "simulator (the autopilot connects)")
     parser.add_argument(
         "--controller",
         choices=sorted(CONTROLLERS),
@@ -137,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging(args.log_level, "onboard")
     die_with_supervisor()
+    link_config = lockstep_link_config(args, listen=False)
     keys = keys_from_args(args)
     if not 1 <= args.system_id <= 255:
         parser.error(f"--system-id must be in 1..255, got {args.system_id}")
@@ -168,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
         except (KeyError, ValueError) as exc:
             parser.error(f"--param {name}={value}: {exc}")
     session = open_session(zenoh_config_from_args(args, "onboard"))
+    link = None
     try:
+        link = None if link_config is None else open_session(link_config)
         node = OnboardNode(
             session,
             keys,
@@ -176,12 +182,15 @@ def main(argv: list[str] | None = None) -> int:
             endpoint,
             answer_delay_s=args.answer_delay,
             geofence_from_world=not args.no_world_geofence,
+            link=link,
         )
         install_stop_handlers(node.stop)
         logger.info(
-            "onboard up: vehicle %s (MAVLink system %d), controller %s, signing %s, state %s",
+            "onboard up: vehicle %s (MAVLink system %d), controller %s, signing %s, state %s, "
+            "lockstep %s",
             keys.vehicle_id, args.system_id, args.controller,
             "on" if endpoint.signing_key else "off", state.path,
+            "over the bus" if link_config is None else f"on the link {link_config.connect[0]}",
         )
         node.run()
         node.close()
@@ -193,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
             " ".join(f"{k}={v}" for k, v in dataclasses.asdict(st).items()),
         )
     finally:
+        if link is not None:
+            link.close()
         session.close()
     return 0
 

@@ -8,6 +8,11 @@ and the :class:`MotorCommand` answering that state's ``step_id`` is published on
 tick: the frames that came in meanwhile, then the telemetry streams that are due (encoded only
 then), so the sim is already stepping physics while the node does the MAVLink work.
 
+The lockstep link (``link``, :meth:`protocol.session.ZenohConfig.for_lockstep_link`): when the
+node has one, the states are read from it only (a stranger's put on the bus does not reach the
+autopilot), and each answer goes out on it first, then on the bus (for the recorder and other
+watchers); the wake-ups go into the link's state channel. Without one, both run over the bus.
+
 MAVLink half: each sample on ``mavlink/up`` is one raw frame, given verbatim to
 :class:`~onboard.mavlink.MavlinkEndpoint`; every frame it returns is published on
 ``mavlink/down``, one frame per sample, bytes unchanged. Frames arrive through a callback that
@@ -93,6 +98,8 @@ class OnboardNode:
         answer_delay_s: Artificial delay before each answer, s (tests: a slow controller).
         poll_period_s: Wall time between endpoint polls while no state arrives, s.
         geofence_from_world: Query the sim's world bounds for the geofence.
+        link: The lockstep link's session, connected to the simulator's (the caller closes
+            it; None: the lockstep runs over the bus).
     """
 
     def __init__(
@@ -105,6 +112,7 @@ class OnboardNode:
         answer_delay_s: float = 0.0,
         poll_period_s: float = 0.05,
         geofence_from_world: bool = True,
+        link: zenoh.Session | None = None,
     ) -> None:
         self.keys = keys
         self.autopilot = autopilot
@@ -116,10 +124,13 @@ class OnboardNode:
         self._session = session
         self._side: queue.SimpleQueue[tuple[int, bytes | None]] = queue.SimpleQueue()
         self._wake_pending = False
-        self._state_sub = session.declare_subscriber(
+        lockstep = link if link is not None else session
+        self._state_sub = lockstep.declare_subscriber(
             keys.vehicle_state, zenoh.handlers.FifoChannel(STATE_CHANNEL_CAPACITY))
-        self._wake_pub = session.declare_publisher(
+        self._wake_pub = lockstep.declare_publisher(
             keys.vehicle_state, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._link_motor_pub = None if link is None else link.declare_publisher(
+            keys.vehicle_motors, congestion_control=zenoh.CongestionControl.BLOCK)
         self._mavlink_sub = session.declare_subscriber(keys.mavlink_up, self._on_mavlink)
         self._local_sub = session.declare_subscriber(keys.mavlink_local, self._on_local)
         self._motor_pub = session.declare_publisher(
@@ -145,8 +156,10 @@ class OnboardNode:
         """Undeclare everything this node declared."""
         for entity in (
             self._token, self._state_sub, self._mavlink_sub, self._local_sub, self._motor_pub,
-            self._mavlink_pub, self._wake_pub,
+            self._mavlink_pub, self._wake_pub, self._link_motor_pub,
         ):
+            if entity is None:
+                continue
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
 
@@ -252,6 +265,7 @@ class OnboardNode:
         endpoint = self.endpoint
         autopilot = self.autopilot
         motor_put = self._motor_pub.put
+        link_put = None if self._link_motor_pub is None else self._link_motor_pub.put
         wall = time.time
         wake = WAKE
         while True:
@@ -271,7 +285,10 @@ class OnboardNode:
             tick = autopilot.update(state, state.t_sim_s)
             if self.answer_delay_s > 0:
                 time.sleep(self.answer_delay_s)
-            motor_put(encode(_motor_command(state, tick, autopilot.using_fallback)))
+            answer = encode(_motor_command(state, tick, autopilot.using_fallback))
+            if link_put is not None:
+                link_put(answer)
+            motor_put(answer)
             self.answered += 1
             # The answer is out: the sim steps while the MAVLink work of this tick is done.
             if not side.empty():

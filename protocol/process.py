@@ -48,6 +48,37 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                                 "e.g. sim or onboard.<vid>)")
 
 
+def add_lockstep_argument(parser: argparse.ArgumentParser, role: str) -> None:
+    """Add --lockstep-endpoint (the simulator listens there, the autopilot connects)."""
+    parser.add_argument("--lockstep-endpoint", default=None, metavar="ENDPOINT",
+                        help=f"the private lockstep link with the {role} (Zenoh lowlatency, "
+                             "e.g. unixsock-stream//run/canopy-cf1.sock; both processes must "
+                             "be given the same one; default: the lockstep runs over the bus). "
+                             "Open bus, one vehicle only")
+
+
+def lockstep_link_config(args: argparse.Namespace, *, listen: bool) -> ZenohConfig | None:
+    """The lockstep link session --lockstep-endpoint asks for (None: the lockstep is on the bus).
+
+    Raises:
+        SystemExit: the link was asked for on the secure bus or for a fleet (the message
+            says why).
+    """
+    endpoint = args.lockstep_endpoint
+    if endpoint is None:
+        return None
+    if args.certs is not None or needs_security([args.zenoh_endpoint, args.listen]):
+        raise SystemExit("--lockstep-endpoint is for the open bus: on the secure bus the "
+                         "lockstep stays on the bus, where every link is mutual TLS")
+    if getattr(args, "vehicles", 1) != 1:
+        raise SystemExit("--lockstep-endpoint is for one vehicle; a fleet's lockstep runs "
+                         "over the bus")
+    try:
+        return ZenohConfig.for_lockstep_link(endpoint, listen=listen)
+    except ValueError as exc:
+        raise SystemExit(f"--lockstep-endpoint: {exc}") from None
+
+
 def add_state_dir_argument(parser: argparse.ArgumentParser) -> None:
     """Add --state-dir (the stack's state directory, :mod:`protocol.state_dir`)."""
     parser.add_argument("--state-dir", type=Path, default=None,

@@ -11,6 +11,16 @@ With a :class:`~protocol.security.Security` (``canopy up --secure``) every link 
 (``tls/…`` endpoints only, plain TCP refused) and a router or peer session enforces the stack's
 access control on what comes in over its links (see :mod:`protocol.security`).
 
+**The lockstep link.** On one host, on the open bus, the simulator and its autopilot also
+share a private Zenoh link of their own (:meth:`ZenohConfig.for_lockstep_link`): a Unix socket
+with Zenoh's ``lowlatency`` transport (no transmission thread: a put writes to the socket),
+which carries only the lockstep's two messages — the state the simulator steps to, the motor
+command that answers it. Both are put on the bus as well (every other subscriber sees them as
+before); only the lockstep pair reads them from the link. The bus keeps Zenoh's default
+transport, the one stock tools use, with its QoS priorities (``lowlatency`` needs QoS off on
+every link of its session), so the link is a second session in each of the two processes.
+Measured in the README (Performance).
+
 Multicast scouting is off by default (it would let unrelated runs on one host find each
 other); tests use their own loopback ports. The link lease is shortened to 1 s so a hung
 process is noticed within about a second (the Zenoh default is 10 s).
@@ -19,9 +29,12 @@ process is noticed within about a second (the Zenoh default is 10 s).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
+import os
 import socket
+import tempfile
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -31,6 +44,8 @@ from protocol.security import RELAY_COMMON_NAME, Security, access_control, secur
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+UNIX_SOCKET_PATH_MAX = 107
+"""Longest Unix socket path Linux accepts (``sun_path`` is 108 bytes with its NUL)."""
 
 logger = logging.getLogger(__name__)
 
@@ -63,6 +78,8 @@ class ZenohConfig:
             congestion control DROP, whatever their publisher asked: the hub across hosts
             sheds the simulator's state streams rather than let a slow link between hosts
             hold up the vehicle's lockstep (the local peers get them on their own links).
+        lowlatency: Zenoh's ``lowlatency`` unicast transport (no transmission thread, no QoS
+            priorities); only the lockstep link (:meth:`for_lockstep_link`) uses it.
     """
 
     mode: Mode = "peer"
@@ -76,6 +93,7 @@ class ZenohConfig:
     security: Security | None = None
     linked_routers: bool = False
     drop_on_congestion: tuple[str, ...] = ()
+    lowlatency: bool = False
 
     def __post_init__(self) -> None:
         """Validate the endpoint syntax and the numbers."""
@@ -93,6 +111,9 @@ class ZenohConfig:
             plain = [e for e in (*self.listen, *self.connect) if not e.startswith("tls/")]
             if plain:
                 raise ValueError(f"a secure session needs tls/ endpoints, got {plain}")
+            if self.lowlatency:
+                raise ValueError("the lowlatency transport is the open lockstep link's; a "
+                                 "secure session carries the lockstep on the bus")
 
     def secured(self, security: Security | None) -> ZenohConfig:
         """This configuration with ``security`` (its endpoints turned ``tls/``); None: as is."""
@@ -111,6 +132,14 @@ class ZenohConfig:
     def for_hub(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
         """The supervisor's router session that listens on the stack's endpoint."""
         return cls(mode="router", listen=(endpoint,), connect=())
+
+    @classmethod
+    def for_lockstep_link(cls, endpoint: str, *, listen: bool) -> ZenohConfig:
+        """One end of the lockstep link: the simulator listens on ``endpoint``, the autopilot
+        connects to it; ``lowlatency``, no scouting (the link reaches no one else)."""
+        ends = ((endpoint,), ()) if listen else ((), (endpoint,))
+        return cls(mode="peer", listen=ends[0], connect=ends[1], gossip_scouting=False,
+                   lowlatency=True)
 
     @classmethod
     def for_client(cls, endpoint: str = DEFAULT_ENDPOINT) -> ZenohConfig:
@@ -132,6 +161,9 @@ class ZenohConfig:
         cfg.insert_json5("connect/retry", json.dumps(retry))
         if self.mode == "client":
             cfg.insert_json5("connect/timeout_ms", json.dumps(self.connect_timeout_ms))
+        if self.lowlatency:
+            cfg.insert_json5("transport/unicast/lowlatency", "true")
+            cfg.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency needs it off
         if self.drop_on_congestion:
             cfg.insert_json5("qos/network", json.dumps([{
                 "key_exprs": list(self.drop_on_congestion), "messages": ["put"],
@@ -158,6 +190,27 @@ def free_loopback_port(kind: int = socket.SOCK_STREAM) -> int:
     with socket.socket(socket.AF_INET, kind) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
+
+
+def lockstep_link_endpoint(bus_endpoint: str, namespace: str, vehicle_id: str,
+                           directory: str | None = None) -> str:
+    """The Unix socket endpoint of one vehicle's lockstep link on this host.
+
+    Named after the bus endpoint, the namespace and the vehicle (two stacks on one host differ
+    in at least one, as their hubs cannot share a port) and the user, in ``directory``
+    (default ``$XDG_RUNTIME_DIR``, else the temporary folder). Zenoh removes the socket when the
+    listener closes and replaces one left behind by a killed process.
+
+    Raises:
+        ValueError: the path would be longer than :data:`UNIX_SOCKET_PATH_MAX`.
+    """
+    folder = directory or os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
+    tag = hashlib.sha256(f"{bus_endpoint}|{namespace}|{vehicle_id}".encode()).hexdigest()[:16]
+    path = os.path.join(folder, f"canopy-lockstep-{os.getuid()}-{tag}.sock")
+    if len(path.encode()) > UNIX_SOCKET_PATH_MAX:
+        raise ValueError(f"lockstep link socket path {path!r} is longer than "
+                         f"{UNIX_SOCKET_PATH_MAX} bytes; set XDG_RUNTIME_DIR to a shorter folder")
+    return f"unixsock-stream/{path}"
 
 
 def free_loopback_port_block(count: int, kind: int = socket.SOCK_DGRAM,

@@ -19,10 +19,12 @@ from protocol.fleet import check_starts, default_row, fleet_vehicle_ids
 from protocol.keys import DEFAULT_VEHICLE_ID, Keys
 from protocol.process import (
     add_common_arguments,
+    add_lockstep_argument,
     die_with_supervisor,
     exit_process,
     install_stop_handlers,
     keys_from_args,
+    lockstep_link_config,
     setup_logging,
     zenoh_config_from_args,
 )
@@ -56,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of the vehicle process."""
     parser = argparse.ArgumentParser(prog="python -m sim_bridge", description=__doc__)
     add_common_arguments(parser)
+    add_lockstep_argument(parser, "autopilot (the simulator listens)")
     parser.add_argument("--speed", type=parse_speed, default=1.0,
                         help="speed factor against the wall clock, or 'max' (default 1.0)")
     parser.add_argument("--forest", default=None, help="forest TOML file (default: no trunks)")
@@ -85,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level, "sim_bridge")
     die_with_supervisor()
+    link_config = lockstep_link_config(args, listen=True)
     forest = None
     world_map = None
     if args.forest:
@@ -117,15 +121,21 @@ def main(argv: list[str] | None = None) -> int:
     sim.reset((x_m, y_m, sim.rest_height_m), math.radians(yaw_deg))
     keys = keys_from_args(args)
     session = open_session(zenoh_config_from_args(args, "sim_bridge"))
+    link = None
     try:
-        node = SimNode(sim, session, keys, config, world_map=world_map)
+        link = None if link_config is None else open_session(link_config)
+        node = SimNode(sim, session, keys, config, world_map=world_map, link=link)
         install_stop_handlers(node.stop)
-        logger.info("sim_bridge up: vehicle %s, %d trunks, speed %s", keys.vehicle_id,
-                    len(forest.trunks) if forest else 0,
-                    "max" if args.speed is None else f"{args.speed:g}x")
+        logger.info("sim_bridge up: vehicle %s, %d trunks, speed %s, lockstep %s",
+                    keys.vehicle_id, len(forest.trunks) if forest else 0,
+                    "max" if args.speed is None else f"{args.speed:g}x",
+                    "over the bus" if link_config is None
+                    else f"on the link {link_config.listen[0]}")
         node.run()
         node.close()
     finally:
+        if link is not None:
+            link.close()
         session.close()
         sim.close()
     logger.info("sim_bridge stopped at step %d", sim.step_id)

@@ -12,6 +12,11 @@ tick starts the lockstep at the current tick.
   time, a watchdog thread logs a warning, counts the stall in ``VehicleState.stall_count`` and
   re-publishes the current state every ``republish_period_s`` (so a restarted controller picks
   the loop up again). The sim resumes as soon as the command arrives.
+- The lockstep link (``link``, :meth:`protocol.session.ZenohConfig.for_lockstep_link`): when
+  the node has one, each state goes out on it first, then on the bus, and the motor commands
+  are read from the link only (the autopilot puts its copy on the bus for the recorder and
+  other watchers; a stranger's put there does not reach the loop). Without one, the lockstep
+  runs over the bus.
 - Bad input: undecodable commands, and stale, duplicate or future step ids, are dropped,
   counted in ``VehicleState.rejected_commands`` and logged (rate-limited); the loop goes on.
 """
@@ -185,10 +190,13 @@ class SimNode(LockstepShell):
         keys: Key expressions of this vehicle.
         config: Lockstep options.
         world_map: msgpack-ready forest map served on the world queryable (None: no trunks).
+        link: The lockstep link's session, listening for the autopilot (the caller closes
+            it; None: the lockstep runs over the bus).
     """
 
     def __init__(self, sim: VehicleSim, session: zenoh.Session, keys: Keys,
-                 config: SimNodeConfig | None = None, world_map: bytes | None = None) -> None:
+                 config: SimNodeConfig | None = None, world_map: bytes | None = None, *,
+                 link: zenoh.Session | None = None) -> None:
         self.sim = sim
         self.keys = keys
         self.config = config if config is not None else SimNodeConfig()
@@ -197,11 +205,14 @@ class SimNode(LockstepShell):
             keys.vehicle_state, congestion_control=zenoh.CongestionControl.BLOCK)
         self._truth_pub = session.declare_publisher(
             keys.vehicle_truth, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._motor_sub = session.declare_subscriber(keys.vehicle_motors)
+        lockstep = link if link is not None else session
+        self._link_state_pub = None if link is None else link.declare_publisher(
+            keys.vehicle_state, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._motor_sub = lockstep.declare_subscriber(keys.vehicle_motors)
         # The wake-up only unblocks this process's own receive: it never leaves the session
         # (on the secure bus only the autopilot may put on vehicle/motors).
-        self._wake_pub = session.declare_publisher(keys.vehicle_motors,
-                                                   allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._wake_pub = lockstep.declare_publisher(
+            keys.vehicle_motors, allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._world_map = world_map
         self._world_queryable = session.declare_queryable(keys.world, self._on_world_query)
         self._token = session.liveliness().declare_token(keys.alive("sim_bridge"))
@@ -220,7 +231,8 @@ class SimNode(LockstepShell):
 
     # --------------------------------------------------------------- publishing
     def _publish(self, state: VehicleState) -> None:
-        """Publish the odometry, then the truth it was made from (the same tick).
+        """Publish the odometry (on the lockstep link first, if any), then the truth it was
+        made from (the same tick).
 
         Every published state comes from ``sim.state()``, which keeps its truth in
         ``sim.last_truth``; only the link counters are re-stamped here (the watchdog thread
@@ -229,14 +241,19 @@ class SimNode(LockstepShell):
         truth = truth_with_link_counters(self.sim.last_truth, state)
         with self._publish_lock:
             self._current = state
-            self._state_pub.put(encode(state))
+            payload = encode(state)
+            if self._link_state_pub is not None:
+                self._link_state_pub.put(payload)
+            self._state_pub.put(payload)
             if truth is not None and truth.step_id == state.step_id:
                 self._truth_pub.put(encode(truth))
 
     def close(self) -> None:
         """Undeclare everything this node declared (the session stays open)."""
         for entity in (self._token, self._world_queryable, self._motor_sub, self._state_pub,
-                       self._truth_pub, self._wake_pub):
+                       self._truth_pub, self._wake_pub, self._link_state_pub):
+            if entity is None:
+                continue
             with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -133,3 +134,54 @@ def test_that_the_world_bounds_become_the_geofence() -> None:
     node._apply_world(b"not msgpack")  # kept, logged
     node._apply_world(None)  # no forest loaded
     assert node.autopilot.config.geofence == fence
+
+
+def test_that_on_the_lockstep_link_states_come_from_it_and_answers_go_to_both(
+    zenoh_endpoint: str, namespace: str, tmp_path: Path
+) -> None:
+    """The simulator's end of the link is the test's: a state there is answered there and on
+    the bus (for the recorder); garbage there is counted; a state on the bus is not read."""
+    keys = Keys(namespace=namespace)
+    link = f"unixsock-stream/{tmp_path}/lockstep.sock"
+    sim_end = open_session(ZenohConfig.for_lockstep_link(link, listen=True))
+    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    node_link = open_session(ZenohConfig.for_lockstep_link(link, listen=False))
+    bus = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
+                       geofence_from_world=False, link=node_link)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    try:
+        link_motors = sim_end.declare_subscriber(keys.vehicle_motors)
+        link_states = sim_end.declare_publisher(keys.vehicle_state)
+        bus_motors = bus.declare_subscriber(keys.vehicle_motors)
+        bus_states = bus.declare_publisher(keys.vehicle_state)
+        deadline = time.monotonic() + 5
+        while not (link_states.matching_status.matching
+                   and node._motor_pub.matching_status.matching) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert link_states.matching_status.matching
+        assert not bus_states.matching_status.matching  # no one reads states from the bus
+        bus_states.put(encode(_state(100)))  # not the autopilot's input any more
+        for step in range(5):
+            link_states.put(b"\x93garbage")
+            link_states.put(encode(_state(step)))
+        on_link = [decode_motor_command(link_motors.recv().payload.to_bytes()).step_id
+                   for _ in range(5)]
+        assert on_link == [0, 1, 2, 3, 4]
+        on_bus = [decode_motor_command(bus_motors.recv().payload.to_bytes()).step_id
+                  for _ in range(5)]
+        assert on_bus == [0, 1, 2, 3, 4]
+        time.sleep(0.2)
+        assert link_motors.try_recv() is None and bus_motors.try_recv() is None
+        assert node.answered == 5
+        assert node.rejected_states == 5
+        for entity in (link_motors, link_states, bus_motors, bus_states):
+            entity.undeclare()
+    finally:
+        node.stop()
+        thread.join(timeout=5)
+        node.close()
+        for session in (bus, node_link, node_session, sim_end):
+            session.close()
+    assert not thread.is_alive()  # the wake-up reached the link's state channel

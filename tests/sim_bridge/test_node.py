@@ -6,6 +6,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -25,11 +26,13 @@ HOVER = CRAZYFLIE_21.hover_rpm
 
 @contextmanager
 def running_sim(endpoint: str, keys: Keys, config: SimNodeConfig,
-                world_map: bytes | None = None) -> Iterator[SimNode]:
+                world_map: bytes | None = None, link: str | None = None) -> Iterator[SimNode]:
     session = open_session(ZenohConfig(listen=(endpoint,), connect=()))
+    link_session = None if link is None else open_session(
+        ZenohConfig.for_lockstep_link(link, listen=True))
     sim = VehicleSim()
     sim.reset((0.0, 0.0, 1.0), motor_rpm=(HOVER,) * 4)
-    node = SimNode(sim, session, keys, config, world_map=world_map)
+    node = SimNode(sim, session, keys, config, world_map=world_map, link=link_session)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:
@@ -38,16 +41,20 @@ def running_sim(endpoint: str, keys: Keys, config: SimNodeConfig,
         node.stop()
         thread.join(timeout=10)
         node.close()
+        if link_session is not None:
+            link_session.close()
         session.close()
         sim.close()
     assert not thread.is_alive()
 
 
 class Controller:
-    """A controller in the test process: its own session, connected to the sim's endpoint."""
+    """A controller in the test process: its own session, connected to the sim's endpoint
+    (``link``: to the sim's lockstep link instead)."""
 
-    def __init__(self, endpoint: str, keys: Keys) -> None:
-        self.session = open_session(ZenohConfig(listen=(), connect=(endpoint,)))
+    def __init__(self, endpoint: str, keys: Keys, *, link: bool = False) -> None:
+        self.session = open_session(ZenohConfig.for_lockstep_link(endpoint, listen=False)
+                                    if link else ZenohConfig(listen=(), connect=(endpoint,)))
         self.states = self.session.declare_subscriber(keys.vehicle_state)
         self.motors = self.session.declare_publisher(keys.vehicle_motors)
         deadline = time.monotonic() + 5
@@ -242,4 +249,54 @@ def test_that_the_wake_up_stays_in_the_sims_session_and_still_stops_it(
         assert keys.vehicle_motors not in keys_seen  # the wake-up does not
     finally:
         seen.undeclare()
+        watcher.close()
+
+
+def test_that_on_the_lockstep_link_the_sim_steps_to_the_link_and_still_publishes_on_the_bus(
+        zenoh_endpoint: str, namespace: str, tmp_path: Path) -> None:
+    """With a lockstep link the commands come from the link only (the bus's do not move the
+    sim), garbage there is counted and changes nothing, and every state is on both."""
+    keys = Keys(namespace=namespace)
+    link = f"unixsock-stream/{tmp_path}/lockstep.sock"
+    watcher = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    on_bus = watcher.declare_subscriber(keys.vehicle_state)
+    bus_motors = watcher.declare_publisher(keys.vehicle_motors)
+    try:
+        with running_sim(zenoh_endpoint, keys, SimNodeConfig(speed=None, free_wheel=False),
+                         link=link) as node:
+            controller = Controller(link, keys, link=True)
+            junk = controller.session.declare_publisher(keys.vehicle_motors)
+            try:
+                garbage = _garbage()
+
+                def spray(step: int) -> None:
+                    if step % 10 == 0:
+                        for payload in garbage:
+                            junk.put(payload)
+
+                states = fly(controller, 60, between=spray)
+                assert [s.step_id for s in states] == list(range(states[0].step_id,
+                                                              states[0].step_id + 60))
+                held = controller.next_state()
+                while held.step_id <= states[-1].step_id:
+                    held = controller.next_state()
+                # The answer on the bus does not reach the loop: the sim holds.
+                bus_motors.put(encode(MotorCommand(held.step_id, held.t_sim_s, (HOVER,) * 4)))
+                time.sleep(0.3)
+                assert node.sim.step_id == held.step_id
+                assert node.stats.rejected_commands >= 5 * len(garbage)
+                controller.answer(held)
+                fly(controller, 5)
+            finally:
+                junk.undeclare()
+                controller.close()
+        # running_sim asserted the loop ended: the wake-up reached the link's receive.
+        time.sleep(0.2)
+        bus_steps = set()
+        while (sample := on_bus.try_recv()) is not None:
+            bus_steps.add(decode_vehicle_state(sample.payload.to_bytes()).step_id)
+        assert {s.step_id for s in states} <= bus_steps
+    finally:
+        on_bus.undeclare()
+        bus_motors.undeclare()
         watcher.close()
