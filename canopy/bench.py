@@ -516,11 +516,12 @@ def _worst(values: list[Any]) -> Any:
 def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
                     speed: float | None = None, endpoint: str | None = None, *,
                     seeds: int = 3, conditions: list[str] | None = None,
-                    policy: str | None = None) -> int:
+                    policy: str | None = None, lockstep_link: bool = True) -> int:
     """Fly every scenario × controller × conditions × seed; write bench.json/md/png.
 
     ``policy``: the RL controller's policy (a shipped name or a file; ``None``: the default),
-    the same for every flight; each run's report names the one flown.
+    the same for every flight; each run's report names the one flown. ``lockstep_link``: the
+    lockstep on the private link (as ``canopy fly`` does by default); False: over the bus.
 
     Each cell of the table is the median with min–max over the seeds; ``bench.json`` keeps
     every run's full report. A run that did not complete, collided or whose runtime-assurance
@@ -548,7 +549,7 @@ def bench_scenarios(scenarios: list[str], controllers: list[str], out_dir: Path,
         run_dir = out_dir / name / f"{scenario}-{controller}-s{seed}"
         code = fly(scenario, controller=controller, speed=speed, out_dir=run_dir, seed=seed,
                    endpoint=endpoint or DEFAULT_ENDPOINT, show=False, conditions=cond,
-                   policy=policy)
+                   policy=policy, lockstep_link=lockstep_link)
         if code == EXIT_INTERRUPTED:  # Ctrl-C / SIGTERM: the whole bench stops, not one flight
             logger.warning("interrupted: the bench stops after %d of %d flights", len(runs),
                            len(grid))

@@ -378,9 +378,10 @@ def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     _add_policy(p)
     p.add_argument("--steps", type=int, default=5000, help="sim: control steps per measurement")
     p.add_argument("--repeats", type=int, default=3, help="sim: repeats (best is reported)")
-    p.add_argument("--lockstep", default="link,bus", metavar="link[,bus]",
-                   help="sim: where the stack runs its lockstep, one measurement each "
-                        "(default link,bus: the private link and the bus)")
+    p.add_argument("--lockstep", default=None, metavar="link[,bus]",
+                   help="where the stack runs its lockstep: sim: one measurement each (default "
+                        "link,bus: the private link and the bus); scenarios: link (default) "
+                        "or bus")
     p.add_argument("--disarmed", action="store_true",
                    help="sim: time the stack with the vehicle disarmed (no controller runs) "
                         "instead of armed and hovering at 1 m")
@@ -430,10 +431,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if bad:
             print(f"canopy bench: unknown controller: {', '.join(bad)}", file=sys.stderr)
             return 2
-        locksteps = tuple(v.strip() for v in args.lockstep.split(",") if v.strip())
-        if not locksteps or any(v not in ("link", "bus") for v in locksteps):
-            print(f"canopy bench: --lockstep {args.lockstep!r}: a comma-separated list of "
-                  "link and bus", file=sys.stderr)
+        locksteps = _locksteps(args.lockstep or "link,bus")
+        if locksteps is None:
             return 2
         bench_sim(steps=args.steps, repeats=args.repeats, hover=not args.disarmed,
                   controllers=controllers, locksteps=locksteps)
@@ -459,8 +458,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         print("canopy bench: --seeds must be >= 1", file=sys.stderr)
         return 2
+    locksteps = _locksteps(args.lockstep or "link")
+    if locksteps is None:
+        return 2
+    if len(locksteps) != 1:
+        print("canopy bench: --lockstep takes one of link and bus for the scenarios",
+              file=sys.stderr)
+        return 2
     return bench_scenarios(scenarios, controllers, args.out, speed=args.speed, seeds=args.seeds,
-                           conditions=args.conditions, policy=args.policy)
+                           conditions=args.conditions, policy=args.policy,
+                           lockstep_link=locksteps[0] == "link")
+
+
+def _locksteps(text: str) -> tuple[str, ...] | None:
+    """``--lockstep link,bus`` of ``canopy bench`` as a tuple (None, after an error message)."""
+    locksteps = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not locksteps or any(v not in ("link", "bus") for v in locksteps):
+        print(f"canopy bench: --lockstep {text!r}: a comma-separated list of link and bus",
+              file=sys.stderr)
+        return None
+    return locksteps
 
 
 def _add_stack_target(p: argparse.ArgumentParser) -> None:

@@ -58,10 +58,12 @@ from protocol.setpoints import TRUST_RADIUS_PARAM, ground_trust_radius_m
 
 logger = logging.getLogger(__name__)
 
-SETPOINT_PREVIEW_S = 0.2
+SETPOINT_PREVIEW_S = 0.4
 """How far ahead of the telemetry's sim time each setpoint is sampled and stamped, s: the
-setpoint's sim-time latency it absorbs (``--speed max`` at ~10x real time: 20 ms of wall time).
-Below the vehicle's stamp window (:data:`onboard.offboard.MAX_EXTRAPOLATION_S`, 0.5 s)."""
+setpoint's sim-time latency it absorbs (``--speed max`` at ~13x real time with the lockstep
+link: ~30 ms of wall time; 0.2 s until the link made the loop faster, README "The reference and
+the setpoints it streams"). Below the vehicle's stamp window
+(:data:`onboard.offboard.MAX_EXTRAPOLATION_S`, 0.5 s)."""
 
 SETPOINT_PERIOD_WALL_S = 0.05
 GCS_HEARTBEAT_PERIOD_S = 1.0

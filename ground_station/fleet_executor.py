@@ -24,7 +24,12 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from ground_station.executor import FINAL_PHASES, MissionExecutor, Progress
+from ground_station.executor import (
+    FINAL_PHASES,
+    SETPOINT_PREVIEW_S,
+    MissionExecutor,
+    Progress,
+)
 from ground_station.fleet import FleetPlan
 from ground_station.vehicle_client import VehicleClient
 from protocol.fleet import fleet_vehicle_id, system_id
@@ -32,9 +37,10 @@ from protocol.messages import PlannedReference
 
 logger = logging.getLogger(__name__)
 
-RELEASE_DELAY_SIM_S = 0.2
+RELEASE_DELAY_SIM_S = SETPOINT_PREVIEW_S
 """The common start lies this far after the latest vehicle's sim time when all are ready, s
-(so that no vehicle's telemetry has passed it yet)."""
+(so that no vehicle's telemetry has passed it yet): the stamped preview, so that each
+vehicle's first setpoint after the release is stamped at the release, not after it."""
 
 
 class FleetExecutor:

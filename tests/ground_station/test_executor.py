@@ -232,7 +232,7 @@ def test_that_each_setpoint_is_the_reference_of_its_telemetry_time_plus_the_prev
     sut, vehicle = MissionExecutor(_plan(), preview_s=preview_s), FakeVehicle()
     _run(sut, vehicle, 400)
     assert sut.progress.phase == "completed", sut.progress.events
-    assert SETPOINT_PREVIEW_S == 0.2
+    assert SETPOINT_PREVIEW_S == 0.4
     # Every setpoint (the pre-stream's too) is stamped the preview after the telemetry it
     # answers (the fake vehicle's clock: the same tick), and the logged reference is that of
     # the stamp.
