@@ -7,12 +7,14 @@ Usage::
 Each round starts ``canopy up``'s supervisor (sim_bridge, onboard with the PID controller,
 disarmed, ground_station; no recorder) at ``--speed max`` on a private loopback port, once
 open and once with ``secure=True`` (mutual TLS on every link, every session enforcing the
-access control; certificates in a temporary folder), alternating so that the load of the
-shared machine falls on both alike. An outside client (on the secure bus: an ``observer``
-certificate) keeps only the newest ``vehicle/state`` (a ring of one, so it costs the loop
-next to nothing) and reads the ``step_id`` advance over ``--window`` seconds of wall time
-after a 2 s warm-up: control steps/s. Prints every round, the best of each mode and their
-ratio.
+access control; certificates in a temporary folder), and once open with the lockstep over the
+bus (``lockstep_link=False``: the secure bus always runs it there, so this is the secure bus's
+like-for-like), alternating so that the load of the shared machine falls on all alike. An
+outside client (on the secure bus: an ``observer`` certificate) keeps only the newest
+``vehicle/state`` (a ring of one, so it costs the loop next to nothing) and reads the
+``step_id`` advance over ``--window`` seconds of wall time after a 2 s warm-up: control
+steps/s. Prints every round, the best of each mode and their
+ratios.
 """
 
 from __future__ import annotations
@@ -43,12 +45,19 @@ def _latest_step(sub: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]) ->
     return decode_vehicle_state(sample.payload.to_bytes()).step_id
 
 
-def measure(secure: bool, certs: Path, window_s: float, run: int) -> float:
+MODES = ("open", "open_bus", "secure")
+"""The open stack (the lockstep on its link), the open stack with the lockstep over the bus,
+the secure stack (the lockstep over the bus, every link mutual TLS)."""
+
+
+def measure(secure: bool, certs: Path, window_s: float, run: int, *,
+            lockstep_link: bool = True) -> float:
     """Control steps/s of one stack, open or secure, seen from an outside client."""
     namespace = f"bsec{os.getpid()}r{run}"
     config = StackConfig(endpoint=f"tcp/127.0.0.1:{free_loopback_port()}", namespace=namespace,
                          speed=None, controller="pid", log_level="warning",
                          log_dir=certs.parent / f"logs-{run}", secure=secure, certs_dir=certs,
+                         lockstep_link=lockstep_link,
                          extra_args={"ground_station": ("--no-gateway",)})
     security = Security(TlsIdentity.from_dir(certs.parent / "clients", "watcher"), namespace,
                         (config.vehicle_id,)) if secure else None
@@ -78,20 +87,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=float, default=5.0, help="measurement window, s")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    rates: dict[str, list[float]] = {"open": [], "secure": []}
+    rates: dict[str, list[float]] = {mode: [] for mode in MODES}
     with tempfile.TemporaryDirectory(prefix="canopy-bench-secure-") as tmp:
         certs = Path(tmp) / "certs"
         init_certs(certs)
         issue_client("watcher", "observer", certs, Path(tmp) / "clients")
         for run in range(args.rounds):
-            for mode in ("open", "secure"):
-                rate = measure(mode == "secure", certs, args.window, run)
+            for mode in MODES:
+                rate = measure(mode == "secure", certs, args.window, run,
+                               lockstep_link=mode == "open")
                 rates[mode].append(rate)
                 print(f"round {run + 1} {mode:<6} {rate:8.0f} control steps/s", flush=True)
-    best_open, best_secure = max(rates["open"]), max(rates["secure"])
-    print(f"best open   {best_open:8.0f} control steps/s ({best_open / 100:.0f}x real time)")
-    print(f"best secure {best_secure:8.0f} control steps/s ({best_secure / 100:.0f}x real time)")
-    print(f"secure / open: {best_secure / best_open:.3f}")
+    best = {mode: max(v) for mode, v in rates.items()}
+    for mode in MODES:
+        print(f"best {mode:<8} {best[mode]:8.0f} control steps/s ({best[mode] / 100:.0f}x real "
+              "time)")
+    print(f"secure / open: {best['secure'] / best['open']:.3f}; secure / open over the bus: "
+          f"{best['secure'] / best['open_bus']:.3f}")
     return 0
 
 
