@@ -396,7 +396,7 @@ def run_fuzz(config: FuzzConfig, progress: Callable[[str], None] = print) -> Fuz
         log_dir=out / "logs", log_level="info", restart=False, state_dir=out / "state",
         # The lockstep over the bus: on the private lockstep link (the default) the simulator
         # and the autopilot read no state or motor command from the bus, so the fuzzer's
-        # there would reach no decoder; the link's own bad input is tested in
+        # payloads on those keys would reach no decoder; the link's own bad input is tested in
         # tests/sim_bridge/test_node.py and tests/onboard/test_node.py.
         lockstep_link=False,
         extra_args={"ground_station": ("--api-port", str(api_port), "--gcs-port",
