@@ -222,7 +222,9 @@ def test_that_a_flight_goes_on_when_the_recorder_disk_is_full_and_the_report_say
     try:
         flight = out / "flight"
         deadline = time.monotonic() + 120
-        while len(list(flight.glob("truth-*.parquet"))) < 3:
+        # The first chunk (1 s of wall time): at --speed max on the lockstep link three chunks
+        # could already be most of the scan's 70 s of sim, leaving too little flight to drop.
+        while len(list(flight.glob("truth-*.parquet"))) < 1:
             assert time.monotonic() < deadline and proc.poll() is None, "the recorder never wrote"
             time.sleep(0.1)
         recorder = int(subprocess.run(["pgrep", "-f", f"canopy.recorder.*{out}"],
