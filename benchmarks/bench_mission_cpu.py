@@ -27,7 +27,7 @@ import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -168,33 +168,66 @@ def summarise(first: dict[int, ThreadSample], last: dict[int, ThreadSample],
             "threads": threads[:top]}
 
 
+@dataclass(slots=True)
+class Window:
+    """The sampled window of a flight: its first sample and, per thread, its last reading.
+
+    The window is open while every process of its first sample still runs; the first sample
+    with one of them gone (the stack's shutdown) closes it. Idle worker threads do end
+    mid-flight (the async runtime's blocking pool lets them go), so the thread count is no
+    guide; a thread that ended keeps its last reading.
+    """
+
+    first: dict[int, ThreadSample] = field(default_factory=dict)
+    last: dict[int, ThreadSample] = field(default_factory=dict)
+    first_pids: frozenset[int] = frozenset()
+    t_first: float = 0.0
+    t_last: float = 0.0
+    busy_first: tuple[int, int] = (0, 0)
+    busy_last: tuple[int, int] = (0, 0)
+    closed: bool = False
+
+    def add(self, pids: Iterable[int], threads: dict[int, ThreadSample], stamp_s: float,
+            busy: tuple[int, int]) -> bool:
+        """Take one sample (processes, their threads, monotonic s, machine ticks); False once
+        the window has closed."""
+        pids = frozenset(pids)
+        if self.closed:
+            return False
+        if not self.first:
+            self.first, self.first_pids = dict(threads), pids
+            self.t_first, self.busy_first = stamp_s, busy
+        elif self.first_pids <= pids:
+            self.last.update(threads)
+            self.t_last, self.busy_last = stamp_s, busy
+        else:
+            self.closed = True
+        return not self.closed
+
+
 def measure(target: str, *, seed: int, skip_s: float, period_s: float, out_dir: Path,
             extra: Sequence[str] = ()) -> dict[str, Any]:
     """Fly ``target`` with ``canopy fly`` and sample its processes; the summary and report."""
     canopy = Path(sys.executable).with_name("canopy")
     argv = [str(canopy), "fly", target, "--seed", str(seed), "--out", str(out_dir), *extra]
     fly = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    first: dict[int, ThreadSample] = {}
-    last: dict[int, ThreadSample] = {}
-    t_first = t_last = 0.0
-    busy0 = busy1 = (0, 0)
+    window = Window()
     try:
         time.sleep(skip_s)
         while fly.poll() is None:
-            now = sample_threads(descendants(fly.pid))
-            stamp, busy = time.monotonic(), machine_busy_ticks()
-            if not first:
-                first, t_first, busy0 = now, stamp, busy
-            elif len(now) >= len(last) * 0.8:  # not the stack's shutdown
-                last, t_last, busy1 = now, stamp, busy
+            pids = descendants(fly.pid)
+            if not window.add(pids, sample_threads(pids), time.monotonic(),
+                              machine_busy_ticks()):
+                break
             time.sleep(period_s)
     finally:
         fly.wait()
-    if not last:
+    if not window.last:
         raise RuntimeError(f"the flight ended before two samples ({' '.join(argv)})")
-    summary = summarise(first, last, t_last - t_first)
+    summary = summarise(window.first, window.last, window.t_last - window.t_first)
+    (busy0, total0), (busy1, total1) = window.busy_first, window.busy_last
     summary["machine_busy_cores"] = round(
-        (busy1[0] - busy0[0]) / max(busy1[1] - busy0[1], 1) * (os.cpu_count() or 1), 3)
+        (busy1 - busy0) / max(total1 - total0, 1) * (os.cpu_count() or 1), 3)
     report_path = out_dir / "report.json"
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     summary["flight"] = {k: report.get(k) for k in

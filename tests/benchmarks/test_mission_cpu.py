@@ -65,3 +65,31 @@ def test_that_a_busy_child_and_thread_are_found_and_measured(cpu: ModuleType) ->
     assert min(t["cores"] for t in summary["threads"]) < 0.05  # the sleeper
     busy_ticks, total_ticks = cpu.machine_busy_ticks()
     assert 0 < busy_ticks < total_ticks
+
+
+def test_that_the_window_outlives_an_ended_thread_and_closes_with_a_process(
+        cpu: ModuleType) -> None:
+    """A worker thread that ends mid-flight keeps its last reading and does not close the
+    window; a process of the first sample that is gone does (the stack's shutdown)."""
+    def sample(process: str, ticks: int) -> object:
+        return cpu.ThreadSample(process, "python", ticks, 10 * ticks)
+
+    window = cpu.Window()
+    assert window.add({1, 2}, {11: sample("onboard", 0), 12: sample("onboard", 5),
+                               21: sample("sim", 0)}, 0.0, (0, 0))
+    assert window.add({1, 2, 3}, {11: sample("onboard", 100), 12: sample("onboard", 6),
+                                  21: sample("sim", 50), 31: sample("late", 9)}, 1.0, (150, 200))
+    # Thread 12 ended; both processes still run: the window goes on.
+    assert window.add({1, 2, 3}, {11: sample("onboard", 200), 21: sample("sim", 100)},
+                      2.0, (300, 400))
+    # Process 2 is gone: closed, and this sample is not taken.
+    assert not window.add({1}, {11: sample("onboard", 999)}, 3.0, (900, 1000))
+    assert not window.add({1, 2}, {11: sample("onboard", 999)}, 4.0, (900, 1000))
+    assert (window.t_first, window.t_last) == (0.0, 2.0)
+    assert window.busy_last == (300, 400)
+    assert window.last[12].cpu_ticks == 6 and window.last[11].cpu_ticks == 200
+    summary = cpu.summarise(window.first, window.last, window.t_last - window.t_first)
+    hz = cpu.CLOCK_TICKS_S
+    assert summary["processes"]["onboard"]["cores"] == pytest.approx(201 / hz / 2, abs=1e-3)
+    assert summary["processes"]["sim"]["cores"] == pytest.approx(100 / hz / 2, abs=1e-3)
+    assert "late" not in summary["processes"]  # not in the first sample: no start reading
