@@ -27,10 +27,13 @@ each one was. A velocity-only setpoint has no position: the autopilot integrates
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
 from protocol.frames import wrap_angle_rad_scalar
+
+logger = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
 
@@ -143,13 +146,15 @@ class SetpointQueue:
     time has come) drops every queued one too (those were sent before it: none is flown after
     it). The first setpoint of a stream is
     current at once even when stamped ahead (there is nothing else to fly; it is held, not
-    extrapolated backwards). At most :data:`MAX_QUEUED` wait; beyond, the earliest is dropped.
+    extrapolated backwards). At most :data:`MAX_QUEUED` wait; beyond, the earliest is dropped
+    (counted in :attr:`dropped`, logged).
     """
 
     def __init__(self) -> None:
         self.current: OffboardSetpoint | None = None
         self.current_t_s = 0.0  # the time the current setpoint's values hold at, s
         self._ahead: list[tuple[float, OffboardSetpoint]] = []  # by time, ascending
+        self.dropped = 0  # setpoints dropped unflown because MAX_QUEUED were waiting
 
     @property
     def queued(self) -> int:
@@ -171,6 +176,10 @@ class SetpointQueue:
         self._ahead.append((t_sp_s, sp))
         if len(self._ahead) > MAX_QUEUED:
             del self._ahead[0]
+            self.dropped += 1
+            if self.dropped == 1 or self.dropped % 1000 == 0:
+                logger.warning("setpoint queue full (%d stamped ahead): the earliest dropped "
+                               "unflown (%d so far)", MAX_QUEUED, self.dropped)
 
     def advance(self, t_s: float) -> None:
         """Make the latest setpoint whose time is at or before ``t_s`` the current one."""

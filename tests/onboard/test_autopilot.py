@@ -664,7 +664,7 @@ def test_that_a_newer_setpoint_drops_the_queued_ones_stamped_at_or_after_it() ->
     assert empty.current is first and empty.queued == 0
     for k in range(MAX_QUEUED + 5):  # a flood of future stamps stays bounded
         empty.push(first, 3.0 + k, 1.9)
-    assert empty.queued == MAX_QUEUED
+    assert empty.queued == MAX_QUEUED and empty.dropped == 5  # counted, not silent
     empty.advance(1e9)
     assert empty.current_t_s == 3.0 + MAX_QUEUED + 4 and empty.queued == 0
 
