@@ -35,7 +35,7 @@ from protocol.codec import decode_motor_command, decode_vehicle_state
 from protocol.keys import Keys
 from protocol.messages import VehicleState
 from protocol.px4 import PX4_AUTO_LOITER, MavCmd
-from protocol.session import ZenohConfig, open_session
+from protocol.session import LOCKSTEPS, ZenohConfig, open_session
 from sim_bridge.physics import VehicleSim
 
 logger = logging.getLogger(__name__)
@@ -254,11 +254,6 @@ def _flying(session: zenoh.Session, keys: Keys, timeout_s: float) -> str:
     if not command.has_reference:
         return "none"
     return "fallback" if command.fallback else "primary"
-
-
-LOCKSTEPS = ("link", "bus")
-"""Where ``canopy bench sim`` runs the lockstep: ``link`` (the private lockstep link, as
-``canopy up`` does by default) and ``bus`` (over the Zenoh bus, ``--lockstep bus``)."""
 
 
 def bench_sim(steps: int = 5000, repeats: int = 3, *, hover: bool = True,

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from protocol.fleet import API_PORT_BASE, GCS_PORT
 from protocol.keys import DEFAULT_NAMESPACE, DEFAULT_VEHICLE_ID
-from protocol.session import DEFAULT_ENDPOINT
+from protocol.session import DEFAULT_ENDPOINT, LOCKSTEPS
 
 if TYPE_CHECKING:
     from canopy.supervisor import StackConfig
@@ -473,7 +473,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _locksteps(text: str) -> tuple[str, ...] | None:
     """``--lockstep link,bus`` of ``canopy bench`` as a tuple (None, after an error message)."""
     locksteps = tuple(v.strip() for v in text.split(",") if v.strip())
-    if not locksteps or any(v not in ("link", "bus") for v in locksteps):
+    if not locksteps or any(v not in LOCKSTEPS for v in locksteps):
         print(f"canopy bench: --lockstep {text!r}: a comma-separated list of link and bus",
               file=sys.stderr)
         return None
@@ -500,7 +500,7 @@ def _add_cruise_speed(p: argparse.ArgumentParser) -> None:
 
 
 def _add_lockstep(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lockstep", choices=("link", "bus"), default="link",
+    p.add_argument("--lockstep", choices=LOCKSTEPS, default="link",
                    help="link (default): the simulator and the autopilot run their lockstep on "
                         "a private lowlatency Zenoh link (one vehicle, open bus, one host; "
                         "everything is still published on the bus); bus: over the bus")

@@ -44,6 +44,9 @@ from protocol.security import RELAY_COMMON_NAME, Security, access_control, secur
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
+LOCKSTEPS = ("link", "bus")
+"""Where a stack runs its lockstep (``--lockstep``): ``link``, the private lockstep link
+(:meth:`ZenohConfig.for_lockstep_link`, the default), or ``bus``, over the Zenoh bus."""
 UNIX_SOCKET_PATH_MAX = 107
 """Longest Unix socket path Linux accepts (``sun_path`` is 108 bytes with its NUL)."""
 
