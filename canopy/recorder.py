@@ -35,7 +35,10 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   (the bus's arrival time in sim time; ``rx_t_sim_s − t_sim_s`` > 0: it came after its stamp,
   so the autopilot extrapolated the one before);
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``, ``recorder``: a restarted
-  recorder's gap), text.
+  recorder's gap), text. Like ``rx_t_sim_s``, t_sim_s is the sim time of the newest state the
+  recorder had when the event reached it: the downlink (from onboard) and the states (from
+  sim_bridge) are two streams, so it is late by their skew (0.01–0.03 s measured at
+  ``--speed max``); the autopilot's log line of a mode change carries its own tick's time.
 
 A write that fails (a full disk, a file-size limit: ``ENOSPC``, ``EFBIG``; the recorder
 ignores ``SIGXFSZ`` so a size limit is an error, not its death) loses that chunk's rows of

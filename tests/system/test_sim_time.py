@@ -2,7 +2,8 @@
 
 Take-off, then an offboard 1.5 m step with a 90° yaw (a `goto` mission flown by the ground
 station's sim-time-indexed reference), with the classical controller, recorded by the flight
-recorder. The two position traces, aligned at the switch to OFFBOARD, agree within 1 cm RMS.
+recorder. The two position traces (sim-stamped states), aligned at the start of the planned
+reference (its first sample, stamped by the ground station in sim time), agree within 1 cm RMS.
 """
 
 from __future__ import annotations
@@ -55,10 +56,24 @@ def _fly(tmp: Path, endpoint: str, namespace: str, speed: float | None) -> np.nd
             time.sleep(0.05)
         time.sleep(1.5)
     log = read_flight_log(tmp / "log")
+    # Aligned at the reference's start: the first planned-reference sample, stamped by the
+    # ground station in the vehicle's sim time (its clock starts there, tau = 0). Not at the
+    # recorder's stamp of the OFFBOARD STATUSTEXT: the recorder stamps an event with the
+    # sim time of the last state it had received; its state stream (from sim_bridge) and its
+    # downlink (from onboard) are two streams from two processes, so that stamp is late by their
+    # skew: 0.01 s at speed 1, 0.03 s at max with two busy loops beside the stack (onboard's
+    # logged switch time against the recorder's, 2026-12-25). A 0.1 s shift of one trace alone
+    # reads as 2.5 cm RMS between these two flights.
+    t0 = float(log["reference"]["t_sim_s"][0].as_py())
     events = log["events"].to_pylist()
-    # The autopilot's STATUSTEXT of the mode change is stamped at the tick it happened.
-    t0 = next(e["t_sim_s"] for e in events
-              if e["kind"] == "statustext" and "-> OFFBOARD" in e["text"])
+    switch = next(e["t_sim_s"] for e in events
+                  if e["kind"] == "statustext" and "-> OFFBOARD" in e["text"])
+    setpoints = log["setpoints"]
+    stamp, received = np.asarray(setpoints["t_sim_s"]), np.asarray(setpoints["rx_t_sim_s"])
+    flown = (stamp >= t0) & (stamp <= t0 + 10.0)
+    print(f"speed {speed or 'max'}: OFFBOARD logged {switch - t0:+.3f} s from the reference's "
+          f"start; setpoints received >= {np.min(stamp[flown] - received[flown]):.3f} s ahead "
+          f"of their stamps (recorder's clock)")
     st = log["states"]
     t = np.asarray(st["t_sim_s"]) - t0
     xyz = np.column_stack([st["x_m"], st["y_m"], st["z_m"]])
