@@ -35,10 +35,12 @@ Tables (world ENU, SI units, sim time ``t_sim_s`` on every row):
   (the bus's arrival time in sim time; ``rx_t_sim_s − t_sim_s`` > 0: it came after its stamp,
   so the autopilot extrapolated the one before);
 - ``events``: t_sim_s, kind (``statustext``, ``mode``, ``armed``, ``recorder``: a restarted
-  recorder's gap), text. Like ``rx_t_sim_s``, t_sim_s is the sim time of the newest state the
-  recorder had when the event reached it: the downlink (from onboard) and the states (from
-  sim_bridge) are two streams, so it is late by their skew (0.01–0.03 s measured at
-  ``--speed max``); the autopilot's log line of a mode change carries its own tick's time.
+  recorder's gap), text. t_sim_s: for a downlink event, the sim time of the autopilot's tick
+  that sent it (the sample's attachment, :func:`protocol.codec.decode_sim_stamp`); for one
+  without a valid stamp (a frame before the first state, another sender; counted in
+  ``bad_stamps`` when the stamp is malformed), like ``rx_t_sim_s``, the sim time of the newest
+  state the recorder had when it arrived, which lags by the two streams' skew (the downlink
+  from onboard, the states from sim_bridge: 0.01–0.03 s measured at ``--speed max``).
 
 A write that fails (a full disk, a file-size limit: ``ENOSPC``, ``EFBIG``; the recorder
 ignores ``SIGXFSZ`` so a size limit is an error, not its death) loses that chunk's rows of
@@ -73,7 +75,12 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
 from canopy.events import DownlinkEvents
-from protocol.codec import decode_motor_command, decode_planned_reference, decode_vehicle_state
+from protocol.codec import (
+    decode_motor_command,
+    decode_planned_reference,
+    decode_sim_stamp,
+    decode_vehicle_state,
+)
 from protocol.errors import ProtocolError
 from protocol.frames import ned_to_enu, yaw_ned_to_enu_rad
 from protocol.keys import Keys
@@ -270,8 +277,7 @@ class FlightRecorder:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.flush_period_s = flush_period_s
-        # One subscriber for every key, so samples are handled in the order they arrived
-        # (an event is stamped with the sim time of the last state before it).
+        # One subscriber for every key, so samples are handled in the order they arrived.
         self._sub = session.declare_subscriber(keys.vehicle_all,
                                                zenoh.handlers.FifoChannel(65536))
         warm_up_parquet()  # after subscribing: what arrives meanwhile queues, nothing is missed
@@ -279,7 +285,8 @@ class FlightRecorder:
                           keys.vehicle_truth: self._on_truth,
                           keys.vehicle_motors: self._on_motors,
                           keys.gs_reference: self._on_reference,
-                          keys.mavlink_up: self._on_up, keys.mavlink_down: self._on_down}
+                          keys.mavlink_up: self._on_up}
+        self._down_key = keys.mavlink_down  # its handler takes the attachment too
         self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
         # A restarted recorder continues the numbering: it never overwrites a chunk, and it
         # marks the gap with an event (kind ``recorder``) at its first state.
@@ -291,6 +298,7 @@ class FlightRecorder:
         self._events = DownlinkEvents()
         self._t_sim_s = 0.0
         self.rejected = 0
+        self.bad_stamps = 0  # downlink samples whose sim-time attachment was malformed
         self.rows_written = 0
         self.rows_dropped = 0
         self.write_errors = 0
@@ -334,12 +342,23 @@ class FlightRecorder:
                     "type_mask": msg.type_mask, "frame": msg.coordinate_frame,
                     "rx_t_sim_s": self._t_sim_s})
 
-    def _on_down(self, payload: bytes) -> None:
+    def _on_down(self, payload: bytes, attachment: bytes | None) -> None:
+        t_sim_s = self._t_sim_s
+        if attachment is not None:
+            try:
+                t_sim_s = decode_sim_stamp(attachment)
+            except ProtocolError as exc:
+                self.bad_stamps += 1
+                if self.bad_stamps == 1 or self.bad_stamps % 1000 == 0:
+                    logger.warning("downlink sample with a bad sim stamp (%d so far): %s; its "
+                                   "events are stamped on arrival", self.bad_stamps, exc)
         for kind, text in self._events.feed(payload):
-            self._event(kind, text)
+            self._event(kind, text, t_sim_s)
 
-    def _event(self, kind: str, text: str) -> None:
-        self._rows["events"].append(event_row(self._t_sim_s, kind, text))
+    def _event(self, kind: str, text: str, t_sim_s: float | None = None) -> None:
+        """Log an event at ``t_sim_s``, s (None: the newest state's sim time)."""
+        self._rows["events"].append(
+            event_row(self._t_sim_s if t_sim_s is None else t_sim_s, kind, text))
 
     # ------------------------------------------------------------------ writing
     @property
@@ -437,10 +456,15 @@ class FlightRecorder:
             count += 1
             key = str(sample.key_expr)
             handler = self._handlers.get(key)
-            if handler is None:
+            if handler is None and key != self._down_key:
                 continue
             try:
-                handler(sample.payload.to_bytes())
+                if handler is None:
+                    attachment = sample.attachment
+                    self._on_down(sample.payload.to_bytes(),
+                                  None if attachment is None else attachment.to_bytes())
+                else:
+                    handler(sample.payload.to_bytes())
             except (ProtocolError, mavlink2.MAVError) as exc:
                 self.rejected += 1
                 logger.debug("recorder skipped a sample on %s: %s", key, exc)
@@ -497,6 +521,9 @@ def main(argv: list[str] | None = None) -> int:
         recorder.close()
         if recorder.rejected:
             logger.info("recorder skipped %d samples it could not decode", recorder.rejected)
+        if recorder.bad_stamps:
+            logger.info("recorder stamped the events of %d downlink samples on arrival (bad "
+                        "sim stamp)", recorder.bad_stamps)
         if recorder.complete:
             logger.info("recorder stopped: %d rows written", recorder.rows_written)
         else:

@@ -45,7 +45,7 @@ import zenoh
 from onboard.autopilot import Autopilot, Tick
 from onboard.failsafe import Geofence
 from onboard.mavlink import MavlinkEndpoint
-from protocol.codec import decode_vehicle_state, encode, unpack_map
+from protocol.codec import decode_vehicle_state, encode, encode_sim_stamp, unpack_map
 from protocol.errors import ProtocolError
 from protocol.keys import Keys
 from protocol.messages import MotorCommand, VehicleState
@@ -213,9 +213,13 @@ class OnboardNode:
                 self._apply_world(payload)
 
     def _publish(self, frames: list[bytes]) -> None:
+        """Send frames on ``mavlink/down``, each stamped (attachment) with the sim time of the
+        autopilot's last tick; before the first state, unstamped."""
         put = self._mavlink_pub.put
+        state = self.last_state
+        stamp = None if state is None else encode_sim_stamp(state.t_sim_s)
         for frame in frames:
-            put(frame)
+            put(frame, attachment=stamp)
         self.frames_sent += len(frames)
 
     # ------------------------------------------------------------------ world geofence

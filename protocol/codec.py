@@ -18,6 +18,7 @@ hands anything else to the generic decoder, which accepts it or raises the preci
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import fields
 from typing import Any, TypeVar, get_type_hints
 
@@ -302,3 +303,32 @@ def unpack_map(payload: bytes | bytearray | memoryview, what: str) -> dict[str, 
     if not isinstance(body, dict):
         raise ProtocolError(f"{what}: expected a msgpack map, got {type(body).__name__}")
     return body
+
+
+_SIM_STAMP = struct.Struct("<d")
+SIM_STAMP_BYTES = _SIM_STAMP.size
+"""Length of a sim-time attachment, bytes."""
+
+
+def encode_sim_stamp(t_sim_s: float) -> bytes:
+    """The sim-time attachment of a raw-frame sample (``mavlink/down``): the sim time of the
+    autopilot's tick when it sent the frame, s, as a little-endian IEEE 754 double.
+
+    A raw MAVLink frame has no room for it (STATUSTEXT and HEARTBEAT carry no time), so it
+    rides as the Zenoh sample's attachment, which MAVLink readers of the key ignore.
+    """
+    return _SIM_STAMP.pack(t_sim_s)
+
+
+def decode_sim_stamp(raw: bytes | bytearray | memoryview) -> float:
+    """The sim time of a sim-time attachment, s.
+
+    Raises:
+        ProtocolError: Not :data:`SIM_STAMP_BYTES` long, or not a finite time >= 0.
+    """
+    if len(raw) != SIM_STAMP_BYTES:
+        raise ProtocolError(f"sim stamp: {len(raw)} bytes, expected {SIM_STAMP_BYTES}")
+    (t_sim_s,) = _SIM_STAMP.unpack(raw)
+    if not math.isfinite(t_sim_s) or t_sim_s < 0.0:
+        raise ProtocolError(f"sim stamp: {t_sim_s!r} is not a sim time (finite, >= 0 s)")
+    return float(t_sim_s)

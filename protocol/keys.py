@@ -84,7 +84,9 @@ class Keys:
 
     @property
     def mavlink_down(self) -> str:
-        """Onboard -> ground side: one raw MAVLink 2 frame per sample."""
+        """Onboard -> ground side: one raw MAVLink 2 frame per sample; its attachment, once the
+        autopilot has a state, the sim time of the tick that sent it
+        (:func:`protocol.codec.encode_sim_stamp`)."""
         return f"{self._vehicle}/mavlink/down"
 
     @property

@@ -12,7 +12,7 @@ import numpy as np
 from onboard.autopilot import Autopilot
 from onboard.controllers.pid import CascadedPidController
 from onboard.node import OnboardNode
-from protocol.codec import decode_motor_command, encode
+from protocol.codec import decode_motor_command, decode_sim_stamp, encode
 from protocol.keys import Keys
 from protocol.messages import VehicleState
 from protocol.session import ZenohConfig, open_session
@@ -112,6 +112,54 @@ def test_that_mavlink_flows_both_ways_and_the_heartbeat_needs_no_state(
         assert node.endpoint.stats.undecodable == 1
         down.undeclare()
         up.undeclare()
+    finally:
+        node.stop()
+        thread.join(timeout=5)
+        node.close()
+        test_session.close()
+        node_session.close()
+    assert not thread.is_alive()
+
+
+def test_that_downlink_frames_carry_the_sim_time_of_the_tick_that_sent_them(
+    zenoh_endpoint: str, namespace: str
+) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    keys = Keys(namespace=namespace)
+    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
+    test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
+                       geofence_from_world=False)
+    thread = threading.Thread(target=node.run, daemon=True)
+    thread.start()
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    try:
+        down = test_session.declare_subscriber(keys.mavlink_down)
+        motors = test_session.declare_subscriber(keys.vehicle_motors)
+        states = test_session.declare_publisher(keys.vehicle_state)
+        up = test_session.declare_publisher(keys.mavlink_up)
+        assert down.recv().attachment is None  # the first HEARTBEAT: no state yet, no stamp
+        deadline = time.monotonic() + 5
+        while not (states.matching_status.matching and up.matching_status.matching) and \
+                time.monotonic() < deadline:
+            time.sleep(0.01)
+        states.put(encode(_state(187)))
+        assert decode_motor_command(motors.recv().payload.to_bytes()).step_id == 187
+        up.put(gcs.command_long_encode(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
+        deadline = time.monotonic() + 5
+        stamp = None
+        while stamp is None and time.monotonic() < deadline:
+            sample = down.try_recv()
+            if sample is None:
+                time.sleep(0.01)
+                continue
+            if gcs.decode(bytearray(sample.payload.to_bytes())).get_type() == "COMMAND_ACK":
+                assert sample.attachment is not None
+                stamp = decode_sim_stamp(sample.attachment.to_bytes())
+        assert stamp == _state(187).t_sim_s
+        for entity in (down, motors, states, up):
+            entity.undeclare()
     finally:
         node.stop()
         thread.join(timeout=5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 
 import msgpack
 import pytest
@@ -11,11 +12,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.codec import (
+    SIM_STAMP_BYTES,
     decode,
     decode_motor_command,
     decode_planned_reference,
+    decode_sim_stamp,
     decode_vehicle_state,
     encode,
+    encode_sim_stamp,
 )
 from protocol.errors import ProtocolError
 from protocol.messages import MotorCommand, PlannedReference, VehicleState
@@ -211,3 +215,21 @@ def test_that_a_state_with_integer_floats_takes_the_generic_path_to_the_same_res
     payload = _mutated(STATE, t_sim_s=1, pos_world_m=[1, -2, 0])
     assert decode_vehicle_state(payload) == decode(payload, VehicleState)
     assert decode_vehicle_state(payload).pos_world_m == (1.0, -2.0, 0.0)
+
+
+@pytest.mark.parametrize("t_sim_s", [0.0, 0.01, 17.54, 3600.0 * 24])
+def test_that_a_sim_stamp_round_trips_exactly(t_sim_s: float) -> None:
+    raw = encode_sim_stamp(t_sim_s)
+    assert len(raw) == SIM_STAMP_BYTES and decode_sim_stamp(raw) == t_sim_s
+
+
+@pytest.mark.parametrize(("raw", "names"), [
+    (b"", "0 bytes"), (b"\x00" * 7, "7 bytes"), (b"\x00" * 9, "9 bytes"),
+    (struct.pack("<d", float("nan")), "not a sim time"),
+    (struct.pack("<d", float("inf")), "not a sim time"),
+    (struct.pack("<d", -0.5), "not a sim time"),
+])
+def test_that_a_bad_sim_stamp_raises_protocol_error_naming_the_problem(
+        raw: bytes, names: str) -> None:
+    with pytest.raises(ProtocolError, match=names):
+        decode_sim_stamp(raw)

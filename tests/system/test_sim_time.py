@@ -57,13 +57,13 @@ def _fly(tmp: Path, endpoint: str, namespace: str, speed: float | None) -> np.nd
         time.sleep(1.5)
     log = read_flight_log(tmp / "log")
     # Aligned at the reference's start: the first planned-reference sample, stamped by the
-    # ground station in the vehicle's sim time (its clock starts there, tau = 0). Not at the
-    # recorder's stamp of the OFFBOARD STATUSTEXT: the recorder stamps an event with the
-    # sim time of the last state it had received; its state stream (from sim_bridge) and its
-    # downlink (from onboard) are two streams from two processes, so that stamp is late by their
-    # skew: 0.01 s at speed 1, 0.03 s at max with two busy loops beside the stack (onboard's
-    # logged switch time against the recorder's, 2026-12-25). A 0.1 s shift of one trace alone
-    # reads as 2.5 cm RMS between these two flights.
+    # ground station in the vehicle's sim time (its clock starts there, tau = 0): the step
+    # response is the response to that reference. Not at the OFFBOARD switch: the reference
+    # starts at the ground station's telemetry time when it sees the switch plus the preview,
+    # and that telemetry (20 Hz of sim time) can be up to 0.05 s older than the switch. (Until
+    # 2026-12-25 the recorder also stamped the switch with its newest state's time, late by the
+    # skew between the downlink and the state stream: 0.01 s at speed 1, 0.03 s at max under
+    # load; now it is the sim time of the tick that sent it, from the sample's attachment.)
     t0 = float(log["reference"]["t_sim_s"][0].as_py())
     events = log["events"].to_pylist()
     switch = next(e["t_sim_s"] for e in events
