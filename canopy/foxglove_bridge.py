@@ -72,7 +72,12 @@ from canopy.views import (
     sim_time_ns,
     vehicle_frame,
 )
-from protocol.codec import decode_planned_reference, decode_vehicle_state, unpack_map
+from protocol.codec import (
+    decode_planned_reference,
+    decode_sim_stamp,
+    decode_vehicle_state,
+    unpack_map,
+)
 from protocol.errors import ProtocolError
 from protocol.forest import forest_from_map
 from protocol.frames import quat_xyzw_from_yaw_rad_scalar
@@ -275,8 +280,17 @@ class FoxgloveBridge:
             except mavlink2.MAVError as exc:
                 self.malformed.record(str(sample.key_expr), exc)
                 continue
+            # The event's time: its tick's, from the sample's attachment (else the newest
+            # pose's); logged at the newest pose's time, so the channel's log time never
+            # goes back.
+            t_event_ns = v.t_ns
+            if (attachment := sample.attachment) is not None:
+                try:
+                    t_event_ns = sim_time_ns(decode_sim_stamp(attachment.to_bytes()))
+                except ProtocolError as exc:
+                    self.malformed.record(str(sample.key_expr), exc)
             for kind, text in events:
-                self._log(self._events, log_message(v.t_ns, kind, text), v.t_ns)
+                self._log(self._events, log_message(t_event_ns, kind, text), v.t_ns)
 
     def run(self, stop: threading.Event) -> None:
         """Serve until ``stop`` is set."""

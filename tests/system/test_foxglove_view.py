@@ -23,7 +23,7 @@ import zenoh
 from websockets.exceptions import InvalidStatus
 
 from canopy.foxglove_bridge import FoxgloveBridge
-from protocol.codec import encode, pack_map
+from protocol.codec import encode, encode_sim_stamp, pack_map
 from protocol.forest import Bounds, Forest, Trunk, forest_to_map
 from protocol.keys import Keys
 from protocol.messages import PlannedReference, VehicleState
@@ -84,7 +84,10 @@ class Simulator:
                 seq=step, t_sim_s=s.t_sim_s, pos_world_m=(0.0, 0.0, 1.0), yaw_enu_rad=0.5,
                 segment_index=0, segment_kind=0, target_index=-1)))
             if step % 50 == 0:
-                self.down.put(bytes(mav.statustext_encode(6, b"canopy live").pack(mav)))
+                # Stamped (as onboard does) off the 10 ms grid of the poses: the event's
+                # timestamp must be this one, not a pose's.
+                self.down.put(bytes(mav.statustext_encode(6, b"canopy live").pack(mav)),
+                              attachment=encode_sim_stamp(s.t_sim_s + 0.003))
             step += 1
             self._stop.wait(0.01)
 
@@ -169,7 +172,9 @@ def test_that_a_foxglove_client_receives_the_poses_the_scene_and_the_events(
     assert [e["id"] for e in scene["entities"]] == ["trunk/0", "trunk/1"]
     cylinder = scene["entities"][0]["cylinders"][0]
     assert cylinder["pose"]["position"] == {"x": 2.0, "y": 3.0, "z": 1.0}
-    assert got["/events"][0][1]["message"] == "canopy live"
+    (_, event), *_ = got["/events"]
+    assert event["message"] == "canopy live"
+    assert event["timestamp"]["nsec"] % 500_000_000 == 3_000_000  # step 50 k's stamp + 3 ms
     assert late["/forest"][0][1] == scene  # a client that comes later gets the scene too
 
 
