@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
+import zenoh
 
 from onboard.autopilot import Autopilot
 from onboard.controllers.pid import CascadedPidController
@@ -30,17 +34,48 @@ def _state(step: int) -> VehicleState:
     )
 
 
-def test_that_garbage_states_are_counted_and_valid_ones_answered(
-    zenoh_endpoint: str, namespace: str
-) -> None:
-    keys = Keys(namespace=namespace)
-    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
-    test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
+@contextlib.contextmanager
+def _running_node(
+    endpoint: str, keys: Keys
+) -> Iterator[tuple[OnboardNode, zenoh.Session, threading.Thread]]:
+    """An onboard node (PID, no world query) running in a thread, a test session linked to
+    it, and the thread; the node stopped, and its thread checked gone, on exit."""
+    node_session = open_session(ZenohConfig(listen=(endpoint,), connect=()))
+    test_session = open_session(ZenohConfig(listen=(), connect=(endpoint,)))
     node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
                        geofence_from_world=False)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:
+        yield node, test_session, thread
+    finally:
+        node.stop()
+        thread.join(timeout=5)
+        node.close()
+        test_session.close()
+        node_session.close()
+    assert not thread.is_alive()
+
+
+def _next_ack(down: zenoh.Subscriber, gcs: Any) -> tuple[Any, zenoh.Sample]:
+    """The next COMMAND_ACK on ``down`` (within 5 s), and its sample."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        sample = down.try_recv()
+        if sample is None:
+            time.sleep(0.01)
+            continue
+        msg = gcs.decode(bytearray(sample.payload.to_bytes()))
+        if msg.get_type() == "COMMAND_ACK":
+            return msg, sample
+    raise AssertionError("no COMMAND_ACK within 5 s")
+
+
+def test_that_garbage_states_are_counted_and_valid_ones_answered(
+    zenoh_endpoint: str, namespace: str
+) -> None:
+    keys = Keys(namespace=namespace)
+    with _running_node(zenoh_endpoint, keys) as (node, test_session, thread):
         motors = test_session.declare_subscriber(keys.vehicle_motors)
         states = test_session.declare_publisher(keys.vehicle_state)
         deadline = time.monotonic() + 5
@@ -66,13 +101,6 @@ def test_that_garbage_states_are_counted_and_valid_ones_answered(
         assert thread.is_alive()
         motors.undeclare()
         states.undeclare()
-    finally:
-        node.stop()
-        thread.join(timeout=5)
-        node.close()
-        test_session.close()
-        node_session.close()
-    assert not thread.is_alive()
 
 
 def test_that_mavlink_flows_both_ways_and_the_heartbeat_needs_no_state(
@@ -81,14 +109,8 @@ def test_that_mavlink_flows_both_ways_and_the_heartbeat_needs_no_state(
     from pymavlink.dialects.v20 import common as mavlink
 
     keys = Keys(namespace=namespace)
-    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
-    test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
-    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
-                       geofence_from_world=False)
-    thread = threading.Thread(target=node.run, daemon=True)
-    thread.start()
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    try:
+    with _running_node(zenoh_endpoint, keys) as (node, test_session, _):
         down = test_session.declare_subscriber(keys.mavlink_down)
         up = test_session.declare_publisher(keys.mavlink_up)
         first = gcs.decode(bytearray(down.recv().payload.to_bytes()))  # no state sent at all
@@ -98,27 +120,11 @@ def test_that_mavlink_flows_both_ways_and_the_heartbeat_needs_no_state(
             time.sleep(0.01)
         up.put(b"\xfd garbage")
         up.put(gcs.command_long_encode(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
-        deadline = time.monotonic() + 5
-        ack = None
-        while ack is None and time.monotonic() < deadline:
-            sample = down.try_recv()
-            if sample is None:
-                time.sleep(0.01)
-                continue
-            msg = gcs.decode(bytearray(sample.payload.to_bytes()))
-            if msg.get_type() == "COMMAND_ACK":
-                ack = msg
-        assert ack is not None and (ack.command, ack.result) == (31337, 3)
+        ack, _ = _next_ack(down, gcs)
+        assert (ack.command, ack.result) == (31337, 3)
         assert node.endpoint.stats.undecodable == 1
         down.undeclare()
         up.undeclare()
-    finally:
-        node.stop()
-        thread.join(timeout=5)
-        node.close()
-        test_session.close()
-        node_session.close()
-    assert not thread.is_alive()
 
 
 def test_that_downlink_frames_carry_the_sim_time_of_the_tick_that_sent_them(
@@ -127,14 +133,8 @@ def test_that_downlink_frames_carry_the_sim_time_of_the_tick_that_sent_them(
     from pymavlink.dialects.v20 import common as mavlink
 
     keys = Keys(namespace=namespace)
-    node_session = open_session(ZenohConfig(listen=(zenoh_endpoint,), connect=()))
-    test_session = open_session(ZenohConfig(listen=(), connect=(zenoh_endpoint,)))
-    node = OnboardNode(node_session, keys, Autopilot(CascadedPidController()),
-                       geofence_from_world=False)
-    thread = threading.Thread(target=node.run, daemon=True)
-    thread.start()
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    try:
+    with _running_node(zenoh_endpoint, keys) as (_node, test_session, _):
         down = test_session.declare_subscriber(keys.mavlink_down)
         motors = test_session.declare_subscriber(keys.vehicle_motors)
         states = test_session.declare_publisher(keys.vehicle_state)
@@ -147,26 +147,11 @@ def test_that_downlink_frames_carry_the_sim_time_of_the_tick_that_sent_them(
         states.put(encode(_state(187)))
         assert decode_motor_command(motors.recv().payload.to_bytes()).step_id == 187
         up.put(gcs.command_long_encode(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0).pack(gcs))
-        deadline = time.monotonic() + 5
-        stamp = None
-        while stamp is None and time.monotonic() < deadline:
-            sample = down.try_recv()
-            if sample is None:
-                time.sleep(0.01)
-                continue
-            if gcs.decode(bytearray(sample.payload.to_bytes())).get_type() == "COMMAND_ACK":
-                assert sample.attachment is not None
-                stamp = decode_sim_stamp(sample.attachment.to_bytes())
-        assert stamp == _state(187).t_sim_s
+        _, sample = _next_ack(down, gcs)
+        assert sample.attachment is not None
+        assert decode_sim_stamp(sample.attachment.to_bytes()) == _state(187).t_sim_s
         for entity in (down, motors, states, up):
             entity.undeclare()
-    finally:
-        node.stop()
-        thread.join(timeout=5)
-        node.close()
-        test_session.close()
-        node_session.close()
-    assert not thread.is_alive()
 
 
 def test_that_the_world_bounds_become_the_geofence() -> None:
