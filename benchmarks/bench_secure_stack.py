@@ -13,8 +13,7 @@ like-for-like), alternating so that the load of the shared machine falls on all 
 outside client (on the secure bus: an ``observer`` certificate) keeps only the newest
 ``vehicle/state`` (a ring of one, so it costs the loop next to nothing) and reads the
 ``step_id`` advance over ``--window`` seconds of wall time after a 2 s warm-up: control
-steps/s. Prints every round, the best of each mode and their
-ratios.
+steps/s. Prints every round, the best of each mode and their ratios.
 """
 
 from __future__ import annotations

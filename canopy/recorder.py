@@ -75,6 +75,7 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
 from canopy.events import DownlinkEvents
+from canopy.views import MalformedSamples
 from protocol.codec import (
     decode_motor_command,
     decode_planned_reference,
@@ -285,8 +286,8 @@ class FlightRecorder:
                           keys.vehicle_truth: self._on_truth,
                           keys.vehicle_motors: self._on_motors,
                           keys.gs_reference: self._on_reference,
-                          keys.mavlink_up: self._on_up}
-        self._down_key = keys.mavlink_down  # its handler takes the attachment too
+                          keys.mavlink_up: self._on_up, keys.mavlink_down: self._on_down}
+        self._down_key = keys.mavlink_down  # its samples' attachment is their sim stamp
         self._rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
         # A restarted recorder continues the numbering: it never overwrites a chunk, and it
         # marks the gap with an event (kind ``recorder``) at its first state.
@@ -298,7 +299,7 @@ class FlightRecorder:
         self._events = DownlinkEvents()
         self._t_sim_s = 0.0
         self.rejected = 0
-        self.bad_stamps = 0  # downlink samples whose sim-time attachment was malformed
+        self._bad_stamps = MalformedSamples(logger, "sim stamp (its events stamped on arrival)")
         self.rows_written = 0
         self.rows_dropped = 0
         self.write_errors = 0
@@ -342,16 +343,18 @@ class FlightRecorder:
                     "type_mask": msg.type_mask, "frame": msg.coordinate_frame,
                     "rx_t_sim_s": self._t_sim_s})
 
-    def _on_down(self, payload: bytes, attachment: bytes | None) -> None:
+    @property
+    def bad_stamps(self) -> int:
+        """Downlink samples whose sim-time attachment was malformed (their events kept)."""
+        return self._bad_stamps.count
+
+    def _on_down(self, payload: bytes, attachment: bytes | None = None) -> None:
         t_sim_s = self._t_sim_s
         if attachment is not None:
             try:
                 t_sim_s = decode_sim_stamp(attachment)
             except ProtocolError as exc:
-                self.bad_stamps += 1
-                if self.bad_stamps == 1 or self.bad_stamps % 1000 == 0:
-                    logger.warning("downlink sample with a bad sim stamp (%d so far): %s; its "
-                                   "events are stamped on arrival", self.bad_stamps, exc)
+                self._bad_stamps.record(self._down_key, exc)
         for kind, text in self._events.feed(payload):
             self._event(kind, text, t_sim_s)
 
@@ -456,13 +459,11 @@ class FlightRecorder:
             count += 1
             key = str(sample.key_expr)
             handler = self._handlers.get(key)
-            if handler is None and key != self._down_key:
+            if handler is None:
                 continue
             try:
-                if handler is None:
-                    attachment = sample.attachment
-                    self._on_down(sample.payload.to_bytes(),
-                                  None if attachment is None else attachment.to_bytes())
+                if key == self._down_key and (attachment := sample.attachment) is not None:
+                    self._on_down(sample.payload.to_bytes(), attachment.to_bytes())
                 else:
                     handler(sample.payload.to_bytes())
             except (ProtocolError, mavlink2.MAVError) as exc:
