@@ -13,7 +13,7 @@ velocity, acceleration, yaw, yaw rate; :meth:`Segment.at` keeps the (position, y
   with +x pointing at the axis (ψ = bearing from the axis + π).
 
 Dynamic limits (:class:`Limits`, defaults :data:`DEFAULT_LIMITS`): besides the speed and
-yaw-rate limits, every segment keeps |a*| ≤ 1 m/s², |da*/dt| ≤ 5 m/s³ (a mission may set
+yaw-rate limits, every segment keeps |a*| ≤ 0.5 m/s², |da*/dt| ≤ 2 m/s³ (a mission may set
 its own: ``accel_limit_m_s2``, ``jerk_limit_m_s3``), |ψ̈*| ≤ 90°/s² and
 |d³ψ*/dt³| ≤ 360°/s³, and starts and ends at rest (v* = a* = 0, ψ̇* = 0), so a chain of
 segments is continuous in position, velocity and acceleration. Each segment is its
@@ -59,25 +59,20 @@ import numpy as np
 import numpy.typing as npt
 
 from protocol.frames import wrap_angle_rad_scalar
-from protocol.scurve import SCurve, scurve
+from protocol.scurve import (
+    DEFAULT_ACCEL_LIMIT_M_S2,
+    DEFAULT_CRUISE_M_S,
+    DEFAULT_JERK_LIMIT_M_S3,
+    DEFAULT_YAW_ACCEL_LIMIT_RAD_S2,
+    DEFAULT_YAW_JERK_LIMIT_RAD_S3,
+    DEFAULT_YAW_RATE_RAD_S,
+    SCurve,
+    scurve,
+)
 from protocol.setpoints import ground_trust_radius_m
 
 logger = logging.getLogger(__name__)
 
-#: Default cruise speed along planned legs, m/s (issue 5).
-DEFAULT_CRUISE_M_S = 0.5
-#: Default yaw-rate limit, rad/s (45°/s, issue 5).
-DEFAULT_YAW_RATE_RAD_S = math.radians(45.0)
-#: Default acceleration limit, m/s² (|a*|, the vector): about a 6° tilt from hover, well
-#: inside a Crazyflie's thrust margin and near the hover regime both controllers fly.
-DEFAULT_ACCEL_LIMIT_M_S2 = 1.0
-#: Default jerk limit, m/s³: the full acceleration in 0.2 s (the tilt it needs is reached
-#: well within the attitude loop's response).
-DEFAULT_JERK_LIMIT_M_S3 = 5.0
-#: Default yaw-acceleration limit, rad/s² (90°/s²: the 45°/s yaw rate in 0.5 s).
-DEFAULT_YAW_ACCEL_LIMIT_RAD_S2 = math.radians(90.0)
-#: Default yaw-jerk limit, rad/s³ (360°/s³: the yaw acceleration in 0.25 s).
-DEFAULT_YAW_JERK_LIMIT_RAD_S3 = math.radians(360.0)
 #: Default carrot lead bound, m: the margin inside the vehicle's default trust radius
 #: (``protocol.setpoints``; the executor uses the vehicle's own ``OFB_TRUST_RAD`` when it answers).
 DEFAULT_TRUST_RADIUS_M = ground_trust_radius_m()

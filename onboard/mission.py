@@ -37,7 +37,16 @@ from enum import Enum
 
 from onboard.controllers.base import Reference
 from protocol.frames import wrap_angle_rad_scalar
-from protocol.scurve import SCurve, scurve
+from protocol.scurve import (
+    DEFAULT_ACCEL_LIMIT_M_S2,
+    DEFAULT_CRUISE_M_S,
+    DEFAULT_JERK_LIMIT_M_S3,
+    DEFAULT_YAW_ACCEL_LIMIT_RAD_S2,
+    DEFAULT_YAW_JERK_LIMIT_RAD_S3,
+    DEFAULT_YAW_RATE_RAD_S,
+    SCurve,
+    scurve,
+)
 
 Vec3 = tuple[float, float, float]
 
@@ -96,25 +105,25 @@ class MissionLimits:
         cruise_speed_m_s: Default horizontal speed of a leg, m/s (``MPC_XY_CRUISE``).
         max_speed_m_s: Largest speed ``DO_CHANGE_SPEED`` may set, m/s.
         climb_speed_m_s: Speed of a take-off climb, m/s.
-        accel_m_s2: Acceleration limit of a leg, m/s² (the ground station's, 1 m/s²).
-        jerk_m_s3: Jerk limit of a leg, m/s³ (5 m/s³).
+        accel_m_s2: Acceleration limit of a leg, m/s² (the ground station's default).
+        jerk_m_s3: Jerk limit of a leg, m/s³ (the ground station's default).
         yaw_rate_rad_s: Default yaw rate of a turn, rad/s.
-        yaw_accel_rad_s2: Yaw acceleration limit, rad/s² (90°/s²).
-        yaw_jerk_rad_s3: Yaw jerk limit, rad/s³ (360°/s³).
+        yaw_accel_rad_s2: Yaw acceleration limit, rad/s².
+        yaw_jerk_rad_s3: Yaw jerk limit, rad/s³.
         acceptance_radius_m: Default acceptance radius, m (``NAV_ACC_RAD``, scaled to a
             Crazyflie).
         face_leg_min_m: A leg without a yaw faces its direction if at least this long
             horizontally, m; a shorter one keeps the yaw.
     """
 
-    cruise_speed_m_s: float = 0.5
+    cruise_speed_m_s: float = DEFAULT_CRUISE_M_S
     max_speed_m_s: float = 2.0
     climb_speed_m_s: float = 0.5
-    accel_m_s2: float = 1.0
-    jerk_m_s3: float = 5.0
-    yaw_rate_rad_s: float = math.radians(45.0)
-    yaw_accel_rad_s2: float = math.radians(90.0)
-    yaw_jerk_rad_s3: float = math.radians(360.0)
+    accel_m_s2: float = DEFAULT_ACCEL_LIMIT_M_S2
+    jerk_m_s3: float = DEFAULT_JERK_LIMIT_M_S3
+    yaw_rate_rad_s: float = DEFAULT_YAW_RATE_RAD_S
+    yaw_accel_rad_s2: float = DEFAULT_YAW_ACCEL_LIMIT_RAD_S2
+    yaw_jerk_rad_s3: float = DEFAULT_YAW_JERK_LIMIT_RAD_S3
     acceptance_radius_m: float = 0.1
     face_leg_min_m: float = 0.5
 

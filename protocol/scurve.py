@@ -20,6 +20,25 @@ import bisect
 import math
 from dataclasses import dataclass
 
+# The planned motion's default limits, shared by the ground station's reference
+# (:class:`ground_station.reference.Limits`) and the vehicle's own mission flight
+# (:class:`onboard.mission.MissionLimits`); a mission file may set its own acceleration and jerk.
+
+#: Default cruise speed along planned legs, m/s.
+DEFAULT_CRUISE_M_S = 0.5
+#: Default yaw-rate limit, rad/s (45°/s).
+DEFAULT_YAW_RATE_RAD_S = math.radians(45.0)
+#: Default acceleration limit, m/s² (|a*|, the vector): about a 3° tilt from hover. It was
+#: 1 m/s² until 2026-12-25; 0.5 m/s² with the jerk below keeps the RL policy's arrivals
+#: at view poses within 3 cm (README, "The reference and the setpoints it streams").
+DEFAULT_ACCEL_LIMIT_M_S2 = 0.5
+#: Default jerk limit, m/s³: the full acceleration in 0.25 s (5 m/s³ until 2026-12-25).
+DEFAULT_JERK_LIMIT_M_S3 = 2.0
+#: Default yaw-acceleration limit, rad/s² (90°/s²: the 45°/s yaw rate in 0.5 s).
+DEFAULT_YAW_ACCEL_LIMIT_RAD_S2 = math.radians(90.0)
+#: Default yaw-jerk limit, rad/s³ (360°/s³: the yaw acceleration in 0.25 s).
+DEFAULT_YAW_JERK_LIMIT_RAD_S3 = math.radians(360.0)
+
 
 @dataclass(frozen=True, slots=True)
 class SCurve:

@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from ground_station.executor import ABORT_HOLD_SIM_S, SETPOINT_PREVIEW_S, MissionExecutor
 from ground_station.plan import Hold, Leg, MissionPlan
 from protocol.px4 import TYPE_MASK_FULL, TYPE_MASK_POSITION_YAW
+from protocol.scurve import DEFAULT_ACCEL_LIMIT_M_S2 as ACCEL
 
 
 def _plan() -> MissionPlan:
@@ -213,7 +214,8 @@ def test_that_with_feedforward_every_setpoint_carries_the_references_derivatives
     assert east.max() == pytest.approx(0.5, abs=1e-6) and east.min() >= 0.0
     assert max(abs(m.vx) + abs(m.vz) for m in msgs) == 0.0
     accel = np.array([m.afy for m in msgs])
-    assert 0.5 < accel.max() <= 1.0 + 1e-6 and accel.min() < -0.5  # ramps up and down
+    # ramps up to the acceleration limit and down again
+    assert 0.9 * ACCEL < accel.max() <= ACCEL + 1e-6 and accel.min() < -0.9 * ACCEL
     # Each frame is stamped with the sim time of the sample it carries (no lead, no clamp here:
     # the planned reference of that time).
     planned = {round(r.t_sim_s * 1000): r for r in sut.take_references()}

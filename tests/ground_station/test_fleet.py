@@ -222,8 +222,8 @@ def test_that_every_vehicle_flies_the_fleet_missions_reference_limits(tmp_path: 
 name = "gentle"
 forest = "open.toml"
 vehicles = 2
-accel_limit_m_s2 = 0.5
-jerk_limit_m_s3 = 2.0
+accel_limit_m_s2 = 0.25
+jerk_limit_m_s3 = 1.0
 starts = [{ position_m = [1.0, 1.0], yaw_deg = 0.0 }, { position_m = [1.0, 3.0], yaw_deg = 0.0 }]
 [[task]]
 kind = "inspect"
@@ -233,9 +233,9 @@ targets = [{ position_m = [6.0, 1.0, 1.0], yaw_deg = 0.0, vehicle = 1 },
     gentle = plan_fleet(loads_mission(text, base_dir=tmp_path),
                         FleetOptions(baseline=False, leg_budget_s=0.5))
     assert {(v.plan.limits.accel_m_s2, v.plan.limits.jerk_m_s3) for v in gentle.vehicles} == {
-        (0.5, 2.0)}
-    nominal = plan_fleet(loads_mission(text.replace("accel_limit_m_s2 = 0.5\n", "")
-                                       .replace("jerk_limit_m_s3 = 2.0\n", ""),
+        (0.25, 1.0)}
+    nominal = plan_fleet(loads_mission(text.replace("accel_limit_m_s2 = 0.25\n", "")
+                                       .replace("jerk_limit_m_s3 = 1.0\n", ""),
                                        base_dir=tmp_path),
                          FleetOptions(baseline=False, leg_budget_s=0.5))
     assert gentle.makespan_s > nominal.makespan_s  # the split's costs use the same limits

@@ -159,7 +159,7 @@ def test_that_the_reference_limits_default_to_the_generators_and_are_set_per_mis
     sut = loads_mission(GOOD, source="m.toml", base_dir=folder)
     assert (sut.accel_limit_m_s2, sut.jerk_limit_m_s3) == (
         ref.DEFAULT_ACCEL_LIMIT_M_S2, ref.DEFAULT_JERK_LIMIT_M_S3)
-    soft = loads_mission(GOOD.replace('name = "demo"', 'name = "demo"\naccel_limit_m_s2 = 0.5'
-                                      '\njerk_limit_m_s3 = 2.0'),
+    soft = loads_mission(GOOD.replace('name = "demo"', 'name = "demo"\naccel_limit_m_s2 = 0.25'
+                                      '\njerk_limit_m_s3 = 1.0'),
                          source="m.toml", base_dir=folder)
-    assert (soft.accel_limit_m_s2, soft.jerk_limit_m_s3) == (0.5, 2.0)
+    assert (soft.accel_limit_m_s2, soft.jerk_limit_m_s3) == (0.25, 1.0)

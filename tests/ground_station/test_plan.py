@@ -99,8 +99,8 @@ def test_that_a_missions_reference_limits_bound_every_segment_it_flies(
         mission_file: Path, check_reference: ReferenceChecker) -> None:
     nominal = plan_mission(load_mission(mission_file), leg_budget_s=0.5, seed=2)
     assert nominal.limits == ref.DEFAULT_LIMITS
-    soft = dataclasses.replace(nominal, limits=ref.Limits(accel_m_s2=0.5, jerk_m_s3=2.0))
-    assert (soft.limits.accel_m_s2, soft.limits.jerk_m_s3) == (0.5, 2.0)
+    soft = dataclasses.replace(nominal, limits=ref.Limits(accel_m_s2=0.25, jerk_m_s3=1.0))
+    assert (soft.limits.accel_m_s2, soft.limits.jerk_m_s3) == (0.25, 1.0)
     segments = build_segments(soft)
     assert ref.concatenate_check(segments, tol_m=1e-6) == []
     peak_accel = 0.0
@@ -108,7 +108,7 @@ def test_that_a_missions_reference_limits_bound_every_segment_it_flies(
         maxima = check_reference(seg, speed_m_s=soft.cruise_speed_m_s,
                                  yaw_rate_rad_s=ref.DEFAULT_YAW_RATE_RAD_S, limits=soft.limits)
         peak_accel = max(peak_accel, maxima["accel"])
-    assert peak_accel > 0.4  # the legs do reach the gentler limit
+    assert peak_accel > 0.2  # the legs do reach the gentler limit
     # The same legs take longer to fly when they must start and stop more gently.
     paths = [s.duration_s for s in build_segments(nominal) if s.kind == "path"]
     gentle = [s.duration_s for s in segments if s.kind == "path"]

@@ -133,14 +133,27 @@ def test_that_circle_and_helix_point_plus_x_at_the_axis_within_1_degree(
 
 def test_that_a_tight_circle_cruises_at_the_yaw_rate_limit_between_ramps(
         check_reference: ReferenceChecker) -> None:
-    sut = orbit_segment((0, 0), 0.5, z_start_m=1.0, speed_m_s=0.5)
+    # With 1 m/s² the centripetal budget (a/2) allows 1 rad/s on r = 0.5 m, so the yaw rate
+    # binds; with the default 0.5 m/s² the budget binds first (next test).
+    limits = Limits(accel_m_s2=1.0, jerk_m_s3=5.0)
+    sut = orbit_segment((0, 0), 0.5, z_start_m=1.0, speed_m_s=0.5, limits=limits)
     # 0.5 m/s on r = 0.5 m would be 57°/s; the limit makes it 45°/s (8 s per lap) + the ramps.
-    maxima = check_reference(sut, speed_m_s=0.5, yaw_rate_rad_s=YAW_RATE)
+    maxima = check_reference(sut, speed_m_s=0.5, yaw_rate_rad_s=YAW_RATE, limits=limits)
     assert maxima["yaw_rate"] == pytest.approx(YAW_RATE)
     lap_s = 2 * math.pi / YAW_RATE
     assert lap_s < sut.duration_s < lap_s + 1.5
     mid = sut.sample_full(sut.duration_s / 2)
     assert np.linalg.norm(mid.acc) == pytest.approx(0.5 * YAW_RATE ** 2)  # centripetal only
+
+
+def test_that_a_tight_circle_keeps_its_centripetal_acceleration_within_half_the_limit(
+        check_reference: ReferenceChecker) -> None:
+    sut = orbit_segment((0, 0), 0.5, z_start_m=1.0, speed_m_s=0.5)
+    maxima = check_reference(sut, speed_m_s=0.5, yaw_rate_rad_s=YAW_RATE)
+    omega = math.sqrt(ACC / 2 / 0.5)  # r ω² = a/2: 40.5°/s, below the 45°/s yaw-rate limit
+    assert omega < YAW_RATE and maxima["yaw_rate"] == pytest.approx(omega)
+    mid = sut.sample_full(sut.duration_s / 2)
+    assert np.linalg.norm(mid.acc) == pytest.approx(ACC / 2)  # centripetal only
 
 
 def test_that_scan_rotates_in_place_and_refuses_rates_above_the_limit(
