@@ -9,8 +9,8 @@ Format::
     forest = "forest.toml"          # relative to the mission file
     inflation_m = 0.25              # optional (default DEFAULT_INFLATION_M)
     cruise_speed_m_s = 0.5          # optional
-    accel_limit_m_s2 = 1.0          # optional: |a*| of the planned reference (default 1.0)
-    jerk_limit_m_s3 = 5.0           # optional: |da*/dt| of the planned reference (default 5.0)
+    accel_limit_m_s2 = 0.5          # optional: |a*| of the planned reference (default 0.5)
+    jerk_limit_m_s3 = 2.0           # optional: |da*/dt| of the planned reference (default 2.0)
     land = true                     # optional: return to start and land at the end
     release = "hold"                # optional: how an inspection target is released,
                                     # "hold" (default: the view pose held within 0.1 m and
