@@ -6,8 +6,10 @@ columnar log: a folder of Parquet files, one per table and chunk (``states-00000
 ``truth-…``, ``motors-…``, ``reference-…``, ``setpoints-…``, ``events-…``), each written to a
 temporary name and renamed when complete, every ``flush_period_s`` (1 s); a restarted
 recorder continues the chunk numbering and never overwrites a file. So a crash of any
-process, the recorder's own included, loses at most the last second, and every file on disk
-is whole.
+process, the recorder's own included, loses at most the last second of what the recorder
+has received, and every file on disk is whole (a recorder that has just started at
+``--speed max`` receives its streams late while it drains what queued during its start-up:
+README, "Failure behaviour").
 
 Why Parquet chunks rather than MCAP: the metrics and figures are column-wise numpy work
 (pyarrow reads a column straight into an array), a chunk file per second makes crash

@@ -34,7 +34,11 @@ KILL_CLOCK: list[tuple[float, float]] = []
 
 
 def _kill_mid_leg(mission: Path, config: StackConfig, endpoint: str, namespace: str,
-                  victim: str) -> tuple[dict, Supervisor]:
+                  victim: str, *, ready: Callable[[], bool] = lambda: True
+                  ) -> tuple[dict, Supervisor]:
+    """Fly ``mission``, kill ``victim`` (-9) once the vehicle follows its first leg above 0.8 m
+    after 15 s of sim and ``ready()`` holds, and wait for the mission's end; return its last
+    status and the supervisor."""
     keys = Keys(namespace=namespace)
     KILL_CLOCK.clear()
     supervisor = Supervisor(config)
@@ -48,7 +52,7 @@ def _kill_mid_leg(mission: Path, config: StackConfig, endpoint: str, namespace: 
             if state is not None:
                 KILL_CLOCK.append((time.monotonic(), state.t_sim_s))
             if status["phase"] == "following" and state is not None and \
-                    state.pos_world_m[2] > 0.8 and status["t_sim_s"] > 15.0:
+                    state.pos_world_m[2] > 0.8 and status["t_sim_s"] > 15.0 and ready():
                 break
             assert time.monotonic() < deadline, "never reached the first leg"
             time.sleep(0.05)
@@ -128,9 +132,16 @@ def test_that_a_killed_ground_station_lands_the_vehicle_and_reports_the_lost_mis
 def test_that_a_killed_recorder_restarts_a_new_segment_and_marks_the_gap(
         tmp_path: Path, forest_mission: Path, mission_stack: Callable[..., StackConfig],
         zenoh_endpoint: str, namespace: str) -> None:
+    # Killed in its steady state, after its third chunk: the promise is about a recorder that
+    # keeps up. Killed ~3 s after its start (the kill at 15 s of sim comes that early at
+    # `--speed max`), one fresh-clone run of 2026-12-25 had lost 2.0 s of wall time (17 s of
+    # sim), four reruns 1.3-1.6 s: a recorder that has just started is still catching up
+    # with the streams.
+    flight = tmp_path / "flight"
     status, _ = _kill_mid_leg(forest_mission, mission_stack(controller="rl",
                                                             backoff_initial_s=0.2),
-                              zenoh_endpoint, namespace, "canopy.recorder")
+                              zenoh_endpoint, namespace, "canopy.recorder",
+                              ready=lambda: len(list(flight.glob("states-*.parquet"))) >= 3)
     assert status["phase"] == "completed", status  # the flight does not depend on its log
     log = read_flight_log(tmp_path / "flight")
     gaps = [e for e in log["events"].to_pylist() if e["kind"] == "recorder"]
